@@ -1,0 +1,54 @@
+# dualstage: `make run` runs the default scenario, `make test` runs the tests. Both set up the
+# environment first (tools/bootstrap.sh: .venv, pinned wheels, colcon build of ros2_ws), which
+# takes seconds when nothing changed.
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eo pipefail -c
+.DEFAULT_GOAL := help
+
+PARAMS ?= config/default.yaml
+OUT ?= out
+PYTEST_ARGS ?=
+ENV := source ./env.sh
+
+.PHONY: help bootstrap rebuild run simulate test bench lock clean distclean
+
+help:
+	@echo 'make run        default scenario through the ROS 2 graph (bringup), output in $(OUT)/'
+	@echo 'make simulate   the same scenario without ROS (one process)'
+	@echo 'make test       bootstrap, then pytest over tests/'
+	@echo 'make bench      bootstrap, then every bench/*.py'
+	@echo 'make bootstrap  .venv from requirements.lock + colcon build of ros2_ws (idempotent)'
+	@echo 'make rebuild    bootstrap --force: reinstall every pin, rebuild every package'
+	@echo 'make lock       re-resolve requirements.in into requirements.lock'
+	@echo 'make clean      remove ros2_ws/{build,install,log} and $(OUT)/; distclean: also .venv'
+
+bootstrap:
+	@tools/bootstrap.sh
+
+rebuild:
+	@tools/bootstrap.sh --force
+
+run: bootstrap
+	@$(ENV) && mkdir -p $(OUT) && ros2run dualstage_sim bringup --params $(PARAMS) --out $(OUT)
+
+simulate: bootstrap
+	@$(ENV) && mkdir -p $(OUT) && ros2run dualstage_sim simulate --params $(PARAMS) --out $(OUT)
+
+test: bootstrap
+	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(PYTEST_ARGS) tests
+
+bench: bootstrap
+	@$(ENV) && shopt -s nullglob && files=(bench/*.py) && \
+	  if [ $${#files[@]} -eq 0 ]; then echo 'bench: no benchmarks yet'; fi && \
+	  for f in "$${files[@]}"; do echo "== $$f"; python "$$f"; done
+
+lock:
+	python3 tools/lock.py
+
+clean:
+	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log $(OUT) .pytest_cache .hypothesis
+	find . -name __pycache__ -type d -not -path './.venv/*' -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf .venv

@@ -1,0 +1,1 @@
+"""ROS-free parameter schema, pattern files and the governor-to-MPC data contract."""

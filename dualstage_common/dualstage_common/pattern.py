@@ -1,0 +1,125 @@
+"""Target patterns: CSV `x,y[,dwell_s]` in metres, one target per row, in visit order."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+
+class PatternError(ValueError):
+    """A pattern file that cannot be used; the message names the file, the row and the reason."""
+
+
+@dataclass(frozen=True)
+class Pattern:
+    """
+    Targets P(i) in visit order.
+
+    The machine starts at rest with the coarse stage and the beam on the first target; every
+    later target is reached by the beam with zero reference velocity and held for its dwell.
+    """
+
+    targets_m: np.ndarray      # (M, 2) x, y [m]
+    dwell_s: np.ndarray        # (M,) hold time at each target [s]
+    source: str = '<memory>'
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.targets_m, dtype=float)
+        d = np.asarray(self.dwell_s, dtype=float)
+        if t.ndim != 2 or t.shape[1] != 2 or t.shape[0] < 2:
+            raise PatternError(f'{self.source}: needs at least two targets as (M, 2) x, y')
+        if d.shape != (t.shape[0],):
+            raise PatternError(f'{self.source}: dwell_s must have one value per target')
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(d))):
+            raise PatternError(f'{self.source}: targets and dwell must be finite')
+        if np.any(d < 0):
+            raise PatternError(f'{self.source}: dwell_s must be >= 0')
+        t.setflags(write=False)
+        d.setflags(write=False)
+        object.__setattr__(self, 'targets_m', t)
+        object.__setattr__(self, 'dwell_s', d)
+
+    def __len__(self) -> int:
+        """Return the number of targets."""
+        return int(self.targets_m.shape[0])
+
+    @classmethod
+    def from_points(cls, points: Sequence[Sequence[float]],
+                    dwell_s: Sequence[float] | None = None) -> 'Pattern':
+        """Build from a list of (x, y) [m], dwell 0 unless given."""
+        pts = np.asarray(points, dtype=float)
+        dw = np.zeros(len(pts)) if dwell_s is None else np.asarray(dwell_s, dtype=float)
+        return cls(pts, dw)
+
+
+def load_pattern_csv(path: str | Path, reach_m: tuple[float, float] | None = None) -> Pattern:
+    """
+    Read a pattern CSV with header `x,y` and optional `dwell_s`, in metres.
+
+    reach_m is the reachable half-range per axis (coarse stroke plus fine field); a target
+    outside it is refused. Every refusal names the file, the row (1 = header) and the reason.
+    Consecutive duplicate targets are refused (a zero-length move is a typo, not a visit).
+    """
+    path = Path(path)
+    src = str(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise PatternError(f'{src}: cannot read pattern file ({exc.strerror})') from exc
+    lines = text.splitlines()
+    if not any(line.strip() for line in lines):
+        raise PatternError(f'{src}: file is empty (expected a header "x,y[,dwell_s]")')
+    reader = csv.reader(lines)
+    header = [h.strip().lower() for h in next(reader)]
+    for col in ('x', 'y'):
+        if col not in header:
+            raise PatternError(f'{src}: row 1: missing column "{col}" (header is {header})')
+    extra = [h for h in header if h not in ('x', 'y', 'dwell_s')]
+    if extra:
+        raise PatternError(f'{src}: row 1: unknown column(s) {extra}; expected x,y[,dwell_s]')
+    ix, iy = header.index('x'), header.index('y')
+    idw = header.index('dwell_s') if 'dwell_s' in header else None
+    points: list[tuple[float, float]] = []
+    dwell: list[float] = []
+    for row_no, row in enumerate(reader, start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise PatternError(
+                f'{src}: row {row_no}: {len(row)} fields, header has {len(header)}')
+        values = []
+        for i, name in ((ix, 'x'), (iy, 'y')) + (((idw, 'dwell_s'),) if idw is not None
+                                                   else ()):
+            cell = row[i].strip()
+            try:
+                v = float(cell)
+            except ValueError:
+                raise PatternError(
+                    f'{src}: row {row_no}: {name}={cell!r} is not a number') from None
+            if not math.isfinite(v):
+                raise PatternError(f'{src}: row {row_no}: {name}={cell!r} is not finite')
+            values.append(v)
+        x, y = values[0], values[1]
+        dw = values[2] if idw is not None else 0.0
+        if dw < 0:
+            raise PatternError(f'{src}: row {row_no}: dwell_s={dw} is negative')
+        if reach_m is not None:
+            for v, name, r in ((x, 'x', reach_m[0]), (y, 'y', reach_m[1])):
+                if abs(v) > r:
+                    hint = ' (values look like millimetres; the unit is metres)' \
+                        if abs(v) > 1000 * r / 10 else ''
+                    raise PatternError(
+                        f'{src}: row {row_no}: {name}={v} m is outside the reachable range '
+                        f'+-{r:.6g} m (coarse stroke + fine field){hint}')
+        if points and (x, y) == points[-1]:
+            raise PatternError(f'{src}: row {row_no}: duplicate of the previous target')
+        points.append((x, y))
+        dwell.append(dw)
+    if len(points) < 2:
+        raise PatternError(f'{src}: needs at least two targets, found {len(points)}')
+    return Pattern(np.array(points), np.array(dwell), source=src)

@@ -1,0 +1,34 @@
+"""Topic names and message types of the dualstage graph (ROS-free constants)."""
+
+NAMESPACE = '/dualstage'
+
+CLOCK = '/clock'
+REF = NAMESPACE + '/ref'
+COARSE_REF = NAMESPACE + '/coarse_ref'
+COARSE_CMD = NAMESPACE + '/coarse_cmd'
+FINE_CMD = NAMESPACE + '/fine_cmd'
+STATE = NAMESPACE + '/state'
+EVENTS = NAMESPACE + '/events'
+
+# topic -> message type (ROS 2 name as used in MCAP schemas: pkg/msg/Type)
+TOPIC_TYPES = {
+    REF: 'dualstage_msgs/msg/FineReference',
+    COARSE_REF: 'dualstage_msgs/msg/CoarseReference',
+    COARSE_CMD: 'dualstage_msgs/msg/CoarseCommand',
+    FINE_CMD: 'dualstage_msgs/msg/FineCommand',
+    STATE: 'dualstage_msgs/msg/StageState',
+    EVENTS: 'dualstage_msgs/msg/GovernorEvent',
+}
+
+# KEEP_LAST depth per topic. Control loop rule: a subscriber must never lose a sample it waits
+# for in lockstep, and must not act on a stale one in realtime. /ref may come in bursts of one
+# coarse period (Nf samples), so its depth holds several periods; events are rare but each one
+# counts; the rest carry one sample per tick and are consumed before the next.
+QOS_DEPTH = {
+    REF: 200,
+    COARSE_REF: 10,
+    COARSE_CMD: 10,
+    FINE_CMD: 10,
+    STATE: 10,
+    EVENTS: 100,
+}

@@ -1,0 +1,1 @@
+"""Coarse-stage constrained MPC (Problem 2): QP (25), OSQP and PQP solvers."""

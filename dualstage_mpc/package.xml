@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>dualstage_mpc</name>
+  <version>0.1.0</version>
+  <description>Coarse-stage constrained MPC (Problem 2) with OSQP and PQP solvers.</description>
+  <maintainer email="dualstage@example.com">dualstage developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>dualstage_msgs</exec_depend>
+  <exec_depend>dualstage_common</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <!-- osqp, mcap, mcap-ros2-support: pip, pinned in requirements.lock -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

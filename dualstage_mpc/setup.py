@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+package_name = 'dualstage_mpc'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='dualstage developers',
+    maintainer_email='dualstage@example.com',
+    description='Coarse-stage constrained MPC (Problem 2) with OSQP and PQP solvers.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'mpc = dualstage_mpc.mpc_node:main',
+        ],
+    },
+)

@@ -1,0 +1,15 @@
+# Measured state of both stages at fine tick i (topic /dualstage/state, published by the plant).
+
+std_msgs/Header header          # stamp: sim time of the sample, t = step * Tf
+uint64 step                     # fine tick index i
+
+float64 coarse_pos_x_m          # coarse-stage position y_s, x axis [m]
+float64 coarse_pos_y_m          # coarse-stage position y_s, y axis [m]
+float64 coarse_vel_x_mps        # coarse-stage velocity, x axis [m/s]
+float64 coarse_vel_y_mps        # coarse-stage velocity, y axis [m/s]
+float64 fine_pos_x_m            # fine-stage position y_f relative to the coarse stage, x [m]
+float64 fine_pos_y_m            # fine-stage position y_f relative to the coarse stage, y [m]
+float64 fine_vel_x_mps          # fine-stage velocity, x axis [m/s]
+float64 fine_vel_y_mps          # fine-stage velocity, y axis [m/s]
+float64 beam_x_m                # beam position y_s + y_f, x axis [m]
+float64 beam_y_m                # beam position y_s + y_f, y axis [m]

@@ -1,0 +1,1 @@
+"""Plant simulation, the offline closed loop, metrics and report plots (ROS-free cores)."""

@@ -1,0 +1,55 @@
+"""
+Shared test setup.
+
+- The ament_python packages' source trees go first on sys.path, so a test sees an edited core
+  without a rebuild; the installed ros2_ws copy serves the `ros2 run`-style lookups.
+- A per-run ROS domain id and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST keep the graph of one test
+  run away from any other run or machine.
+- Tests marked `ros` need rclpy and the built workspace (`make test` provides both). Outside
+  `make test` they are skipped when rclpy is missing; under `make test`
+  (DUALSTAGE_REQUIRE_ROS=1) a missing rclpy fails them instead.
+"""
+
+import importlib.util
+import os
+from pathlib import Path
+import sys
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PYTHON_PACKAGES = ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
+                   'dualstage_sim')
+for pkg in reversed(PYTHON_PACKAGES):
+    path = str(ROOT / pkg)
+    if path not in sys.path:
+        sys.path.insert(0, path)
+
+# 1..101: a domain id of its own for each test run (Fast DDS allows 0..232 on one host).
+TEST_DOMAIN_ID = str(1 + os.getpid() % 101)
+
+
+@pytest.fixture(scope='session', autouse=True)
+def ros_test_environment():
+    """Give this test run its own ROS domain, discovered on localhost only."""
+    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
+    os.environ['ROS_DOMAIN_ID'] = TEST_DOMAIN_ID
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    yield TEST_DOMAIN_ID
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
+def pytest_collection_modifyitems(config, items):
+    """Skip `ros` tests when rclpy is missing, unless DUALSTAGE_REQUIRE_ROS=1."""
+    if os.environ.get('DUALSTAGE_REQUIRE_ROS') == '1':
+        return
+    if importlib.util.find_spec('rclpy') is not None:
+        return
+    skip = pytest.mark.skip(reason='rclpy not importable: run `make test` or source env.sh')
+    for item in items:
+        if 'ros' in item.keywords:
+            item.add_marker(skip)

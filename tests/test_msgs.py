@@ -1,0 +1,155 @@
+"""Every dualstage_msgs message round-trips through rclpy.serialization and over DDS."""
+
+import array
+import importlib
+import itertools
+import math
+from pathlib import Path
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+
+EXPECTED = {'FineReference', 'CoarseReference', 'CoarseCommand', 'FineCommand', 'StageState',
+            'GovernorEvent'}
+ROOT = Path(__file__).resolve().parent.parent
+MSG_NAMES = sorted(p.stem for p in (ROOT / 'dualstage_msgs' / 'msg').glob('*.msg'))
+
+INT_RANGES = {  # type -> a non-default value near the top of its range
+    'uint8': 250, 'int8': -100, 'uint16': 65000, 'int16': -32000,
+    'uint32': 2**32 - 3, 'int32': -(2**31) + 3, 'uint64': 2**64 - 5, 'int64': -(2**63) + 5,
+    'octet': 7, 'char': 65,
+}
+
+
+def message_class(name):
+    """Return dualstage_msgs.msg.<name>."""
+    return getattr(importlib.import_module('dualstage_msgs.msg'), name)
+
+
+def fill(msg, counter):
+    """Set every field of msg to a distinct non-default value; return msg."""
+    for field, kind in msg.get_fields_and_field_types().items():
+        setattr(msg, field, value_for(kind, getattr(msg, field), counter))
+    return msg
+
+
+def value_for(kind, current, counter):
+    """Return a non-default value of ROS IDL type `kind` (scalars, arrays, sequences, nested)."""
+    if kind.startswith('sequence<') or kind.endswith(']'):
+        if kind.startswith('sequence<'):
+            base = kind[len('sequence<'):-1]
+        else:
+            base = kind[:kind.index('[')]
+        if kind.endswith(']'):
+            size = int(kind[kind.index('[') + 1:-1].lstrip('<='))
+        else:
+            size = 5
+        if base in ('double', 'float'):
+            values = [next(counter) * 0.125 + 0.001 for _ in range(size)]
+            return np.array(values) if kind.endswith(']') and '<=' not in kind else \
+                array.array('d' if base == 'double' else 'f', values)
+        raise AssertionError(f'test does not know how to fill {kind}')
+    if kind in ('double', 'float'):
+        return -(next(counter) + 0.5) * math.pi
+    if kind in INT_RANGES:
+        return INT_RANGES[kind] - next(counter) % 2
+    if kind == 'boolean':
+        return not current
+    if kind in ('string', 'wstring'):
+        return f'cause #{next(counter)}: stroke ±3 mm'
+    if '/' in kind:
+        nested = current
+        if kind == 'builtin_interfaces/Time':
+            nested.sec, nested.nanosec = 1234 + next(counter), 567_890_123
+            return nested
+        return fill(nested, counter)
+    raise AssertionError(f'test does not know how to fill {kind}')
+
+
+def assert_same(a, b):
+    """Compare two messages field by field (arrays exactly)."""
+    assert type(a) is type(b)
+    for field, kind in a.get_fields_and_field_types().items():
+        x, y = getattr(a, field), getattr(b, field)
+        if hasattr(x, 'get_fields_and_field_types'):
+            assert_same(x, y)
+        elif kind.startswith('sequence<') or kind.endswith(']'):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=field)
+        else:
+            assert x == y, field
+    assert a == b
+
+
+def sample(name):
+    """Return a filled instance of message `name`."""
+    return fill(message_class(name)(), itertools.count(1))
+
+
+def test_expected_messages_exist():
+    """The interface package defines the messages of the README topic table."""
+    assert set(MSG_NAMES) == EXPECTED
+
+
+@pytest.mark.parametrize('name', MSG_NAMES)
+def test_message_fields_are_not_default(name):
+    """The filled sample differs from the default message in every field."""
+    default, msg = message_class(name)(), sample(name)
+    for field in msg.get_fields_and_field_types():
+        assert np.any(np.asarray(getattr(default, field) != getattr(msg, field))) or \
+            getattr(default, field) != getattr(msg, field), field
+
+
+@pytest.mark.parametrize('name', MSG_NAMES)
+def test_serialization_round_trip(name):
+    """serialize_message -> deserialize_message gives back every field."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    msg = sample(name)
+    data = serialize_message(msg)
+    assert isinstance(data, bytes) and len(data) > 8
+    back = deserialize_message(data, type(msg))
+    assert_same(msg, back)
+
+
+def test_publish_subscribe_in_one_executor(ros_test_environment):
+    """Each message goes from a publisher node to a subscriber node in one executor."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        talker = rclpy.create_node('msgs_talker', context=context)
+        listener = rclpy.create_node('msgs_listener', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(talker)
+        executor.add_node(listener)
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        sent = {name: sample(name) for name in MSG_NAMES}
+        received = {}
+        publishers = {}
+        for name in MSG_NAMES:
+            topic = f'/dualstage_test/{name}'
+            publishers[name] = talker.create_publisher(message_class(name), topic, qos)
+            listener.create_subscription(
+                message_class(name), topic,
+                lambda msg, name=name: received.setdefault(name, msg), qos)
+        deadline = time.monotonic() + 20.0
+        while len(received) < len(sent) and time.monotonic() < deadline:
+            for name, pub in publishers.items():
+                if name not in received and pub.get_subscription_count() > 0:
+                    pub.publish(sent[name])
+            executor.spin_once(timeout_sec=0.05)
+        assert set(received) == set(sent), f'missing: {sorted(set(sent) - set(received))}'
+        for name in MSG_NAMES:
+            assert_same(sent[name], received[name])
+        assert ros_test_environment == str(context.get_domain_id())
+        executor.shutdown()
+        talker.destroy_node()
+        listener.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
