@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+import dataclasses
+import sys
+from typing import Any, Callable, Sequence
+
+from rcl_interfaces.msg import ParameterDescriptor
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dualstage_common import topics
+from dualstage_common.plant_config import AXES, CoarseAxisConfig, FineAxisConfig, PlantConfig
+from dualstage_common.plant_config import TimingConfig
 
 
 def qos_for(topic: str) -> QoSProfile:
@@ -31,8 +37,69 @@ def spin_node(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
     rclpy.init(args=list(ros_argv))
     node = None
     try:
-        node = make_node()
+        try:
+            node = make_node()
+        except ValueError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 2
         rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def declare_config(node: Node, cls: type, prefix: str) -> dict[str, Any]:
+    """
+    Declare every field of config dataclass cls as a read-only ROS parameter under prefix.
+
+    Defaults, descriptions and ranges come from the dataclass (params.param_field); the
+    typing is dynamic so that the dataclass, not rclpy, validates and reports a bad value.
+    Return the flat dotted values (overrides from --params-file applied).
+    """
+    flat: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        meta = f.metadata or {}
+        desc = ParameterDescriptor(
+            description=str(meta.get('description', '')), read_only=True,
+            dynamic_typing=True)
+        name = f'{prefix}{f.name}'
+        param = node.declare_parameter(name, f.default, desc)
+        flat[name] = param.value
+    return flat
+
+
+def declare_plant(node: Node) -> PlantConfig:
+    """Declare timing.*, coarse.{x,y}.* and fine.{x,y}.* and return the PlantConfig."""
+    flat = declare_config(node, TimingConfig, 'timing.')
+    for axis in AXES:
+        flat.update(declare_config(node, CoarseAxisConfig, f'coarse.{axis}.'))
+        flat.update(declare_config(node, FineAxisConfig, f'fine.{axis}.'))
+    return PlantConfig.from_params(flat, f'{node.get_name()} node')
+
+
+def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
+    """
+    Like spin_node, but return once the node sets `done` (a run that ends by itself).
+
+    A configuration error while building the node is one line on stderr and exit code 2:
+    no node publishes with an invalid configuration.
+    """
+    rclpy.init(args=list(ros_argv))
+    node = None
+    try:
+        try:
+            node = make_node()
+        except ValueError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, 'done', False):
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

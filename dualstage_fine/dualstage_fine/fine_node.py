@@ -4,35 +4,95 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 from rclpy.node import Node
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
-from dualstage_common.ros_support import qos_for, spin_node
-from dualstage_msgs.msg import FineCommand, FineReference, StageState
+from dualstage_common.ros_support import declare_config, declare_plant, qos_for, spin_node
+from dualstage_fine.config import FinePidConfig
+from dualstage_fine.tracker import FineTracker
+from dualstage_msgs.msg import CoarseCommand, FineCommand, FineReference, StageState
 
 
 class FineNode(Node):
-    """Skeleton: ROS adapter of the fine-stage core (dualstage_fine.pid)."""
+    """
+    ROS adapter of dualstage_fine.tracker.FineTracker.
 
-    def __init__(self, **kwargs):
+    Tick i is computed once its StageState, the Nf FineReference samples of its coarse period
+    and (at the period's first tick) the period's CoarseCommand are there; the command carries
+    the state's stamp. Ticks are processed in order; a state older than the last one computed
+    is ignored and counted.
+    """
+
+    def __init__(self, **kwargs) -> None:
         super().__init__('fine', **kwargs)
+        plant = declare_plant(self)
+        cfg = FinePidConfig.from_params(declare_config(self, FinePidConfig, 'fine_pid.'),
+                                        'fine node')
+        self.tracker = FineTracker(plant, cfg)
+        self.nf = plant.timing.nf
+        self.refs: dict[int, FineReference] = {}
+        self.torques: dict[int, tuple[float, float]] = {}
+        self.states: dict[int, StageState] = {}
+        self.next_tick = 0
+        self.ignored = 0
         self.cmd_pub = self.create_publisher(
             FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
-        self.ref_sub = self.create_subscription(
-            FineReference, topics.REF, self.on_ref, qos_for(topics.REF))
-        self.state_sub = self.create_subscription(
-            StageState, topics.STATE, self.on_state, qos_for(topics.STATE))
-        self.last_ref: FineReference | None = None
-        self.last_state: StageState | None = None
+        self.create_subscription(FineReference, topics.REF, self.on_ref, qos_for(topics.REF))
+        self.create_subscription(StageState, topics.STATE, self.on_state,
+                                 qos_for(topics.STATE))
+        self.create_subscription(CoarseCommand, topics.COARSE_CMD, self.on_coarse_cmd,
+                                 qos_for(topics.COARSE_CMD))
 
     def on_ref(self, msg: FineReference) -> None:
-        """Keep the latest reference sample (skeleton)."""
-        self.last_ref = msg
+        """Buffer a reference sample by tick."""
+        if int(msg.step) < self.next_tick:
+            self.ignored += 1
+            return
+        self.refs[int(msg.step)] = msg
+        self.try_ticks()
+
+    def on_coarse_cmd(self, msg: CoarseCommand) -> None:
+        """Keep the torque held over coarse period msg.step (for the coarse acceleration)."""
+        self.torques[int(msg.step)] = (msg.torque_x_nm, msg.torque_y_nm)
+        self.try_ticks()
 
     def on_state(self, msg: StageState) -> None:
-        """Keep the latest measured state (skeleton)."""
-        self.last_state = msg
+        """Buffer the measured state of a tick."""
+        if int(msg.step) < self.next_tick:
+            self.ignored += 1
+            return
+        self.states[int(msg.step)] = msg
+        self.try_ticks()
+
+    def try_ticks(self) -> None:
+        """Compute every tick whose inputs are complete, in order."""
+        while self.next_tick in self.states:
+            i = self.next_tick
+            k, j = divmod(i, self.nf)
+            if j == 0:
+                period = [self.refs.get(k * self.nf + n) for n in range(self.nf)]
+                if any(r is None for r in period) or k not in self.torques:
+                    return
+                self.tracker.begin_period(
+                    np.array([r.velocity_mps for r in period]),
+                    np.array([r.acceleration_mps2 for r in period]), self.torques.pop(k))
+            elif i not in self.refs:
+                return
+            ref = self.refs.pop(i)
+            state = self.states.pop(i)
+            cmd, _ = self.tracker.tick(
+                j, ref.position_m, ref.velocity_mps,
+                (state.coarse_pos_x_m, state.coarse_pos_y_m),
+                (state.coarse_vel_x_mps, state.coarse_vel_y_mps),
+                (state.fine_pos_x_m, state.fine_pos_y_m))
+            out = FineCommand()
+            out.header.stamp = state.header.stamp
+            out.step = i
+            out.u_x_m, out.u_y_m = float(cmd[0]), float(cmd[1])
+            self.cmd_pub.publish(out)
+            self.next_tick = i + 1
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -4,35 +4,72 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
-from dualstage_common.ros_support import qos_for, spin_node
+from dualstage_common.horizon import GovernorStatus
+from dualstage_common.pattern import load_pattern_csv
+from dualstage_common.ros_convert import coarse_reference_msg, fine_reference_msgs
+from dualstage_common.ros_convert import governor_event_msg, stamp_of
+from dualstage_common.ros_support import declare_config, declare_plant, qos_for, spin_node
+from dualstage_governor.config import GovernorConfig
+from dualstage_governor.governor import Governor, pattern_reach_m
 from dualstage_msgs.msg import CoarseReference, FineReference, GovernorEvent, StageState
 
 
 class GovernorNode(Node):
-    """Skeleton: ROS adapter of the governor core (dualstage_governor.governor)."""
+    """
+    ROS adapter of dualstage_governor.governor.Governor.
 
-    def __init__(self, **kwargs):
+    At each coarse step k (the StageState of tick k Nf) it commits step k and publishes the
+    CoarseReference of k, then the Nf FineReference samples of the period [k Ts, (k+1) Ts]
+    at once (the fine node buffers them by tick), then the step's events.
+    """
+
+    def __init__(self, **kwargs) -> None:
         super().__init__('governor', **kwargs)
-        self.declare_parameter('pattern_file', '', ParameterDescriptor(
-            description='CSV of target points (header x,y in m, optional dwell_s)',
-            read_only=True))
+        plant = declare_plant(self)
+        cfg = GovernorConfig.from_params(declare_config(self, GovernorConfig, 'governor.'),
+                                         'governor node')
+        pattern_file = self.declare_parameter('pattern_file', '').value
+        if not pattern_file:
+            raise ValueError('governor: parameter pattern_file is required')
+        pattern = load_pattern_csv(pattern_file, reach_m=pattern_reach_m(plant, cfg))
+        self.governor = Governor(plant, cfg, pattern)
+        self.nf = plant.timing.nf
+        self.tf_ns = round(plant.timing.tf_s * 1e9)
+        self.next_k = 0
+        self.ignored = 0
         self.ref_pub = self.create_publisher(FineReference, topics.REF, qos_for(topics.REF))
         self.coarse_ref_pub = self.create_publisher(
             CoarseReference, topics.COARSE_REF, qos_for(topics.COARSE_REF))
         self.events_pub = self.create_publisher(
             GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS))
-        self.state_sub = self.create_subscription(
-            StageState, topics.STATE, self.on_state, qos_for(topics.STATE))
-        self.last_state: StageState | None = None
+        self.create_subscription(StageState, topics.STATE, self.on_state,
+                                 qos_for(topics.STATE))
+        self.get_logger().info(f'{len(pattern)} targets from {pattern_file}')
 
     def on_state(self, msg: StageState) -> None:
-        """Keep the latest measured state (skeleton)."""
-        self.last_state = msg
+        """Commit and publish every coarse step up to the one this tick starts."""
+        i = int(msg.step)
+        if i % self.nf != 0:
+            return
+        k = i // self.nf
+        if k < self.next_k:
+            self.ignored += 1
+            return
+        while self.next_k <= k:
+            cs = self.governor.step()
+            stamp = stamp_of(cs.k * self.nf * self.tf_ns)
+            self.coarse_ref_pub.publish(coarse_reference_msg(cs, stamp))
+            for ref in fine_reference_msgs(cs, self.nf, self.tf_ns):
+                self.ref_pub.publish(ref)
+            for ev in cs.events:
+                self.events_pub.publish(governor_event_msg(ev, stamp))
+            if cs.status == GovernorStatus.STALLED:
+                self.get_logger().error(f'governor stalled at step {cs.k}')
+            self.next_k += 1
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -13,3 +13,6 @@ float64 fine_vel_x_mps          # fine-stage velocity, x axis [m/s]
 float64 fine_vel_y_mps          # fine-stage velocity, y axis [m/s]
 float64 beam_x_m                # beam position y_s + y_f, x axis [m]
 float64 beam_y_m                # beam position y_s + y_f, y axis [m]
+
+uint64 deadline_misses_fine     # realtime mode: fine ticks run without their fine command so far
+uint64 deadline_misses_coarse   # realtime mode: coarse steps run without their torque so far

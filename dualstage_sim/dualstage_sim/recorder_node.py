@@ -1,16 +1,83 @@
-"""Recorder node: writes every /dualstage/* topic to one MCAP file (ros2 profile, cdr)."""
+"""Recorder node: writes every /dualstage/* topic to one MCAP recording (ros2 profile, cdr)."""
 
 from __future__ import annotations
 
+import argparse
 import importlib
-from typing import Sequence
+import json
+import os
+from pathlib import Path
+import signal
+import struct
+import sys
+import time
+from typing import Dict, Optional, Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
-from dualstage_common.ros_support import qos_for, spin_node
+from dualstage_common.ros_support import qos_for
+from dualstage_sim.bag_writer import BagWriter
+from dualstage_sim.msg_definitions import full_definition
+from dualstage_sim.qos_profiles import QosProfile
+
+# Wall time between two forced chunk flushes, and the period of the timer that forces them
+# when no message arrives: a chunk is closed at most FLUSH_PERIOD_S + TIMER_PERIOD_S = 0.5 s
+# after its first message, so a SIGKILL loses at most the last 0.5 s of traffic.
+FLUSH_PERIOD_S = 0.4
+TIMER_PERIOD_S = 0.1
+# Subscription queue depth: at least the topic's depth (topics.QOS_DEPTH). The recorder is not
+# in the control loop, so a deeper reader queue only absorbs its own scheduling hiccups; the
+# bag records the QoS the publishers offer (topics.QOS_DEPTH), which is what replay uses.
+DEFAULT_QUEUE_DEPTH = 1000
+DEFAULT_GRACE_S = 1.0
+COUNTS_SUFFIX = '.counts.json'
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+
+# GovernorEvent kinds that end a run (dualstage_common.horizon.EventKind).
+KIND_FINISHED = 3
+KIND_STALLED = 4
+
+# CDR layout of the start of every dualstage message (its first field is std_msgs/Header):
+#   bytes 0-1  encapsulation id (big endian): 0x0000 CDR_BE, 0x0001 CDR_LE (XCDR1, what
+#              Fast DDS writes for ROS types), 0x0006/0x0007 PLAIN_CDR2 BE/LE
+#   bytes 2-3  encapsulation options (ignored)
+#   bytes 4-7  header.stamp.sec      int32   (4-aligned relative to byte 4, so no padding)
+#   bytes 8-11 header.stamp.nanosec  uint32
+_LITTLE_ENDIAN_IDS = (0x0001, 0x0007)
+_BIG_ENDIAN_IDS = (0x0000, 0x0006)
+_STAMP_LE = struct.Struct('<iI')
+_STAMP_BE = struct.Struct('>iI')
+
+
+def header_stamp_ns(data: bytes) -> Optional[int]:
+    """
+    Return header.stamp [ns] of a CDR-serialized message whose first field is a Header.
+
+    Reads only the 12 bytes described above; returns None when the encapsulation is unknown,
+    the buffer is too short, or the stamp is negative or has nanosec >= 1e9.
+    """
+    if len(data) < 12:
+        return None
+    encapsulation = (data[0] << 8) | data[1]
+    if encapsulation in _LITTLE_ENDIAN_IDS:
+        sec, nanosec = _STAMP_LE.unpack_from(data, 4)
+    elif encapsulation in _BIG_ENDIAN_IDS:
+        sec, nanosec = _STAMP_BE.unpack_from(data, 4)
+    else:
+        return None
+    if sec < 0 or nanosec >= 1_000_000_000:
+        return None
+    return sec * 1_000_000_000 + nanosec
 
 
 def message_class(type_name: str):
@@ -19,30 +86,271 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f'{pkg}.msg'), cls)
 
 
+def offered_qos(qos: QoSProfile) -> QosProfile:
+    """Return the bag's offered_qos_profiles entry for an rclpy QoS profile."""
+    return QosProfile(history=int(qos.history), depth=int(qos.depth),
+                      reliability=int(qos.reliability), durability=int(qos.durability))
+
+
+def counts_path(out: os.PathLike | str) -> Path:
+    """Return the counts JSON beside a recording: 'out/run' -> 'out/run.counts.json'."""
+    out = Path(out)
+    stem = out.name[:-len('.mcap')] if out.name.endswith('.mcap') else out.name
+    return out.with_name(stem + COUNTS_SUFFIX)
+
+
 class RecorderNode(Node):
-    """Skeleton: subscribes to every /dualstage topic (raw); the MCAP writer comes later."""
+    """
+    Record every /dualstage topic (serialized, as received) to one BagWriter recording.
 
-    def __init__(self, **kwargs):
+    log_time = publish_time = the header stamp of each message (its sim time). If a stamp
+    cannot be read (header_stamp_ns returns None; counted as stamp_fallbacks), the last stamp
+    read on any topic, or before any, the node clock (sim time under use_sim_time): log times
+    stay in the sim-time domain without subscribing to /clock. Chunks are flushed on a
+    wall-clock (steady) timer, so that a killed recorder leaves a readable file.
+    """
+
+    def __init__(self, out: Optional[str] = None, *, stop_on_finished: bool = False,
+                 grace_s: float = DEFAULT_GRACE_S, queue_depth: int = DEFAULT_QUEUE_DEPTH,
+                 flush_period_s: float = FLUSH_PERIOD_S, compression: str = 'auto',
+                 announce: bool = False, **kwargs):
         super().__init__('recorder', **kwargs)
-        self.declare_parameter('output', 'out/run.mcap', ParameterDescriptor(
-            description='MCAP file to write', read_only=True))
-        self.received = {topic: 0 for topic in topics.TOPIC_TYPES}
-        self.subs = [
-            self.create_subscription(
-                message_class(type_name), topic,
-                lambda data, topic=topic: self.on_message(topic, data),
-                qos_for(topic), raw=True)
-            for topic, type_name in topics.TOPIC_TYPES.items()]
+        self.declare_parameter('output', 'out/run', ParameterDescriptor(
+            description='recording to write: a bag directory (DIR/DIR_0.mcap + metadata.yaml) '
+            'or a single file ending in .mcap; --out overrides it', read_only=True))
+        self.out = Path(out if out is not None else self.get_parameter('output').value)
+        if not grace_s >= 0:
+            raise ValueError(f'grace_s must be >= 0, got {grace_s}')
+        if queue_depth < 1:
+            raise ValueError(f'queue_depth must be >= 1, got {queue_depth}')
+        self.stop_on_finished = bool(stop_on_finished)
+        self.grace_s = float(grace_s)
+        self.announce = bool(announce)
+        self.received: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.write_errors: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.stamp_fallbacks: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.lost: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.finished_kind: Optional[int] = None
+        self._finished_at: Optional[float] = None
+        self._started = time.monotonic()
+        self._matched: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self._counts: Optional[Dict[str, int]] = None
+        self._last_stamp: Optional[int] = None
+        self.writer = BagWriter(self.out, flush_period_s=flush_period_s,
+                                compression=compression,
+                                custom_data={'recorder': 'dualstage_sim recorder'})
+        self._write = self.writer.write
+        self.subs = []
+        for topic, type_name in topics.TOPIC_TYPES.items():
+            qos = qos_for(topic)
+            self.writer.add_topic(topic, type_name, qos=offered_qos(qos),
+                                  definition=full_definition(type_name, qualified_names=True))
+            sub_qos = qos_for(topic)
+            sub_qos.depth = max(int(qos.depth), int(queue_depth))
+            callbacks = SubscriptionEventCallbacks(
+                message_lost=lambda status, topic=topic: self._on_lost(topic, status))
+            self.subs.append(self.create_subscription(
+                message_class(type_name), topic, self._make_callback(topic), sub_qos,
+                raw=True, event_callbacks=callbacks))
+        # Wall-clock timers: under use_sim_time a ROS-time timer stops with /clock.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.flush_timer = self.create_timer(TIMER_PERIOD_S, self._on_timer, clock=steady)
+        if self.announce:
+            print(f'recorder: recording to {self.writer.mcap_path}', flush=True)
+            print('recorder: ready', flush=True)
 
-    def on_message(self, topic: str, data: bytes) -> None:
-        """Count a serialized message (skeleton)."""
-        self.received[topic] += 1
+    # -- callbacks --------------------------------------------------------------------------
+    def _make_callback(self, topic: str):
+        received = self.received
+        write = self._write
+        clock_now = self.get_clock().now
+        is_events = topic == topics.EVENTS
+
+        def on_message(data: bytes) -> None:
+            received[topic] += 1
+            stamp = header_stamp_ns(data)
+            if stamp is None:
+                self.stamp_fallbacks[topic] += 1
+                stamp = self._last_stamp if self._last_stamp is not None else max(
+                    0, clock_now().nanoseconds)
+            else:
+                self._last_stamp = stamp
+            try:
+                write(topic, data, stamp)
+            except (ValueError, KeyError, OSError) as exc:
+                self.write_errors[topic] += 1
+                self.get_logger().error(f'{topic}: message not written: {exc}')
+                return
+            if is_events:
+                self._on_event(data)
+
+        return on_message
+
+    def _on_event(self, data: bytes) -> None:
+        if self.finished_kind is not None:
+            return
+        try:
+            event = deserialize_message(data, message_class(topics.TOPIC_TYPES[topics.EVENTS]))
+        except Exception as exc:  # noqa: BLE001 - a bad event must not stop the recording
+            self.get_logger().warning(f'cannot decode a GovernorEvent: {exc}')
+            return
+        if event.kind in (KIND_FINISHED, KIND_STALLED):
+            self.finished_kind = int(event.kind)
+            self._finished_at = time.monotonic()
+            name = 'FINISHED' if event.kind == KIND_FINISHED else 'STALLED'
+            if self.announce:
+                print(f'recorder: run {name} at sim time '
+                      f'{event.header.stamp.sec + event.header.stamp.nanosec * 1e-9:.6f} s',
+                      flush=True)
+
+    def _on_lost(self, topic: str, status) -> None:
+        self.lost[topic] = int(status.total_count)
+
+    def _on_timer(self) -> None:
+        if not self.writer.closed:
+            self.writer.maybe_flush()
+        if self.announce:
+            for topic, sub in zip(topics.TOPIC_TYPES, self.subs):
+                count = sub.get_publisher_count()
+                if count != self._matched[topic]:
+                    self._matched[topic] = count
+                    print(f'recorder: matched {topic} ({count} publishers)', flush=True)
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        """Return True once --stop-on-finished applies: the end event plus the grace period."""
+        return (self.stop_on_finished and self._finished_at is not None
+                and time.monotonic() - self._finished_at >= self.grace_s)
+
+    def close(self) -> Dict[str, object]:
+        """Close the recording (summary, footer) once; write and return the counts report."""
+        if self._counts is None:
+            self.flush_timer.cancel()
+            self._counts = self.writer.close()
+        written = self._counts
+        report = {
+            'bag': str(self.out),
+            'mcap': str(self.writer.mcap_path),
+            'complete': True,
+            'finished': {KIND_FINISHED: 'FINISHED', KIND_STALLED: 'STALLED'}.get(
+                self.finished_kind, None),
+            'wall_time_s': round(time.monotonic() - self._started, 3),
+            'received_total': sum(self.received.values()),
+            'written_total': sum(written.values()),
+            'topics': {
+                topic: {
+                    'received': self.received[topic],
+                    'written': written.get(topic, 0),
+                    'write_errors': self.write_errors[topic],
+                    'stamp_fallbacks': self.stamp_fallbacks[topic],
+                    'lost_reported': self.lost[topic],
+                } for topic in topics.TOPIC_TYPES},
+        }
+        path = counts_path(self.out)
+        tmp = path.with_name(path.name + '.tmp')
+        tmp.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+        os.replace(tmp, path)
+        return report
+
+
+def format_counts(report: Dict[str, object]) -> str:
+    """Return the per-topic received/written table printed at the end of a recording."""
+    rows = [f'{"topic":<24} {"received":>9} {"written":>9}']
+    for topic, row in report['topics'].items():
+        rows.append(f'{topic:<24} {row["received"]:>9} {row["written"]:>9}')
+    rows.append(f'{"total":<24} {report["received_total"]:>9} {report["written_total"]:>9}')
+    return '\n'.join(rows)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the recorder command line."""
+    parser = make_parser('recorder', __doc__)
+    parser.add_argument('--out', default=None,
+                        help='recording to write: a bag directory DIR (DIR/DIR_0.mcap and '
+                        'metadata.yaml), or FILE.mcap (default: parameter output, out/run)')
+    parser.add_argument('--stop-on-finished', action='store_true',
+                        help='exit once a GovernorEvent FINISHED or STALLED is recorded and '
+                        'the grace period has passed')
+    parser.add_argument('--grace', type=float, default=DEFAULT_GRACE_S, metavar='S',
+                        help='wall seconds to keep recording after the end event '
+                        '(default: %(default)s)')
+    parser.add_argument('--queue-depth', type=int, default=DEFAULT_QUEUE_DEPTH, metavar='N',
+                        help='subscription queue depth per topic, at least the QoS depth of '
+                        'the topic (default: %(default)s)')
+    parser.add_argument('--compression', choices=('auto', 'zstd', 'lz4', 'none'),
+                        default='auto', help='MCAP chunk compression (default: %(default)s)')
+    parser.add_argument('--executor', choices=('events', 'single'), default='events',
+                        help='rclpy executor: the experimental EventsExecutor (about 3x less '
+                        'CPU per message, measured) or the SingleThreadedExecutor '
+                        '(default: %(default)s)')
+    return parser
+
+
+def make_executor(kind: str, context):
+    """Return a SingleThreadedExecutor ('single') or rclpy's EventsExecutor ('events')."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor(context=context)
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Run the recorder node; `--help` answers without starting ROS."""
-    _, ros_argv = parse_args(make_parser('recorder', __doc__), args)
-    return spin_node(RecorderNode, ros_argv)
+    """
+    Run the recorder until SIGINT/SIGTERM (or the end of the run with --stop-on-finished).
+
+    rclpy's own signal handlers are off: the first SIGINT or SIGTERM only sets a flag, the spin
+    loop (0.1 s wake-ups) then closes the recording, prints and writes the counts, and exits 0.
+    """
+    options, ros_argv = parse_args(build_parser(), args)
+    stop = {'signal': None}
+
+    def on_signal(signum, _frame):
+        stop['signal'] = signum
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(args=ros_argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    executor = None
+    status = EXIT_OK
+    try:
+        try:
+            node = RecorderNode(options.out, stop_on_finished=options.stop_on_finished,
+                                grace_s=options.grace, queue_depth=options.queue_depth,
+                                compression=options.compression, announce=True,
+                                context=context)
+        except (ValueError, FileExistsError, OSError, LookupError) as exc:
+            print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
+            return EXIT_USAGE
+        executor = make_executor(options.executor, context)
+        executor.add_node(node)
+        while stop['signal'] is None and not node.done and context.ok():
+            executor.spin_once(timeout_sec=TIMER_PERIOD_S)
+        reason = ('end of run' if node.done else
+                  f'signal {signal.Signals(stop["signal"]).name}' if stop['signal'] else
+                  'ROS shutdown')
+        print(f'recorder: stopping ({reason})', flush=True)
+    except Exception as exc:  # noqa: BLE001 - report, then still close the recording
+        print(f'recorder: error: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
+        status = EXIT_ERROR
+    finally:
+        if node is not None:
+            report = node.close()
+            print(format_counts(report), flush=True)
+            print(f'recorder: wrote {node.writer.mcap_path} and {counts_path(node.out)}',
+                  flush=True)
+            if executor is not None:
+                executor.remove_node(node)
+                executor.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return status
 
 
 if __name__ == '__main__':

@@ -4,46 +4,194 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
-from dualstage_common.ros_support import qos_for, spin_node
-from dualstage_msgs.msg import CoarseCommand, FineCommand, StageState
-from rosgraph_msgs.msg import Clock
+from dualstage_common.pattern import load_pattern_csv
+from dualstage_common.ros_convert import stamp_of
+from dualstage_common.ros_support import declare_config, declare_plant, qos_for, run_until_done
+from dualstage_msgs.msg import CoarseCommand, FineCommand, GovernorEvent, StageState
+from dualstage_sim.config import SimConfig
+from dualstage_sim.plants import DualStagePlant
+
+STEADY = ClockType.STEADY_TIME
 
 
 class SimNode(Node):
-    """Skeleton: ROS adapter of the plant models (dualstage_sim.plants)."""
+    """
+    ROS adapter of the plants (dualstage_sim.plants): one fine tick per step.
 
-    def __init__(self, **kwargs):
+    Lockstep: state(i) is published, the tick advances once fine_cmd(i) and, at a coarse step,
+    coarse_cmd(k) have arrived. Realtime: a steady wall-clock timer at Tf applies the latest
+    commands (zero-order hold) and counts commands that missed their tick.
+    """
+
+    def __init__(self, **kwargs) -> None:
         super().__init__('sim', **kwargs)
-        self.declare_parameter('sim.mode', 'lockstep', ParameterDescriptor(
-            description='lockstep (advance when commands arrived) or realtime (wall-clock paced)',
-            read_only=True))
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10)
+        self.plant_cfg = declare_plant(self)
+        self.cfg = SimConfig.from_params(declare_config(self, SimConfig, 'sim.'), 'sim node')
+        pattern_file = self.declare_parameter('pattern_file', '').value
+        if not pattern_file:
+            raise ValueError('sim: parameter pattern_file is required (the start is its first '
+                             'target)')
+        pattern = load_pattern_csv(pattern_file)
+        timing = self.plant_cfg.timing
+        self.nf = timing.nf
+        self.tf_ns = round(timing.tf_s * 1e9)
+        self.plants = DualStagePlant(self.plant_cfg, self.cfg.substeps)
+        self.plants.reset(pattern.targets_m[0])
+        self.torque_nm = (0.0, 0.0)
+        self.fine_cmd_m = (0.0, 0.0)
+        self.fine_cmds: dict[int, tuple[float, float]] = {}
+        self.coarse_cmds: dict[int, tuple[float, float]] = {}
+        self.misses_fine = 0
+        self.misses_coarse = 0
+        self.ignored = 0
+        self.started = False
+        self.done = False
+        self.end_tick: int | None = None
+        self.status = 'running'
+        self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, 10)
         self.state_pub = self.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
-        self.coarse_sub = self.create_subscription(
-            CoarseCommand, topics.COARSE_CMD, self.on_coarse_cmd, qos_for(topics.COARSE_CMD))
-        self.fine_sub = self.create_subscription(
-            FineCommand, topics.FINE_CMD, self.on_fine_cmd, qos_for(topics.FINE_CMD))
-        self.last_coarse: CoarseCommand | None = None
-        self.last_fine: FineCommand | None = None
+        self.create_subscription(CoarseCommand, topics.COARSE_CMD, self.on_coarse_cmd,
+                                 qos_for(topics.COARSE_CMD))
+        self.create_subscription(FineCommand, topics.FINE_CMD, self.on_fine_cmd,
+                                 qos_for(topics.FINE_CMD))
+        self.create_subscription(GovernorEvent, topics.EVENTS, self.on_event,
+                                 qos_for(topics.EVENTS))
+        self.steady = Clock(clock_type=STEADY)
+        self.start_timer = self.create_timer(0.02, self.try_start, clock=self.steady)
+        self.tick_timer = None
 
+    # -- start and end ---------------------------------------------------------------------
+    def try_start(self) -> None:
+        """Publish tick 0 once the governor, MPC and fine node listen to the state."""
+        if self.state_pub.get_subscription_count() < self.cfg.start_subscribers:
+            return
+        self.start_timer.cancel()
+        self.started = True
+        self.get_logger().info(f'starting in {self.cfg.mode} mode')
+        if self.cfg.mode == 'realtime':
+            self.tick_timer = self.create_timer(self.plant_cfg.timing.tf_s, self.on_tick,
+                                                clock=self.steady)
+        self.publish_state()
+
+    def on_event(self, msg: GovernorEvent) -> None:
+        """End the run sim.settle_time_s after FINISHED, after the current step on STALLED."""
+        if self.end_tick is not None:
+            return
+        ts = self.plant_cfg.timing.ts_s
+        if msg.kind == GovernorEvent.KIND_FINISHED:
+            self.end_tick = (int(msg.step) + self.cfg.settle_steps(ts) + 1) * self.nf
+            self.status = 'finished'
+        elif msg.kind == GovernorEvent.KIND_STALLED:
+            self.end_tick = (int(msg.step) + 1) * self.nf
+            self.status = 'stalled'
+
+    def check_end(self) -> bool:
+        """Return True (and stop) once the end tick or the run time limit is reached."""
+        limit = self.cfg.max_steps(self.plant_cfg.timing.ts_s) * self.nf
+        if self.end_tick is None and self.plants.tick >= limit:
+            self.end_tick, self.status = self.plants.tick, 'timeout'
+        if self.end_tick is not None and self.plants.tick >= self.end_tick:
+            if not self.done:
+                self.done = True
+                if self.tick_timer is not None:
+                    self.tick_timer.cancel()
+                self.get_logger().info(
+                    f'run {self.status} at tick {self.plants.tick}; deadline misses fine '
+                    f'{self.misses_fine}, coarse {self.misses_coarse}; ignored {self.ignored}')
+            return True
+        return False
+
+    # -- commands ----------------------------------------------------------------------------
     def on_coarse_cmd(self, msg: CoarseCommand) -> None:
-        """Keep the latest coarse command (skeleton)."""
-        self.last_coarse = msg
+        """Store the torque of coarse step msg.step; stale or duplicate steps are ignored."""
+        k = int(msg.step)
+        if k * self.nf < self.plants.tick or k in self.coarse_cmds:
+            self.ignored += 1
+            return
+        self.coarse_cmds[k] = (msg.torque_x_nm, msg.torque_y_nm)
+        self.try_advance()
 
     def on_fine_cmd(self, msg: FineCommand) -> None:
-        """Keep the latest fine command (skeleton)."""
-        self.last_fine = msg
+        """Store the fine input of tick msg.step; stale or duplicate ticks are ignored."""
+        i = int(msg.step)
+        if i < self.plants.tick or i in self.fine_cmds:
+            self.ignored += 1
+            return
+        self.fine_cmds[i] = (msg.u_x_m, msg.u_y_m)
+        self.try_advance()
+
+    # -- stepping ----------------------------------------------------------------------------
+    def try_advance(self) -> None:
+        """Lockstep: advance while the commands of the current tick are there."""
+        if self.cfg.mode != 'lockstep' or not self.started:
+            return
+        while not self.done:
+            i = self.plants.tick
+            if i not in self.fine_cmds:
+                return
+            if i % self.nf == 0:
+                if i // self.nf not in self.coarse_cmds:
+                    return
+                self.torque_nm = self.coarse_cmds.pop(i // self.nf)
+            self.fine_cmd_m = self.fine_cmds.pop(i)
+            self.plants.advance(self.torque_nm, self.fine_cmd_m)
+            if self.check_end():
+                return
+            self.publish_state()
+
+    def on_tick(self) -> None:
+        """Realtime: apply the latest commands (ZOH), count what missed this tick, advance."""
+        if self.done:
+            return
+        i = self.plants.tick
+        if i % self.nf == 0:
+            torque = self.coarse_cmds.pop(i // self.nf, None)
+            if torque is None:
+                self.misses_coarse += 1
+            else:
+                self.torque_nm = torque
+        cmd = self.fine_cmds.pop(i, None)
+        if cmd is None:
+            self.misses_fine += 1
+        else:
+            self.fine_cmd_m = cmd
+        for old in [s for s in self.fine_cmds if s < i]:
+            del self.fine_cmds[old]
+        self.plants.advance(self.torque_nm, self.fine_cmd_m)
+        if not self.check_end():
+            self.publish_state()
+
+    def publish_state(self) -> None:
+        """Publish /clock and the measured state of the current tick."""
+        p = self.plants
+        i = p.tick
+        stamp = stamp_of(i * self.tf_ns)
+        self.clock_pub.publish(ClockMsg(clock=stamp))
+        cx, cy = p.coarse
+        fx, fy = p.fine
+        msg = StageState()
+        msg.header.stamp = stamp
+        msg.step = i
+        msg.coarse_pos_x_m, msg.coarse_pos_y_m = cx.pos_m, cy.pos_m
+        msg.coarse_vel_x_mps, msg.coarse_vel_y_mps = cx.vel_mps, cy.vel_mps
+        msg.fine_pos_x_m, msg.fine_pos_y_m = fx.pos_m, fy.pos_m
+        msg.fine_vel_x_mps, msg.fine_vel_y_mps = fx.vel_mps, fy.vel_mps
+        msg.beam_x_m, msg.beam_y_m = cx.pos_m + fx.pos_m, cy.pos_m + fy.pos_m
+        msg.deadline_misses_fine = self.misses_fine
+        msg.deadline_misses_coarse = self.misses_coarse
+        self.state_pub.publish(msg)
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Run the sim node; `--help` answers without starting ROS."""
+    """Run the sim node until the run ends; `--help` answers without starting ROS."""
     _, ros_argv = parse_args(make_parser('sim', __doc__), args)
-    return spin_node(SimNode, ros_argv)
+    return run_until_done(SimNode, ros_argv)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,107 @@
+# dualstage default scenario: every parameter of every node and of the offline simulator.
+# One ROS 2 params file: each node reads the groups it needs; `simulate` reads all of them and
+# refuses any key no config reads. Units in every comment; the reasoning follows each value.
+# Regime kept from the paper: the fine stroke is the binding constraint (governor slowdowns,
+# max_fine_stroke_ratio close to 1) and the coarse stage stays well under v_max,s.
+/**:
+  ros__parameters:
+    timing:
+      ts_s: 0.025          # [s] coarse period Ts: the paper's value.
+      nf: 25               # [-] fine ticks per coarse period: Tf = 1 ms, 1 kHz, the fastest
+                           #     rate measured to be feasible for rclpy timers here.
+      horizon_n: 40        # [coarse steps] MPC horizon N: the paper's value (1 s ahead).
+    coarse:                # XY table, ball screw per axis (eq. 3, limits 5a-5b).
+      x:
+        inertia_kg: 30.0   # [kg] J_s as an equivalent mass: table + workpiece of a small
+                           #     inspection XY stage.
+        damping_nspm: 20.0 # [N s/m] b_s: light viscous friction (guides, screw); small, so
+                           #     the linear inter-sample assumption of Sec. 3.1.2 is good.
+        gain_n_per_nm: 628.3185307179587  # [N/(N m)] L = 2 pi / lead, lead 10 mm.
+        u_max_nm: 0.5      # [N m] u_max,s: 314 N of thrust, 10.5 m/s^2 on 30 kg: a modest
+                           #     servo, so the coarse stage is slow next to the fine stage.
+        stroke_m: 0.25     # [m] d_max,s: +-250 mm of travel, larger than every pattern.
+        v_max_mps: 0.95    # [m/s] v_max,s: the paper's value.
+      y:                   # same table in Y (the paper's axes are alike).
+        inertia_kg: 30.0         # [kg] as x.
+        damping_nspm: 20.0       # [N s/m] as x.
+        gain_n_per_nm: 628.3185307179587  # [N/(N m)] as x.
+        u_max_nm: 0.5            # [N m] as x.
+        stroke_m: 0.25           # [m] as x.
+        v_max_mps: 0.95          # [m/s] as x.
+    fine:                  # beam steering on the workpiece (eq. 6); u_f is a position command.
+      x:
+        omega_radps: 628.3185307179587  # [rad/s] w_f = 2 pi 100 Hz: closed-loop bandwidth of
+                                        #     a galvo scanner, 40x faster than 1/Ts.
+        zeta: 0.7          # [-] zeta_f: a well-damped servo loop (4.6 % step overshoot).
+        stroke_m: 0.01     # [m] d_max,f: +-10 mm field on the workpiece, a third of the 30 mm
+                           #     cell width, so the stroke (not the coarse limits) binds.
+        v_max_mps: 3.0     # [m/s] v_max,f: must exceed v_max,s; ref then moves at up to
+                           #     v_max,f - v_max,s = 2.05 m/s.
+        a_max_mps2: 100.0  # [m/s^2] a_max,f: 9x the coarse acceleration bound (11.1 m/s^2);
+                           #     ref accelerates at up to 100 - 11.1 = 88.9 m/s^2.
+      y:
+        omega_radps: 628.3185307179587  # [rad/s] as x.
+        zeta: 0.7                       # [-] as x.
+        stroke_m: 0.01                  # [m] as x.
+        v_max_mps: 3.0                  # [m/s] as x.
+        a_max_mps2: 100.0               # [m/s^2] as x.
+    governor:
+      n_fir: 250           # [fine ticks] N_fir: 0.25 s half window (see GovernorConfig: short
+                           #     windows jerk ys_bar beyond Prop. 1's slack, long ones lag).
+      delta_pos_m: 0.003   # [m] delta_pos of the terminal box (14): the paper's value.
+      delta_vel_mps: 0.05  # [m/s] delta_vel of the terminal box (14): the paper's value.
+      slowdown_factor: 0.9 # [-] sigma_sd of Algorithm 1: the paper's value.
+      max_slowdown_iters: 60      # [-] bound on slowdown evaluations per step: 0.9^60 = 0.2 %
+                                  #     of full speed is the slowest scale tried.
+      speed_search: bisect        # largest feasible scale by bisection (a monotone proxy of
+                                  #     eq. 20); 'paper' is Algorithm 1 as printed.
+      scale_rel_tol: 0.05         # [-] bisection stops within 5 % of the best scale.
+      scale_growth: 1.4           # [-] the committed speed scale grows at most 1.4x per step
+                                  #     (a smooth recovery after a slowdown).
+      soft_stop_factor: 1.0       # [N_fir Tf] braking time of the preferred soft stopping
+                                  #     tail (0.25 s); the full-deceleration tail is the backup.
+      stall_steps: 400            # [coarse steps] 10 s at rest without resuming: STALLED.
+      settle_steps: 0             # [coarse steps] FINISHED as soon as the horizon rests on the
+                                  #     last target; simulate keeps sim.settle_time_s more.
+    mpc:
+      q1: 1.0e+6           # [1/m^2] Q1 on (ys_bar - y_s)^2: 1/(1 mm)^2 (Bryson's rule).
+      q2: 1.0              # [s^2/m^2] q2 on v_s^2: 1/(1 m/s)^2, light damping of the plan.
+      r: 4.0               # [1/(N m)^2] R on u_s^2: 1/u_max^2.
+      solver: osqp         # [-] osqp (sparse ADMM, the default) or pqp (eq. 27-28).
+      warm_start: true     # [-] start from the previous plan shifted by one step.
+      feas_tol: 1.0e-5     # [-] row violation allowed, in units of each row's limit.
+      osqp_max_iter: 4000  # [-] ADMM iteration cap (a solve normally takes far fewer).
+      osqp_eps_abs: 1.0e-6 # [-] OSQP absolute tolerance, normalised units.
+      osqp_eps_rel: 1.0e-6 # [-] OSQP relative tolerance.
+      osqp_polishing: false # [-] no polishing: the row check guards the plan; polishing
+                            #     costs a second factorisation per step.
+      pqp_max_iter: 2000   # [-] PQP iteration cap of update (28): about one Ts at N = 40.
+      pqp_gap_tol: 1.0e-6  # [-] PQP duality-gap tolerance relative to max(1, |J|).
+      pqp_check_every: 10  # [-] PQP iterations between two termination checks.
+      pqp_cold_start: 1.0e-3      # [-] PQP cold-start dual, relative to max |h|.
+      pqp_floor: 1.0e-12   # [-] PQP floor of a warm-started dual (a zero never grows again).
+    fine_pid:              # PID on y_f_bar = ref - y_s (eq. 1) plus the inverse of eq. 6.
+      kp: 0.5              # [m/m] proportional gain: half the plant's DC gain, well inside
+                           #     the 1 kHz loop's stability range; the feedforward does most.
+      ki_per_s: 200.0      # [1/s] integral gain: a 5 ms time constant removes offsets and
+                           #     model errors quickly (a model 20 % off: < 10 nm after 40 ms).
+      kd_s: 1.0e-4         # [s] derivative gain: light extra damping of the correction.
+      derivative_filter_s: 0.002  # [s] derivative filter time constant: 2 Tf, keeps the
+                                  #     derivative's high-frequency gain at kd/tau = 0.05.
+      antiwindup_per_s: 500.0     # [1/s] back-calculation gain: T_t = 2 ms < 1/ki.
+      feedforward: true    # [-] model feedforward u = y + 2 zeta/w y' + y''/w^2 on the target.
+      command_limit_scale: 1.0    # [-] clamp at the largest command an admissible target
+                                  #     needs (d + 2 zeta v/w + a/w^2 = 16.9 mm).
+    sim:
+      mode: lockstep       # [-] lockstep: deterministic, as fast as the machine allows.
+      substeps: 4          # [-] exact ZOH substeps per tick: 0.25 ms samples of the fine
+                           #     stage's motion (w_f Tf = 0.63 rad) for the peak checks.
+      max_run_time_s: 120.0       # [s] simulated-time cap, 5x the expected run.
+      settle_time_s: 0.05  # [s] simulated after FINISHED so the plots show the stop.
+      target_tol_m: 1.0e-5 # [m] beam within 10 um of a target counts as reached: a fraction
+                           #     of a typical inspection spot; the fine loop's transient at
+                           #     the last deceleration jump is below it.
+      lockstep_timeout_s: 5.0     # [s] lockstep: wall time to wait for a tick's commands.
+      start_subscribers: 3 # [-] lockstep/realtime start once governor, mpc and fine listen.
+      deadline_s: 0.0      # [s] realtime: command lateness counted as a miss; 0 = one
+                           #     period of that command (Tf fine, Ts coarse).

@@ -1,0 +1,50 @@
+"""Fine-stage PID and feedforward parameters (group `fine_pid.*` of the params YAML)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from dualstage_common.params import config_from_params, config_keys, param_field
+from dualstage_common.params import validate_fields
+
+PREFIX = 'fine_pid.'
+
+
+@dataclass(frozen=True)
+class FinePidConfig:
+    """
+    Gains of the discrete PID on the fine-stage error and its feedforward and limits.
+
+    The error is e = target - measured [m] with target = ref - y_s (eq. 1); the command u_f is
+    a commanded position [m] (the input of eq. 6), so kp is dimensionless.
+    """
+
+    kp: float = param_field(0.5, 'proportional gain [m/m]', lb=0.0, ub=10.0)
+    ki_per_s: float = param_field(200.0, 'integral gain [1/s]', lb=0.0, ub=1e5)
+    kd_s: float = param_field(1e-4, 'derivative gain [s]', lb=0.0, ub=1.0)
+    derivative_filter_s: float = param_field(
+        2e-3, 'time constant of the first-order filter on the derivative term [s]', lb=0.0,
+        lb_open=True, ub=1.0)
+    antiwindup_per_s: float = param_field(
+        500.0, 'back-calculation gain 1/T_t bleeding the integrator while saturated [1/s]',
+        lb=0.0, ub=1e6)
+    feedforward: bool = param_field(
+        True, 'add the inverse of eq. 6 applied to the target (u = y + 2 zeta/w dy + ddy/w^2)')
+    command_limit_scale: float = param_field(
+        1.0, 'command clamp as a multiple of the largest command an admissible target needs '
+        '(d_max,f + 2 zeta v_max,f / w + a_max,f / w^2) [-]', lb=0.0, lb_open=True, ub=10.0)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+
+    @classmethod
+    def from_params(cls, flat: Mapping[str, Any],
+                    source: str = 'parameters') -> 'FinePidConfig':
+        """Build from flat dotted parameters `fine_pid.*` (missing keys take the defaults)."""
+        return config_from_params(cls, flat, PREFIX, source)
+
+    @staticmethod
+    def keys() -> list[str]:
+        """Return every dotted parameter name this config reads."""
+        return config_keys(FinePidConfig, PREFIX)

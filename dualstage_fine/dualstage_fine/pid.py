@@ -1,0 +1,97 @@
+"""Discrete fine-stage PID on y_f_bar = ref - y_s (eq. 1) with model feedforward (eq. 6)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from dualstage_common.plant_config import FineAxisConfig, PlantConfig
+from dualstage_fine.config import FinePidConfig
+from dualstage_fine.fine_model import admissible_command_bound_m, inverse_command_m
+
+
+def _clip(value: float, bound: float) -> float:
+    return -bound if value < -bound else (bound if value > bound else value)
+
+
+class FineController:
+    """
+    One fine axis: u_f = feedforward + kp e + I + D, clamped, every Tf.
+
+    e = target - measured [m], with target = ref - y_s (eq. 1). The target is first clamped
+    into the fine limits (|y| <= d_max,f, |y'| <= v_max,f, |y''| <= a_max,f); the feedforward is
+    the inverse of eq. 6, u = y + 2 zeta/w y' + y''/w^2, evaluated at the middle of the coming
+    tick (the zero-order hold's average of a command that varies linearly over the tick, which
+    removes the hold's half-tick lag). The command is clamped to command_limit_scale times the
+    largest command an admissible target needs (fine_model.admissible_command_bound_m), so the
+    stage is never driven harder than a target inside its limits requires. The derivative is
+    filtered, kd s / (tau s + 1) discretised by backward Euler; the integrator is forward Euler
+    with back-calculation anti-windup, I += Tf (ki e + (u - u_unclamped) / T_t), and is itself
+    kept inside the command clamp.
+    """
+
+    def __init__(self, axis: FineAxisConfig, tf_s: float, cfg: FinePidConfig) -> None:
+        if not tf_s > 0.0:
+            raise ValueError(f'tf_s must be > 0, got {tf_s}')
+        self.axis = axis
+        self.tf_s = float(tf_s)
+        self.cfg = cfg
+        self.command_limit_m = cfg.command_limit_scale * admissible_command_bound_m(axis)
+        tau = cfg.derivative_filter_s
+        self._d_pole = tau / (tau + self.tf_s)
+        self._d_gain = cfg.kd_s / (tau + self.tf_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the integrator, the derivative filter and the previous error."""
+        self.integral_m = 0.0
+        self.derivative_m = 0.0
+        self.last_command_m = 0.0
+        self.saturated = False
+        self._prev_error_m: float | None = None
+
+    def step(self, target_m: float, target_vel_mps: float, target_acc_mps2: float,
+             measured_m: float) -> float:
+        """Return the command u_f [m] to hold over the coming tick Tf."""
+        ax = self.axis
+        pos = _clip(float(target_m), ax.stroke_m)
+        vel = _clip(float(target_vel_mps), ax.v_max_mps)
+        acc = _clip(float(target_acc_mps2), ax.a_max_mps2)
+        error = pos - float(measured_m)
+        if self._prev_error_m is not None:
+            self.derivative_m = (self._d_pole * self.derivative_m
+                                 + self._d_gain * (error - self._prev_error_m))
+        self._prev_error_m = error
+        feedforward = 0.0
+        if self.cfg.feedforward:
+            h = 0.5 * self.tf_s
+            feedforward = inverse_command_m(ax, pos + h * vel + 0.5 * h * h * acc,
+                                            vel + h * acc, acc)
+        unclamped = feedforward + self.cfg.kp * error + self.integral_m + self.derivative_m
+        command = _clip(unclamped, self.command_limit_m)
+        self.saturated = command != unclamped
+        self.integral_m = _clip(
+            self.integral_m + self.tf_s * (self.cfg.ki_per_s * error
+                                           + self.cfg.antiwindup_per_s * (command - unclamped)),
+            self.command_limit_m)
+        self.last_command_m = command
+        return command
+
+
+class DualFineController:
+    """Both fine axes (X, Y), independent, same gains, each with its own plant parameters."""
+
+    def __init__(self, plant: PlantConfig, cfg: FinePidConfig) -> None:
+        self.axes = tuple(FineController(f, plant.timing.tf_s, cfg) for f in plant.fine)
+
+    def reset(self) -> None:
+        """Reset both axes."""
+        for c in self.axes:
+            c.reset()
+
+    def step(self, target_m: Sequence[float], target_vel_mps: Sequence[float],
+             target_acc_mps2: Sequence[float], measured_m: Sequence[float]) -> np.ndarray:
+        """Return the commands (x, y) [m] for the coming tick."""
+        return np.array([c.step(target_m[i], target_vel_mps[i], target_acc_mps2[i],
+                                measured_m[i]) for i, c in enumerate(self.axes)])

@@ -1,0 +1,96 @@
+"""Governor parameters (group `governor.*` of the params YAML): FIR, terminal box, slowdown."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from dualstage_common.params import config_from_params, config_keys, param_field, ParamError
+from dualstage_common.params import validate_fields
+
+PREFIX = 'governor.'
+SPEED_SEARCHES = ('bisect', 'paper')
+
+
+@dataclass(frozen=True)
+class GovernorConfig:
+    """
+    Reference governor settings (Sec. 3 of the paper).
+
+    n_fir: the FIR half window N_fir in fine ticks (eq. 10). The default 250 (0.25 s at
+    Tf = 1 ms) balances the two ways the coarse reference fails on the default machine: a
+    short window lets ys_bar jerk too hard for the exact reachability test of the terminal
+    boxes (Prop. 1 leaves a slack of about delta_vel (b/J) Ts^2 / 6 = 3.5 um per step), a
+    long one makes ys_bar lag ref when ref stops (about 0.18 N_fir Tf times the ref speed),
+    which eq. 19 turns into a lower speed. Measured on a 6 x 5 serpentine of 30 mm x 10 mm
+    cells, time for ref to reach the last target: N_fir 150: 18.1 s, 200: 11.3 s, 250: 8.2 s,
+    300: 9.7 s, 400: 14.2 s. The window must stay within the time scale of the pattern (a
+    window much longer than a cell crossing averages several cells) and ref is generated
+    N_fir Tf ahead of ys_bar, so the first move starts after N_fir Tf. It must be at least Nf
+    (checked by the governor).
+
+    speed_search: 'bisect' (default) tries min(1, scale_growth x the last committed scale)
+    and, if that fails, commits the largest feasible scale below it found by bisection in log
+    scale (eq. 20 maximises the distance covered in the new segment; the scale is its
+    monotone proxy); 'paper' runs Algorithm 1 as printed, scales sigma^i for i = 0, 1, ...
+    from full speed at every step. Both stop after max_slowdown_iters slowdown evaluations and
+    then follow the verified stopping tail; the slowest scale either tries is
+    slowdown_factor ** max_slowdown_iters. In 'bisect' a start faster than the new limit sheds
+    the excess at the full ref deceleration (a slowdown must be able to slow down quickly).
+
+    soft_stop_factor: the governor prefers a stopping tail that brakes over
+    soft_stop_factor N_fir Tf (gentle on ys_bar) and falls back to the full-deceleration tail
+    of docs/internals.md; without it (0) the same serpentine takes 28 s instead of 8.2 s.
+    """
+
+    n_fir: int = param_field(250, 'FIR half window N_fir [fine ticks] (eq. 10)', lb=1,
+                             ub=100000)
+    delta_pos_m: float = param_field(0.003, 'delta_pos: terminal box half width in position '
+                                     '(eq. 14) [m] (paper: 0.003)', lb=0.0, lb_open=True,
+                                     ub=1.0)
+    delta_vel_mps: float = param_field(0.05, 'delta_vel: terminal box half width in velocity '
+                                       '(eq. 14) [m/s] (paper: 0.05)', lb=0.0, lb_open=True,
+                                       ub=10.0)
+    slowdown_factor: float = param_field(0.9, 'sigma_sd: slowdown factor of Algorithm 1 '
+                                         '(paper: 0.9), 0 < sigma < 1', lb=0.0, lb_open=True,
+                                         ub=1.0)
+    max_slowdown_iters: int = param_field(60, 'bound on slowdown evaluations per coarse step',
+                                          lb=1, ub=1000)
+    speed_search: str = param_field('bisect', 'bisect: largest feasible speed scale by '
+                                    'bisection; paper: Algorithm 1 (sigma^i)',
+                                    choices=SPEED_SEARCHES)
+    scale_rel_tol: float = param_field(0.1, 'bisection stops when hi/lo <= 1 + tol [-] '
+                                       '(bisect only)', lb=0.0, lb_open=True, ub=1.0)
+    scale_growth: float = param_field(1.4, 'largest factor by which the committed speed scale '
+                                      'may grow from one coarse step to the next [-] '
+                                      '(bisect only)', lb=1.0, ub=1000.0)
+    soft_stop_factor: float = param_field(
+        1.0, 'braking time of the preferred (soft) stopping tail in units of N_fir Tf; the '
+        'full-deceleration tail is the backup; 0: full-deceleration tail only [-]', lb=0.0,
+        ub=100.0)
+    stall_steps: int = param_field(400, 'coarse steps at rest without resuming before the '
+                                   'governor reports STALLED', lb=1, ub=10000000)
+    settle_steps: int = param_field(0, 'coarse steps the reference horizon must stay at rest '
+                                    'on the last target before FINISHED', lb=0, ub=100000)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+        if not self.slowdown_factor < 1.0:
+            raise ParamError(f'GovernorConfig.slowdown_factor: must be < 1, got '
+                             f'{self.slowdown_factor!r}')
+
+    @property
+    def min_speed_scale(self) -> float:
+        """Return the slowest speed scale a slowdown tries, sigma ** max_slowdown_iters."""
+        return self.slowdown_factor ** self.max_slowdown_iters
+
+    @classmethod
+    def from_params(cls, flat: Mapping[str, Any],
+                    source: str = 'parameters') -> 'GovernorConfig':
+        """Build from flat dotted parameters `governor.*` (missing keys take the defaults)."""
+        return config_from_params(cls, flat, PREFIX, source)
+
+    @staticmethod
+    def keys() -> list[str]:
+        """Return every dotted parameter name this config reads."""
+        return config_keys(GovernorConfig, PREFIX)

@@ -1,0 +1,33 @@
+"""Exact zero-order-hold discretisation of the coarse stage, J_s y'' + b_s y' = L u_s (eq. 3-4)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from dualstage_common.plant_config import CoarseAxisConfig
+
+C_OUTPUT = np.array([1.0, 0.0])   # y_s = C x_s (eq. 4b), x_s = (position [m], velocity [m/s])
+
+
+def continuous_model(axis: CoarseAxisConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Return (Ac, Bc) of x' = Ac x + Bc u for eq. 3, x = (position [m], velocity [m/s])."""
+    ac = np.array([[0.0, 1.0], [0.0, -axis.damping_nspm / axis.inertia_kg]])
+    bc = np.array([0.0, axis.gain_n_per_nm / axis.inertia_kg])
+    return ac, bc
+
+
+def discretize(axis: CoarseAxisConfig, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return (A (2, 2), B (2,)) of x(k+1) = A x(k) + B u(k) with u held over dt_s (eq. 4a).
+
+    Exact for a zero-order-hold input: the exponential of the augmented matrix [[Ac, Bc], [0, 0]].
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f'dt_s must be > 0, got {dt_s}')
+    ac, bc = continuous_model(axis)
+    m = np.zeros((3, 3))
+    m[:2, :2] = ac
+    m[:2, 2] = bc
+    e = expm(m * dt_s)
+    return e[:2, :2].copy(), e[:2, 2].copy()

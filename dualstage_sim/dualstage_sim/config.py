@@ -1,0 +1,59 @@
+"""Simulation parameters (group `sim.*` of the params YAML)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Mapping
+
+from dualstage_common.params import config_from_params, config_keys, param_field
+from dualstage_common.params import validate_fields
+
+PREFIX = 'sim.'
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """How the plants are integrated, how time advances and when a run ends."""
+
+    mode: str = param_field('lockstep', 'lockstep: advance a tick once its commands arrived; '
+                            'realtime: paced by the wall clock at 1/Tf, latest command held',
+                            choices=('lockstep', 'realtime'))
+    substeps: int = param_field(1, 'exact ZOH substeps per fine tick Tf (samples the motion '
+                                'inside a tick for the peak checks)', lb=1, ub=1000)
+    max_run_time_s: float = param_field(120.0, 'simulated time after which a run is stopped '
+                                        'unfinished [s]', lb=0.0, lb_open=True)
+    settle_time_s: float = param_field(0.05, 'simulated time kept after the governor reports '
+                                       'FINISHED [s]', lb=0.0)
+    target_tol_m: float = param_field(1e-5, 'beam tolerance |ref - (y_s + y_f)| for a target '
+                                      'to count as reached [m]', lb=0.0, lb_open=True)
+    lockstep_timeout_s: float = param_field(5.0, 'lockstep: wall time the sim waits for the '
+                                            'commands of a tick before aborting [s]', lb=0.0,
+                                            lb_open=True)
+    start_subscribers: int = param_field(3, 'subscribers of /dualstage/state (governor, mpc, '
+                                         'fine) the sim node waits for before tick 0', lb=0,
+                                         ub=100)
+    deadline_s: float = param_field(0.0, 'realtime: a command arriving later than this after '
+                                    'its tick is a deadline miss; 0 means one period (Tf for '
+                                    'fine, Ts for coarse commands) [s]', lb=0.0)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+
+    def max_steps(self, ts_s: float) -> int:
+        """Return the number of coarse steps after which a run stops unfinished."""
+        return int(math.ceil(self.max_run_time_s / ts_s))
+
+    def settle_steps(self, ts_s: float) -> int:
+        """Return the coarse steps run after the step at which the governor FINISHED."""
+        return int(math.ceil(self.settle_time_s / ts_s))
+
+    @classmethod
+    def from_params(cls, flat: Mapping[str, Any], source: str = 'parameters') -> 'SimConfig':
+        """Build from flat dotted parameters `sim.*` (missing keys take the defaults)."""
+        return config_from_params(cls, flat, PREFIX, source)
+
+    @staticmethod
+    def keys() -> list[str]:
+        """Return every dotted parameter name this config reads."""
+        return config_keys(SimConfig, PREFIX)

@@ -1,0 +1,157 @@
+"""
+Run metrics (the JSON keys of DESIGN "Metrics") from a recorded trajectory.
+
+Definitions (fine tick i, axis a; a ratio above 1 is a violated limit; every ratio is the
+largest over both axes):
+- The fine ratios are those of the fine stage's target y_f_bar = ref - y_s (eq. 1), which is
+  what Problem 1 constrains: max_fine_stroke_ratio = max |ref - y_s| / d_max,f (DESIGN),
+  max_fine_speed_ratio = max |ref' - y_s'| / v_max,f, max_fine_accel_ratio =
+  max |ref'' - y_s''| / a_max,f (y_s'' of eq. 3 under the held torque). How well the fine
+  stage follows its target is max_beam_error_m. (The plant's own instantaneous peaks are in
+  the trajectory, fine_peak_*: a position command held over Tf makes the stage's
+  acceleration ripple by about w_f^2 |v| Tf / 2 inside each tick, a property of the hold,
+  reported by `report` beside these.)
+- max_coarse_torque_ratio = max |u_s| / u_max,s; max_coarse_stroke_ratio = max |y_s| /
+  d_max,s; max_coarse_speed_ratio = max |y_s'| / v_max,s with |y_s'| the per-tick peak over
+  the plant substeps.
+- max_beam_error_m = max over ticks of the Euclidean norm of ref - (y_s + y_f).
+- Arrival of target j: ref reaches P(j) at rest, generally between two ticks. Its tick is the
+  one nearest to P(j) (max-norm) in the first run of ticks, after the arrival of target j-1,
+  that lie within a_ref Tf^2 / 2 of P(j) (how far a ref at rest on P(j) moves in one tick;
+  a_ref is the largest |ref''| recorded). Target 0 is arrived at t = 0 (the run starts on it).
+- points_reached: targets arrived at whose beam error |ref - (y_s + y_f)| (Euclidean) at the
+  arrival tick is <= target_tol_m.
+- inspection_time_s: from the run start t = 0 (the ref rests N_fir Tf on P(0) first), the
+  first tick at or after the last target's arrival at which the beam is within target_tol_m
+  of that target (where ref rests), plus its dwell; null if the ref never arrived at every
+  target or the beam never settled.
+- mpc_infeasible_steps: coarse steps at which any axis' MPC status was not a solved status;
+  slowdown_steps / fallback_steps: steps the governor committed slowed / on its fallback.
+- mpc_solve_ms_mean, mpc_solve_ms_p99: per coarse step, the solve times of both axes added.
+- deadline_misses: coarse steps whose governor + MPC compute time exceeded Ts (offline: what
+  a realtime run would have missed on this machine).
+- coarse_peak_speed_mps: the largest per-axis |y_s'| (the quantity v_max,s limits).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+METRIC_KEYS = (
+    'inspection_time_s', 'points_total', 'points_reached', 'max_fine_stroke_ratio',
+    'max_coarse_torque_ratio', 'max_coarse_speed_ratio', 'max_coarse_stroke_ratio',
+    'max_fine_speed_ratio', 'max_fine_accel_ratio', 'max_beam_error_m',
+    'mpc_infeasible_steps', 'slowdown_steps', 'fallback_steps', 'mpc_solve_ms_mean',
+    'mpc_solve_ms_p99', 'deadline_misses', 'coarse_peak_speed_mps')
+RATIO_KEYS = tuple(k for k in METRIC_KEYS if k.endswith('_ratio'))
+REF_AT_TARGET_M = 1e-9     # [m] rounding allowance of the arrival band
+
+
+def target_arrivals(ref_pos_m: np.ndarray, ref_acc_mps2: np.ndarray, targets_m: np.ndarray,
+                    tf_s: float) -> np.ndarray:
+    """Return the arrival tick of each target in visit order (-1 once one is never reached)."""
+    n = ref_pos_m.shape[0]
+    arrivals = np.full(len(targets_m), -1, dtype=int)
+    if n == 0:
+        return arrivals
+    arrivals[0] = 0
+    a_ref = float(np.max(np.abs(ref_acc_mps2))) if ref_acc_mps2.size else 0.0
+    band = 0.5 * a_ref * tf_s ** 2 + REF_AT_TARGET_M
+    start = 0
+    for j in range(1, len(targets_m)):
+        dist = np.max(np.abs(ref_pos_m[start:] - targets_m[j]), axis=1)
+        inside = np.flatnonzero(dist <= band)
+        if inside.size == 0:
+            break
+        first = int(inside[0])
+        outside = np.flatnonzero(dist[first:] > band)
+        last = first + (int(outside[0]) if outside.size else dist.size - first)
+        start += first + int(np.argmin(dist[first:last]))
+        arrivals[j] = start
+    return arrivals
+
+
+def _max_ratio(values: np.ndarray, limits: np.ndarray) -> float:
+    if values.size == 0:
+        return 0.0
+    return float(np.max(np.abs(values) / np.asarray(limits)[None, :]))
+
+
+def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
+    """Return the metrics dict (keys METRIC_KEYS, JSON-ready) of a closed-loop trajectory."""
+    t = np.asarray(traj['t_s'])
+    ref = np.asarray(traj['ref_pos_m'])
+    ys = np.asarray(traj['coarse_pos_m'])
+    beam = ys + np.asarray(traj['fine_pos_m'])
+    targets = np.asarray(traj['targets_m'])
+    dwell = np.asarray(traj['dwell_s'])
+    tol = float(traj['target_tol_m'])
+    beam_err = np.linalg.norm(ref - beam, axis=1) if t.size else np.zeros(0)
+
+    tf = float(traj['tf_s'])
+    arrivals = target_arrivals(ref, np.asarray(traj['ref_acc_mps2']), targets, tf)
+    reached = int(np.count_nonzero(beam_err[arrivals[arrivals >= 0]] <= tol))
+    inspection = None
+    last = arrivals[-1]
+    if last >= 0:
+        settled = np.flatnonzero(np.linalg.norm(beam[last:] - targets[-1], axis=1) <= tol)
+        if settled.size:
+            inspection = float(t[last + settled[0]] + dwell[-1])
+
+    solve_ms = 1e3 * np.sum(np.atleast_2d(np.asarray(traj['mpc_solve_s'])), axis=1) \
+        if np.size(traj['mpc_solve_s']) else np.zeros(1)
+    status_ok = np.asarray(traj['mpc_ok'], dtype=bool)
+    gov = np.asarray(traj['governor_status'])
+    compute = np.asarray(traj['step_compute_s'])
+    coarse_vel_peak = np.asarray(traj['coarse_peak_speed_mps'])
+    metrics = {
+        'inspection_time_s': inspection,
+        'points_total': int(len(targets)),
+        'points_reached': int(reached),
+        'max_fine_stroke_ratio': _max_ratio(ref - ys, traj['fine_stroke_m']),
+        'max_coarse_torque_ratio': _max_ratio(np.asarray(traj['torque_nm']),
+                                              traj['coarse_u_max_nm']),
+        'max_coarse_speed_ratio': _max_ratio(coarse_vel_peak, traj['coarse_v_max_mps']),
+        'max_coarse_stroke_ratio': _max_ratio(ys, traj['coarse_stroke_m']),
+        'max_fine_speed_ratio': _max_ratio(
+            np.asarray(traj['ref_vel_mps']) - np.asarray(traj['coarse_vel_mps']),
+            traj['fine_v_max_mps']),
+        'max_fine_accel_ratio': _max_ratio(
+            np.asarray(traj['ref_acc_mps2']) - np.asarray(traj['coarse_acc_mps2']),
+            traj['fine_a_max_mps2']),
+        'max_beam_error_m': float(beam_err.max()) if beam_err.size else 0.0,
+        'mpc_infeasible_steps': int(np.count_nonzero(~status_ok.all(axis=-1)))
+        if status_ok.size else 0,
+        'slowdown_steps': int(np.count_nonzero(gov == int(traj['status_slowed']))),
+        'fallback_steps': int(np.count_nonzero(gov == int(traj['status_fallback']))),
+        'mpc_solve_ms_mean': float(np.mean(solve_ms)),
+        'mpc_solve_ms_p99': float(np.percentile(solve_ms, 99)),
+        'deadline_misses': int(np.count_nonzero(compute > float(traj['ts_s']))),
+        'coarse_peak_speed_mps': float(coarse_vel_peak.max()) if coarse_vel_peak.size
+        else 0.0,
+    }
+    for key, value in metrics.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            metrics[key] = None
+    return metrics
+
+
+def beam_error_at_arrivals(traj: Mapping[str, Any]) -> np.ndarray:
+    """Return |ref - (y_s + y_f)| [m] at each target's arrival tick (nan if never arrived)."""
+    ref = np.asarray(traj['ref_pos_m'])
+    beam = np.asarray(traj['coarse_pos_m']) + np.asarray(traj['fine_pos_m'])
+    arrivals = target_arrivals(ref, np.asarray(traj['ref_acc_mps2']),
+                               np.asarray(traj['targets_m']), float(traj['tf_s']))
+    out = np.full(arrivals.shape, np.nan)
+    ok = arrivals >= 0
+    out[ok] = np.linalg.norm(ref[arrivals[ok]] - beam[arrivals[ok]], axis=1)
+    return out
+
+
+def fine_plant_peak_ratios(traj: Mapping[str, Any]) -> tuple[float, float]:
+    """Return the fine plant's own peak |y_f'| / v_max,f and |y_f''| / a_max,f (substeps)."""
+    return (_max_ratio(np.asarray(traj['fine_peak_speed_mps']), traj['fine_v_max_mps']),
+            _max_ratio(np.asarray(traj['fine_peak_acc_mps2']), traj['fine_a_max_mps2']))

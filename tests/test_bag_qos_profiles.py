@@ -1,0 +1,106 @@
+"""Tests of the offered_qos_profiles YAML (rosbag2 Jazzy, bag format 8)."""
+
+import pytest
+import yaml
+
+from dualstage_sim.qos_profiles import (
+    Durability, Duration, History, INFINITE, Liveliness, offered_qos_profiles_yaml,
+    parse_offered_qos_profiles, qos_yaml, QosProfile, Reliability)
+
+# What `ros2 bag record` (Jazzy, Fast DDS) stores for a discovered publisher: the history is
+# not discovered (UNKNOWN, depth 0), durations are RMW_DURATION_INFINITE.
+ROSBAG2_TEXT = (
+    '- history: 3\n'
+    '  depth: 0\n'
+    '  reliability: 1\n'
+    '  durability: 2\n'
+    '  deadline:\n'
+    '    sec: 9223372036\n'
+    '    nsec: 854775807\n'
+    '  lifespan:\n'
+    '    sec: 9223372036\n'
+    '    nsec: 854775807\n'
+    '  liveliness: 1\n'
+    '  liveliness_lease_duration:\n'
+    '    sec: 9223372036\n'
+    '    nsec: 854775807\n'
+    '  avoid_ros_namespace_conventions: false'
+)
+
+
+def test_text_is_byte_identical_to_rosbag2():
+    profile = QosProfile(history=History.UNKNOWN, depth=0)
+    assert offered_qos_profiles_yaml([profile]) == ROSBAG2_TEXT
+    assert offered_qos_profiles_yaml(profile) == ROSBAG2_TEXT
+
+
+def test_round_trip_and_integer_enums():
+    profiles = [
+        QosProfile(history=History.KEEP_LAST, depth=5, reliability=Reliability.BEST_EFFORT,
+                   durability=Durability.TRANSIENT_LOCAL, deadline=Duration(0, 1_000_000),
+                   lifespan=Duration.from_seconds(2.5), liveliness=Liveliness.MANUAL_BY_TOPIC,
+                   avoid_ros_namespace_conventions=True),
+        QosProfile(),
+    ]
+    text = offered_qos_profiles_yaml(profiles)
+    loaded = yaml.safe_load(text)
+    assert isinstance(loaded, list) and len(loaded) == 2
+    assert loaded[0] == {
+        'history': 1, 'depth': 5, 'reliability': 2, 'durability': 1,
+        'deadline': {'sec': 0, 'nsec': 1_000_000}, 'lifespan': {'sec': 2, 'nsec': 500_000_000},
+        'liveliness': 3,
+        'liveliness_lease_duration': {'sec': 9223372036, 'nsec': 854775807},
+        'avoid_ros_namespace_conventions': True}
+    for item in loaded:
+        for key in ('history', 'reliability', 'durability', 'liveliness'):
+            assert type(item[key]) is int
+    assert parse_offered_qos_profiles(text) == profiles
+
+
+def test_plain_numbers_as_a_node_passes_them():
+    profile = QosProfile(history=1, depth=1, reliability=1, durability=2)
+    assert profile.reliability is Reliability.RELIABLE
+    assert profile.to_dict()['depth'] == 1
+
+
+def test_rosbags_reads_it():
+    from rosbags.interfaces import QosDurability, QosHistory, QosReliability
+    from rosbags.rosbag2.metadata import parse_qos
+
+    qos = parse_qos(offered_qos_profiles_yaml([QosProfile(depth=7)]))
+    assert qos[0].history == QosHistory.KEEP_LAST and qos[0].depth == 7
+    assert qos[0].reliability == QosReliability.RELIABLE
+    assert qos[0].durability == QosDurability.VOLATILE
+    assert qos[0].deadline.sec == 9223372036
+
+
+def test_parse_version_9_names_and_empty():
+    text = ('- history: keep_last\n  depth: 3\n  reliability: best_effort\n'
+            '  durability: volatile\n  liveliness: automatic\n')
+    (profile,) = parse_offered_qos_profiles(text)
+    assert profile.history is History.KEEP_LAST and profile.depth == 3
+    assert profile.reliability is Reliability.BEST_EFFORT
+    assert profile.deadline == INFINITE
+    assert parse_offered_qos_profiles('') == [] and parse_offered_qos_profiles('[]') == []
+    assert offered_qos_profiles_yaml([]) == '[]'
+
+
+def test_infinite_durations():
+    assert INFINITE.is_infinite
+    assert Duration(2147483647, 4294967295).is_infinite  # Foxy-era value rosbag2 still reads
+    assert Duration.from_seconds(float('inf')) == INFINITE
+    assert not Duration(0, 0).is_infinite
+
+
+@pytest.mark.parametrize('kwargs', [
+    {'reliability': 9}, {'history': -1}, {'durability': 7}, {'liveliness': 6}, {'depth': -1}])
+def test_invalid_values_are_refused(kwargs):
+    with pytest.raises(ValueError):
+        QosProfile(**kwargs)
+
+
+def test_qos_yaml_accepts_profile_list_text_or_none():
+    assert qos_yaml(None) == offered_qos_profiles_yaml([QosProfile()])
+    assert qos_yaml(ROSBAG2_TEXT) == ROSBAG2_TEXT
+    with pytest.raises(ValueError):
+        qos_yaml('history: 1')  # not a list

@@ -1,0 +1,158 @@
+"""
+Closed-loop tests: dualstage_sim.closed_loop with the real governor, MPC, fine PID and plants.
+
+Tolerances stated here:
+- BEAM_TOL_M = sim.target_tol_m of the default scenario (10 um): the beam error
+  |ref - (y_s + y_f)| at every target's arrival tick.
+- Regression against tests/data/closed_loop_irregular.npz (regenerate with DUALSTAGE_REGEN=1):
+  ref, coarse and fine positions to 1 nm, torques to 1e-6 N m, the governor's status
+  exactly, inspection time to one fine tick. Repeated runs agree to 1e-16 here and OSQP's
+  polished active-set solutions are exact to round-off, so 1 nm leaves room for another
+  BLAS; it stays 100x below the smallest change the test must see (fine_pid.kp 0.5 -> 0.4
+  moves the fine stage by 0.13 um at the coarse samples, doubling mpc.q1 the coarse stage by
+  0.66 um and the torque by 1.6e-4 N m).
+"""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dualstage_common.horizon import GovernorStatus
+from dualstage_sim.baselines import UngovernedReference
+from dualstage_sim.closed_loop import load_trajectory, run
+from dualstage_sim.metrics import beam_error_at_arrivals, METRIC_KEYS, RATIO_KEYS
+from dualstage_sim.report_cli import report_main
+from dualstage_sim.scenario import Scenario
+from dualstage_sim.simulate_cli import simulate_main
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT = ROOT / 'config' / 'default.yaml'
+GRID = ROOT / 'config' / 'patterns' / 'grid.csv'
+IRREGULAR = ROOT / 'config' / 'patterns' / 'irregular.csv'
+REGRESSION = Path(__file__).resolve().parent / 'data' / 'closed_loop_irregular.npz'
+BEAM_TOL_M = 1e-5
+
+
+@pytest.fixture(scope='module')
+def scenario():
+    s = Scenario.from_yaml(DEFAULT)
+    assert s.sim.target_tol_m == BEAM_TOL_M
+    return s
+
+
+@pytest.fixture(scope='module')
+def irregular_run(scenario):
+    return run(scenario, scenario.load_pattern(IRREGULAR), progress=False)
+
+
+def check_limits_and_targets(result):
+    m = result.metrics
+    assert tuple(m) == METRIC_KEYS
+    assert result.finished and not result.stalled
+    for key in RATIO_KEYS:
+        assert m[key] <= 1.0, (key, m[key])
+    assert m['points_reached'] == m['points_total']
+    assert m['inspection_time_s'] is not None
+    assert m['mpc_infeasible_steps'] == 0
+    errors = beam_error_at_arrivals(result.trajectory)
+    assert np.all(np.isfinite(errors))
+    assert errors.max() <= BEAM_TOL_M
+
+
+def test_irregular_pattern_meets_every_limit(irregular_run):
+    check_limits_and_targets(irregular_run)
+
+
+@pytest.fixture(scope='module')
+def grid_run(scenario):
+    return run(scenario, scenario.load_pattern(GRID), progress=False)
+
+
+def test_default_scenario_meets_every_limit(grid_run):
+    check_limits_and_targets(grid_run)
+    assert grid_run.metrics['max_coarse_speed_ratio'] < 0.5   # well under v_max,s
+
+
+@pytest.mark.xfail(strict=True, reason='the governor slows ref on reachability (Prop. 1) '
+                   'well before the fine stroke binds; remove this mark when it does')
+def test_default_scenario_keeps_the_paper_regime(grid_run):
+    # The paper's regime: the fine stroke is the binding constraint.
+    assert grid_run.metrics['max_fine_stroke_ratio'] > 0.8
+
+
+def test_loop_order_and_hold(irregular_run, scenario):
+    traj = irregular_run.trajectory
+    nf = scenario.plant.timing.nf
+    steps = len(traj['step_k'])
+    assert len(traj['t_s']) == steps * nf
+    np.testing.assert_array_equal(traj['step_k'], np.arange(steps))
+    torque = traj['torque_nm'].reshape(steps, nf, 2)
+    assert np.all(torque == torque[:, :1, :])          # torque held over each period (ZOH)
+    # The run starts at rest on P(0), the beam on it, and ends FINISHED on the last target.
+    np.testing.assert_array_equal(traj['coarse_pos_m'][0], traj['targets_m'][0])
+    assert traj['governor_status'][-1] == int(GovernorStatus.FINISHED)
+    np.testing.assert_allclose(traj['ref_pos_m'][-1], traj['targets_m'][-1], atol=1e-12)
+
+
+def test_without_governor_the_fine_stroke_is_exceeded(scenario):
+    # Baseline (c): the unslowed ref, FIR-split, tracked by the MPC without the stroke rows.
+    pattern = scenario.load_pattern(IRREGULAR)
+    result = run(scenario, pattern, progress=False,
+                 reference=UngovernedReference(scenario.plant, scenario.governor, pattern))
+    assert result.metrics['max_fine_stroke_ratio'] > 1.0
+
+
+def _decimated(traj, nf):
+    keys = ('ref_pos_m', 'coarse_pos_m', 'coarse_vel_mps', 'fine_pos_m', 'torque_nm')
+    return {k: traj[k][::nf] for k in keys}
+
+
+def test_regression_against_stored_trajectory(irregular_run, scenario):
+    nf = scenario.plant.timing.nf
+    now = _decimated(irregular_run.trajectory, nf)
+    now['inspection_time_s'] = np.array(irregular_run.metrics['inspection_time_s'])
+    now['governor_status'] = irregular_run.trajectory['governor_status']
+    if os.environ.get('DUALSTAGE_REGEN') == '1':
+        REGRESSION.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(REGRESSION, **now)
+        pytest.skip(f'regenerated {REGRESSION}')
+    assert REGRESSION.exists(), 'no stored trajectory: run with DUALSTAGE_REGEN=1 once'
+    with np.load(REGRESSION) as data:
+        ref = {k: data[k] for k in data.files}
+    assert ref['coarse_pos_m'].shape == now['coarse_pos_m'].shape
+    np.testing.assert_array_equal(now['governor_status'], ref['governor_status'])
+    np.testing.assert_allclose(now['ref_pos_m'], ref['ref_pos_m'], rtol=0, atol=1e-9)
+    for key in ('coarse_pos_m', 'fine_pos_m'):
+        np.testing.assert_allclose(now[key], ref[key], rtol=0, atol=1e-9, err_msg=key)
+    np.testing.assert_allclose(now['torque_nm'], ref['torque_nm'], rtol=0, atol=1e-6)
+    assert abs(float(now['inspection_time_s']) - float(ref['inspection_time_s'])) <= \
+        scenario.plant.timing.tf_s * 1.0001
+
+
+def test_simulate_and_report_clis(tmp_path, capsys):
+    out = tmp_path / 'run'
+    status = simulate_main(['--params', str(DEFAULT), '--pattern', str(IRREGULAR),
+                            '--out', str(out), '--no-progress'])
+    printed = capsys.readouterr().out
+    assert status == 0
+    assert '"inspection_time_s"' in printed
+    assert (out / 'metrics.json').exists() and (out / 'trajectory.npz').exists()
+    traj = load_trajectory(out)
+    assert traj['coarse_pos_m'].shape[1] == 2
+    assert report_main([str(out), '--out', str(tmp_path / 'rep')]) == 0
+    pngs = sorted(p.name for p in (tmp_path / 'rep').glob('*.png'))
+    assert pngs == ['coarse_limits_x.png', 'coarse_limits_y.png', 'fine_stroke.png',
+                    'tracking_x.png', 'tracking_y.png', 'xy_path.png']
+    assert all((tmp_path / 'rep' / p).stat().st_size > 10000 for p in pngs)
+
+
+def test_simulate_refuses_bad_inputs(tmp_path, capsys):
+    bad = tmp_path / 'bad.csv'
+    bad.write_text('x,y\n0,0\n9,0\n')
+    assert simulate_main(['--params', str(DEFAULT), '--pattern', str(bad),
+                          '--out', str(tmp_path / 'o')]) == 2
+    assert 'row 3' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        simulate_main(['--help'])

@@ -1,0 +1,318 @@
+"""Tests of the receding-horizon governor: every published step re-checked independently."""
+
+import math
+
+from hypothesis import assume, given, HealthCheck, settings, strategies as st
+import numpy as np
+import pytest
+
+from dualstage_common.horizon import EventKind, GovernorStatus
+from dualstage_common.params import ParamError
+from dualstage_common.pattern import Pattern, PatternError
+from dualstage_common.plant_config import PlantConfig
+from dualstage_governor.config import GovernorConfig
+from dualstage_governor.feasibility import AxisFeasibilityModel, vertex_input_intervals
+from dualstage_governor.governor import Governor, pattern_reach_m
+
+# Agreement allowed between the governor's arithmetic and the independent re-computation
+# below (different summation orders of the same sums), not a relaxation of any limit.
+ROUNDING_M = 1e-12
+ROUNDING_NM = 1e-9
+
+
+def grid(cols, rows, dx=0.03, dy=0.01):
+    """Return a serpentine grid of cols x rows targets (cells dx by dy)."""
+    pts = []
+    for r in range(rows):
+        cs = range(cols) if r % 2 == 0 else range(cols - 1, -1, -1)
+        pts += [(c * dx, r * dy) for c in cs]
+    return Pattern.from_points(pts)
+
+
+def run(plant, cfg, pattern, max_steps=3000):
+    """Step until FINISHED (plus enough steps to verify the last horizon) or STALLED."""
+    gov = Governor(plant, cfg, pattern)
+    extra = plant.timing.horizon_n + math.ceil(cfg.n_fir / plant.timing.nf) + 2
+    steps, end = [], None
+    while len(steps) < max_steps:
+        s = gov.step()
+        steps.append(s)
+        if end is None and s.status in (GovernorStatus.FINISHED, GovernorStatus.STALLED):
+            end = s.k + extra
+        if end is not None and s.k >= end:
+            break
+    return gov, steps
+
+
+def recheck(plant, cfg, pattern, steps):
+    """
+    Re-derive ys_bar, x_bar and the bounds from the published ref and check both conditions.
+
+    Independent of the governor's code path: the FIR, the bounds and eq. 19 are recomputed
+    here from their definitions; Prop. 1 uses the per-vertex intervals (the governor uses
+    the reduced three-interval form).
+    """
+    nf, n = plant.timing.nf, plant.timing.horizon_n
+    ts, tf, n_fir = plant.timing.ts_s, plant.timing.tf_s, cfg.n_fir
+    ref = np.concatenate([s.ref_pos_m for s in steps])
+    vel = np.concatenate([s.ref_vel_mps for s in steps])
+    acc = np.concatenate([s.ref_acc_mps2 for s in steps])
+    k_last = steps[-1].k
+    assert [s.k for s in steps] == list(range(k_last + 1))
+    p0 = pattern.targets_m[0]
+    pad = np.concatenate([np.broadcast_to(p0, (n_fir + nf, 2)), ref])    # ticks -n_fir-nf..
+    vpad = np.concatenate([np.zeros((n_fir + nf, 2)), vel])
+    i = np.arange(-n_fir, n_fir + 1)
+    taps = np.cos(i * np.pi / (2 * n_fir))
+    taps = taps / taps.sum()
+
+    def fir(x, centre_tick):
+        j = centre_tick + n_fir + nf
+        return taps @ x[j - n_fir:j + n_fir + 1]
+
+    m_ver = (ref.shape[0] - 1 - n_fir) // nf                 # last step we can re-filter
+    assert m_ver > 0
+    ys = np.array([fir(pad, m * nf) for m in range(m_ver + 1)])
+    vb = np.array([fir(vpad, m * nf) for m in range(m_ver + 1)])
+    np.testing.assert_allclose(ys[0], p0, atol=ROUNDING_M)
+    np.testing.assert_array_equal(vb[0], 0.0)
+    bmax = np.array([pad[(m - 1) * nf + n_fir + nf:m * nf + n_fir + nf + 1].max(axis=0)
+                     for m in range(1, m_ver + 1)])
+    bmin = np.array([pad[(m - 1) * nf + n_fir + nf:m * nf + n_fir + nf + 1].min(axis=0)
+                     for m in range(1, m_ver + 1)])
+    # The published horizons agree with each other and with the re-computation.
+    for s in steps:
+        k = s.k
+        for ax in range(2):
+            h = s.horizon[ax]
+            assert h.ys_bar_m.shape == (n,) and h.ref_max_m.shape == (n + 1,)
+            for idx in range(n + 1):
+                m = k + 1 + idx
+                if m > m_ver:
+                    break
+                if idx < n:
+                    assert abs(h.ys_bar_m[idx] - ys[m, ax]) <= ROUNDING_M
+                assert abs(h.ref_max_m[idx] - bmax[m - 1, ax]) <= ROUNDING_M
+                assert abs(h.ref_min_m[idx] - bmin[m - 1, ax]) <= ROUNDING_M
+            if k + n <= m_ver:
+                assert abs(h.terminal[0] - ys[k + n, ax]) <= ROUNDING_M
+                assert abs(h.terminal[1] - vb[k + n, ax]) <= ROUNDING_M
+        if k + 1 <= m_ver:
+            np.testing.assert_allclose(s.ref_max_m, bmax[k], atol=ROUNDING_M)
+            np.testing.assert_allclose(s.ref_min_m, bmin[k], atol=ROUNDING_M)
+    # Both conditions for every step m = 1..m_ver (the MPC's steps 1..N included).
+    for ax, name in enumerate(('x', 'y')):
+        model = AxisFeasibilityModel.from_plant(plant, name, cfg.delta_pos_m, cfg.delta_vel_mps)
+        c, f = plant.coarse[ax], plant.fine[ax]
+        d = f.stroke_m - c.accel_bound_mps2 * ts ** 2 / 8            # tightened stroke
+        for m in range(1, m_ver + 1):
+            lo, hi = vertex_input_intervals(model, np.array([ys[m - 1, ax], vb[m - 1, ax]]),
+                                            np.array([ys[m, ax], vb[m, ax]]))
+            assert np.all(lo <= hi + ROUNDING_NM), f'Prop. 1 fails at step {m}, axis {name}'
+        assert np.all(np.abs(ys[1:, ax]) + cfg.delta_pos_m <= c.stroke_m + ROUNDING_M)
+        assert np.all(np.abs(vb[1:, ax]) + cfg.delta_vel_mps <= c.v_max_mps + ROUNDING_M)
+        for y in (ys[:-1, ax], ys[1:, ax]):
+            for r in (bmax[:, ax], bmin[:, ax]):
+                for sign in (1.0, -1.0):
+                    assert np.all(np.abs(r - (y + sign * cfg.delta_pos_m)) <= d + ROUNDING_M), \
+                        f'eq. 19 fails on axis {name}'
+    # ref stays within the ref limits, so ref - y_s within the fine limits; no jumps.
+    v_ref = np.array([plant.ref_v_max_mps(a) for a in ('x', 'y')])
+    a_ref = np.array([plant.ref_a_max_mps2(a) for a in ('x', 'y')])
+    assert np.all(np.abs(vel) <= v_ref * (1 + 1e-12))
+    assert np.all(np.abs(acc) <= a_ref * (1 + 1e-12))
+    assert np.all(np.abs(np.diff(vpad, axis=0)) <= a_ref * tf * (1 + 1e-9) + 1e-15)
+    chord = np.diff(pad, axis=0) - tf * 0.5 * (vpad[1:] + vpad[:-1])
+    assert np.all(np.abs(chord) <= a_ref * tf ** 2 / 4 + 1e-11)
+    return ys, vb
+
+
+def reached_targets(plant, pattern, steps):
+    """Return the target indices of the TARGET_REACHED events, checking each against ref."""
+    nf, tf = plant.timing.nf, plant.timing.tf_s
+    a_ref = max(plant.ref_a_max_mps2(a) for a in ('x', 'y'))
+    ref = np.concatenate([s.ref_pos_m for s in steps])
+    vel = np.concatenate([s.ref_vel_mps for s in steps])
+    out = []
+    for s in steps:
+        for e in s.events:
+            assert e.step == s.k and e.cause
+            if e.kind != EventKind.TARGET_REACHED:
+                continue
+            j = e.target_index
+            out.append(j)
+            window = slice(max(0, s.k * nf - 1), (s.k + 1) * nf + 1)
+            # ref passes through the target at rest at some instant of this period: the
+            # nearest tick is within a_ref Tf^2 of it and slower than a_ref Tf.
+            gap = np.max(np.abs(ref[window] - pattern.targets_m[j]), axis=1)
+            i = int(np.argmin(gap))
+            assert gap[i] <= a_ref * tf ** 2, f'target {j} not on ref at step {s.k}'
+            assert np.max(np.abs(vel[window][i])) <= a_ref * tf * (1 + 1e-9)
+            held = int(pattern.dwell_s[j] / tf) - 1             # whole ticks inside the dwell
+            if held > 0:
+                first = window.start + i + (gap[i] != 0.0)
+                np.testing.assert_array_equal(
+                    ref[first:first + held], np.broadcast_to(pattern.targets_m[j], (held, 2)))
+    return out
+
+
+PLANT = PlantConfig.from_params({})
+
+
+def test_grid_is_finished_feasibly_and_in_order():
+    pattern = grid(3, 2)
+    cfg = GovernorConfig()
+    gov, steps = run(PLANT, cfg, pattern)
+    assert gov.finished
+    recheck(PLANT, cfg, pattern, steps)
+    assert reached_targets(PLANT, pattern, steps) == list(range(len(pattern)))
+    kinds = [e.kind for s in steps for e in s.events]
+    assert kinds.count(EventKind.FINISHED) == 1
+    finish = next(s for s in steps if s.finished)
+    h = finish.horizon
+    np.testing.assert_allclose(h.x.ys_bar_m, pattern.targets_m[-1, 0], atol=ROUNDING_M)
+    np.testing.assert_allclose(h.y.ys_bar_m, pattern.targets_m[-1, 1], atol=ROUNDING_M)
+    assert h.x.terminal[1] == 0.0 and h.y.terminal[1] == 0.0
+    assert all(s.finished for s in steps[steps.index(finish):])
+    # Slowdowns and fallbacks happened (the fine stroke and Prop. 1 bind) and are reported.
+    statuses = [s.status for s in steps]
+    assert GovernorStatus.SLOWED in statuses
+    for s in steps[1:]:
+        fallbacks = [e for e in s.events if e.kind == EventKind.FALLBACK]
+        assert bool(fallbacks) == (s.status == GovernorStatus.FALLBACK)
+
+
+def test_paper_mode_terminates_and_stays_feasible():
+    pattern = Pattern.from_points([(0.0, 0.0), (0.02, 0.0), (0.02, 0.01)], [0.0, 0.01, 0.0])
+    cfg = GovernorConfig(speed_search='paper', max_slowdown_iters=40)
+    gov, steps = run(PLANT, cfg, pattern)
+    assert gov.finished
+    recheck(PLANT, cfg, pattern, steps)
+    assert reached_targets(PLANT, pattern, steps) == [0, 1, 2]
+    scales = {s.speed_scale for s in steps if s.status == GovernorStatus.SLOWED}
+    # Algorithm 1: every slowed scale is a power of sigma.
+    for sc in scales:
+        i = round(math.log(sc) / math.log(0.9))
+        assert sc == pytest.approx(0.9 ** i, rel=1e-12)
+
+
+def test_hard_stopping_tail_alone_is_feasible_too():
+    # Only the full-deceleration tail of docs/internals.md: slower, still feasible.
+    pattern = Pattern.from_points([(0.0, 0.0), (0.015, 0.005)], [0.0, 0.02])
+    cfg = GovernorConfig(soft_stop_factor=0.0)
+    gov, steps = run(PLANT, cfg, pattern)
+    assert gov.finished
+    recheck(PLANT, cfg, pattern, steps)
+    assert reached_targets(PLANT, pattern, steps) == [0, 1]
+
+
+def test_stalled_when_no_slowdown_can_resume():
+    # Only scales 1 and 0.9 are tried: from rest both jump too far for the fine stroke.
+    pattern = Pattern.from_points([(0.0, 0.0), (0.05, 0.0)])
+    cfg = GovernorConfig(speed_search='paper', max_slowdown_iters=1, stall_steps=5)
+    gov, steps = run(PLANT, cfg, pattern, max_steps=200)
+    assert gov.stalled and not gov.finished
+    stalled = [e for s in steps for e in s.events if e.kind == EventKind.STALLED]
+    assert len(stalled) == 1
+    first = next(s.k for s in steps if s.status == GovernorStatus.STALLED)
+    assert all(s.status == GovernorStatus.STALLED for s in steps[first:])
+    recheck(PLANT, cfg, pattern, steps)
+    assert reached_targets(PLANT, pattern, steps) == [0]
+
+
+def test_runs_are_deterministic():
+    pattern = grid(2, 2)
+    a = run(PLANT, GovernorConfig(), pattern, max_steps=120)[1]
+    b = run(PLANT, GovernorConfig(), pattern, max_steps=120)[1]
+    for sa, sb in zip(a, b):
+        np.testing.assert_array_equal(sa.ref_pos_m, sb.ref_pos_m)
+        np.testing.assert_array_equal(sa.horizon.x.ys_bar_m, sb.horizon.x.ys_bar_m)
+        assert sa.status == sb.status
+
+
+def test_start_is_at_rest_on_the_first_target():
+    pattern = Pattern.from_points([(0.01, -0.02), (0.03, -0.02)], [0.1, 0.0])
+    gov = Governor(PLANT, GovernorConfig(), pattern)
+    s = gov.step()
+    assert s.k == 0
+    np.testing.assert_array_equal(s.ref_pos_m, np.broadcast_to([0.01, -0.02], (25, 2)))
+    assert not s.ref_vel_mps.any()
+    reached = [e for e in s.events if e.kind == EventKind.TARGET_REACHED]
+    assert [e.target_index for e in reached] == [0]
+    assert gov.start_hold_s == pytest.approx(0.25)
+
+
+def test_bad_setups_are_refused():
+    pattern = Pattern.from_points([(0.0, 0.0), (0.01, 0.0)])
+    with pytest.raises(ParamError, match='n_fir'):
+        Governor(PLANT, GovernorConfig(n_fir=10), pattern)
+    with pytest.raises(ParamError, match='delta_pos'):
+        Governor(PLANT, GovernorConfig(delta_pos_m=0.0095), pattern)
+    with pytest.raises(ParamError, match='delta_vel'):
+        Governor(PLANT, GovernorConfig(delta_vel_mps=0.2), pattern)
+    reach = pattern_reach_m(PLANT, GovernorConfig())
+    assert reach == pytest.approx((0.247, 0.247))
+    with pytest.raises(PatternError, match='target 1'):
+        Governor(PLANT, GovernorConfig(), Pattern.from_points([(0.0, 0.0), (0.0, 0.2471)]))
+    Governor(PLANT, GovernorConfig(), Pattern.from_points([(0.0, 0.0), (0.0, 0.247)]))
+
+
+def test_config_is_validated_and_read_from_params():
+    cfg = GovernorConfig.from_params({'governor.n_fir': 300, 'governor.speed_search': 'paper',
+                                      'mpc.horizon': 3})
+    assert cfg.n_fir == 300 and cfg.speed_search == 'paper'
+    assert cfg.min_speed_scale == pytest.approx(0.9 ** 60)
+    assert 'governor.delta_pos_m' in GovernorConfig.keys()
+    for bad in ({'slowdown_factor': 1.0}, {'speed_search': 'fast'}, {'n_fir': 0},
+                {'delta_pos_m': -0.001}, {'scale_growth': 0.5}, {'max_slowdown_iters': 2.5}):
+        with pytest.raises(ParamError):
+            GovernorConfig(**bad)
+    with pytest.raises(ParamError, match='governor.'):
+        GovernorConfig.from_params({'governor.slowdown_factor': 1.5})
+
+
+@st.composite
+def scenarios(draw):
+    nf = draw(st.sampled_from([10, 25]))
+    flat = {
+        'timing.nf': nf, 'timing.horizon_n': draw(st.sampled_from([3, 12, 40])),
+        'fine.x.stroke_m': draw(st.floats(0.006, 0.015)),
+        'fine.y.stroke_m': draw(st.floats(0.006, 0.015)),
+        'fine.x.v_max_mps': draw(st.floats(2.0, 4.0)),
+        'fine.y.a_max_mps2': draw(st.floats(60.0, 150.0)),
+    }
+    for ax in ('x', 'y'):
+        flat[f'coarse.{ax}.inertia_kg'] = draw(st.floats(20.0, 45.0))
+        flat[f'coarse.{ax}.damping_nspm'] = draw(st.floats(20.0, 300.0))
+    plant = PlantConfig.from_params(flat)
+    d = min(plant.fine[a].stroke_m - plant.intersample_margin_m(n) for a, n in
+            ((0, 'x'), (1, 'y')))
+    cfg = GovernorConfig(
+        n_fir=draw(st.sampled_from([100, 250])),    # windows of 0.1 s and more
+        delta_pos_m=draw(st.floats(0.0005, 0.5 * d)),
+        delta_vel_mps=draw(st.floats(0.02, 0.06)),
+        speed_search=draw(st.sampled_from(['bisect', 'bisect', 'paper'])),
+        soft_stop_factor=draw(st.sampled_from([0.5, 1.0])),
+        max_slowdown_iters=45)
+    n = draw(st.integers(2, 4))
+    pts = [(0.0, 0.0)]
+    while len(pts) < n:
+        p = (draw(st.floats(-0.02, 0.02)), draw(st.floats(-0.02, 0.02)))
+        if max(abs(p[0] - pts[-1][0]), abs(p[1] - pts[-1][1])) > 5e-4:
+            pts.append(p)
+    dwell = [draw(st.sampled_from([0.0, 0.0, 0.004, 0.03])) for _ in pts]
+    return plant, cfg, Pattern.from_points(pts, dwell)
+
+
+@settings(derandomize=True, max_examples=100, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.large_base_example])
+@given(scenario=scenarios())
+def test_random_scenarios_are_feasible_and_finish(scenario):
+    plant, cfg, pattern = scenario
+    try:
+        gov, steps = run(plant, cfg, pattern, max_steps=2500)
+    except ParamError:
+        assume(False)                 # e.g. a box at rest that u_max cannot keep: refused
+    assert gov.finished, f'not finished after {len(steps)} steps'
+    recheck(plant, cfg, pattern, steps)
+    assert reached_targets(plant, pattern, steps) == list(range(len(pattern)))

@@ -1,0 +1,65 @@
+"""The node graph in one executor, lockstep, against the offline closed loop (simulate)."""
+
+import numpy as np
+import pytest
+
+from graph_harness import DEFAULT_PARAMS, GRID, IRREGULAR, run_graph_in_process
+
+pytestmark = pytest.mark.ros
+
+# Metrics that measure the computer (wall-clock solve times), not the run.
+TIMING_METRICS = ('mpc_solve_ms_mean', 'mpc_solve_ms_p99', 'deadline_misses')
+
+
+@pytest.fixture
+def rclpy_context():
+    import rclpy
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def offline_and_graph(pattern_path, rclpy_context):
+    from dualstage_sim.closed_loop import run
+    from dualstage_sim.scenario import Scenario
+    scenario = Scenario.from_yaml(DEFAULT_PARAMS)
+    pattern = scenario.load_pattern(pattern_path)
+    offline = run(scenario, pattern, progress=False)
+    sim, received, wall = run_graph_in_process(DEFAULT_PARAMS, pattern_path)
+    return scenario, pattern, offline, sim, received, wall
+
+
+def compare(scenario, pattern, offline, sim, received):
+    from dualstage_sim.metrics import compute_metrics
+    from dualstage_sim.recording import sampled_peaks, trajectory_from_messages
+    assert sim.status == 'finished'
+    traj = trajectory_from_messages(scenario, pattern, received)
+    n = offline.trajectory['torque_nm'].shape[0]
+    assert traj['torque_nm'].shape[0] == n, 'graph and offline ran a different number of ticks'
+    for channel in ('torque_nm', 'fine_cmd_m', 'coarse_pos_m', 'fine_pos_m', 'ref_pos_m'):
+        np.testing.assert_allclose(traj[channel], offline.trajectory[channel], rtol=0,
+                                   atol=1e-9, err_msg=channel)
+    ours = compute_metrics(traj)
+    theirs = compute_metrics(sampled_peaks(offline.trajectory))
+    for key, value in theirs.items():
+        if key in TIMING_METRICS:
+            continue
+        if isinstance(value, float):
+            assert ours[key] == pytest.approx(value, rel=0, abs=1e-9), key
+        else:
+            assert ours[key] == value, key
+    return ours
+
+
+@pytest.mark.slow
+def test_lockstep_graph_reproduces_simulate_on_default_scenario(rclpy_context):
+    scenario, pattern, offline, sim, received, wall = offline_and_graph(GRID, rclpy_context)
+    metrics = compare(scenario, pattern, offline, sim, received)
+    assert metrics['points_reached'] == metrics['points_total']
+
+
+def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context):
+    scenario, pattern, offline, sim, received, wall = offline_and_graph(IRREGULAR,
+                                                                        rclpy_context)
+    compare(scenario, pattern, offline, sim, received)
+    assert sim.misses_fine == 0 and sim.misses_coarse == 0

@@ -1,0 +1,422 @@
+"""The recorder node: every topic recorded as received, stamps as log times, kill durability."""
+
+import json
+import os
+from pathlib import Path
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import pytest
+
+from dualstage_sim import bag_reader
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parent.parent
+SOURCE_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim')]
+N_PER_TOPIC = 40
+
+
+@pytest.fixture
+def ros_context():
+    """Yield an initialised rclpy context of its own; shut it down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def make_message(topic, i):
+    """Return the i-th test message of `topic`: header stamp 1 s + i ms + a topic offset."""
+    from dualstage_common import topics
+    from dualstage_sim.recorder_node import message_class
+    msg = message_class(topics.TOPIC_TYPES[topic])()
+    offset = sorted(topics.TOPIC_TYPES).index(topic)  # distinct stamps across topics too
+    msg.header.stamp.sec = 1 + i // 1000
+    msg.header.stamp.nanosec = (i % 1000) * 1_000_000 + offset * 1000
+    msg.header.frame_id = 'table'
+    if hasattr(msg, 'step'):
+        msg.step = i
+    if topic == topics.COARSE_REF:
+        msg.ys_bar_x_m = [0.001 * i] * 3
+    if topic == topics.EVENTS:
+        msg.kind = 2  # TARGET_REACHED: does not end the run
+        msg.cause = f'event {i}'
+    return msg
+
+
+def stamp_ns(msg):
+    """Return the header stamp of msg [ns]."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def spin_until(executor, condition, timeout):
+    """Spin until condition() or the timeout; return condition()."""
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    return condition()
+
+
+def test_header_stamp_decoding():
+    """The 12-byte CDR prefix gives the stamp; anything else falls back (None)."""
+    from rclpy.serialization import serialize_message
+
+    from dualstage_common import topics
+    from dualstage_sim.recorder_node import header_stamp_ns
+    for topic in topics.TOPIC_TYPES:
+        msg = make_message(topic, 1234)
+        assert header_stamp_ns(serialize_message(msg)) == stamp_ns(msg)
+    assert header_stamp_ns(b'\x00\x00\x00\x00' + struct.pack('>iI', 3, 5)) == 3_000_000_005
+    assert header_stamp_ns(b'\x00\x01\x00\x00' + struct.pack('<iI', 3, 5)) == 3_000_000_005
+    assert header_stamp_ns(b'\x00\x01\x00\x00\x01') is None  # too short
+    assert header_stamp_ns(b'\x00\x02\x00\x00' + bytes(8)) is None  # parameter list CDR
+    assert header_stamp_ns(b'\x00\x01\x00\x00' + struct.pack('<iI', -1, 0)) is None
+    assert header_stamp_ns(b'\x00\x01\x00\x00' + struct.pack('<iI', 0, 10**9)) is None
+
+
+def test_records_every_topic_with_stamps_as_log_times(tmp_path, ros_context):
+    """N messages of each type in one executor -> the bag holds them all, log time = stamp."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.serialization import deserialize_message
+    from rosbags.highlevel import AnyReader
+
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_sim.recorder_node import counts_path, message_class, RecorderNode
+
+    out = tmp_path / 'run'
+    recorder = RecorderNode(str(out), context=ros_context)
+    talker = rclpy.create_node('talker', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    executor.add_node(talker)
+    pubs = {t: talker.create_publisher(message_class(ty), t, qos_for(t))
+            for t, ty in topics.TOPIC_TYPES.items()}
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()),
+                      10.0), 'recorder did not match'
+    sent = {t: [] for t in pubs}
+    for i in range(N_PER_TOPIC):
+        for topic, pub in pubs.items():
+            msg = make_message(topic, i)
+            pub.publish(msg)
+            sent[topic].append(msg)
+        executor.spin_once(timeout_sec=0)
+    total = N_PER_TOPIC * len(pubs)
+    assert spin_until(executor, lambda: sum(recorder.received.values()) >= total, 10.0)
+    report = recorder.close()
+    executor.shutdown()
+    recorder.destroy_node()
+    talker.destroy_node()
+
+    assert report['received_total'] == report['written_total'] == total
+    assert json.loads(counts_path(out).read_text()) == report
+    summary = bag_reader.bag_summary(out)
+    assert summary.complete and summary.profile == 'ros2'
+    assert summary.counts == {t: N_PER_TOPIC for t in topics.TOPIC_TYPES}
+    by_topic = {t: [] for t in pubs}
+    for m in bag_reader.read_messages(out):
+        by_topic[m.topic].append(m)
+    for topic, messages in by_topic.items():
+        assert [m.log_time_ns for m in messages] == [stamp_ns(s) for s in sent[topic]]
+        cls = message_class(topics.TOPIC_TYPES[topic])
+        assert [deserialize_message(m.data, cls) for m in messages] == sent[topic]
+    # offered QoS = the project's QoS; schemas with qualified dependency names
+    assert '- history: 1\n  depth: 200\n  reliability: 1' in \
+        summary.topics[topics.REF].offered_qos_profiles
+    from mcap.reader import make_reader
+    with open(bag_reader.resolve_mcap(out), 'rb') as stream:
+        schemas = make_reader(stream).get_summary().schemas.values()
+        assert all('MSG: std_msgs/msg/Header' in s.data.decode() for s in schemas)
+    # an independent reader decodes every message
+    with AnyReader([out]) as reader:
+        seen = {}
+        for connection, timestamp, raw in reader.messages():
+            msg = reader.deserialize(raw, connection.msgtype)
+            assert timestamp == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            seen[connection.topic] = seen.get(connection.topic, 0) + 1
+    assert seen == {t: N_PER_TOPIC for t in topics.TOPIC_TYPES}
+
+
+def test_stop_on_finished_after_the_grace_period(tmp_path, ros_context):
+    """A FINISHED event sets `done` once the grace period has passed, not before."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_sim.recorder_node import message_class, RecorderNode
+
+    recorder = RecorderNode(str(tmp_path / 'run'), stop_on_finished=True, grace_s=0.3,
+                            context=ros_context)
+    talker = rclpy.create_node('talker', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    executor.add_node(talker)
+    pub = talker.create_publisher(message_class(topics.TOPIC_TYPES[topics.EVENTS]),
+                                  topics.EVENTS, qos_for(topics.EVENTS))
+    assert spin_until(executor, lambda: pub.get_subscription_count() > 0, 10.0)
+    event = make_message(topics.EVENTS, 0)
+    pub.publish(event)
+    assert spin_until(executor, lambda: recorder.received[topics.EVENTS] == 1, 5.0)
+    assert not recorder.done and recorder.finished_kind is None
+    event.kind = 3  # FINISHED
+    pub.publish(event)
+    assert spin_until(executor, lambda: recorder.finished_kind == 3, 5.0)
+    seen = time.monotonic()
+    assert not recorder.done
+    assert spin_until(executor, lambda: recorder.done, 5.0)
+    assert time.monotonic() - seen >= 0.25
+    assert recorder.close()['finished'] == 'FINISHED'
+    executor.shutdown()
+    recorder.destroy_node()
+    talker.destroy_node()
+
+
+def test_undecodable_stamp_falls_back_to_the_last_stamp(tmp_path, ros_context):
+    """A negative stamp is refused; the message is kept with the last good stamp."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_sim.recorder_node import message_class, RecorderNode
+
+    recorder = RecorderNode(str(tmp_path / 'run'), context=ros_context)
+    talker = rclpy.create_node('talker', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    executor.add_node(talker)
+    pub = talker.create_publisher(message_class(topics.TOPIC_TYPES[topics.STATE]),
+                                  topics.STATE, qos_for(topics.STATE))
+    assert spin_until(executor, lambda: pub.get_subscription_count() > 0, 10.0)
+    good, bad = make_message(topics.STATE, 7), make_message(topics.STATE, 8)
+    bad.header.stamp.sec = -1
+    pub.publish(good)
+    pub.publish(bad)
+    assert spin_until(executor, lambda: recorder.received[topics.STATE] == 2, 5.0)
+    report = recorder.close()
+    assert report['topics'][topics.STATE]['stamp_fallbacks'] == 1
+    times = [m.log_time_ns for m in bag_reader.read_messages(tmp_path / 'run')]
+    assert times == [stamp_ns(good), stamp_ns(good)]
+    executor.shutdown()
+    recorder.destroy_node()
+    talker.destroy_node()
+
+
+# Publisher process: paced messages on state/ref/fine_cmd (the 1/Tf topics), step = i and
+# stamp = i ms on each; prints 'sent N' after each phase. argv: rate_hz duration_s pause_s
+# burst (a second phase of `burst` messages per topic after a pause).
+PUBLISHER = textwrap.dedent("""
+    import sys, time
+    sys.path[:0] = sys.argv[5:]
+    import rclpy
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_sim.recorder_node import message_class
+    rate, duration, pause, burst = (float(sys.argv[1]), float(sys.argv[2]),
+                                    float(sys.argv[3]), int(sys.argv[4]))
+    rclpy.init()
+    node = rclpy.create_node('paced_talker')
+    names = (topics.STATE, topics.REF, topics.FINE_CMD)
+    pubs = [node.create_publisher(message_class(topics.TOPIC_TYPES[t]), t, qos_for(t))
+            for t in names]
+    msgs = [message_class(topics.TOPIC_TYPES[t])() for t in names]
+    deadline = time.monotonic() + 20
+    while not all(p.get_subscription_count() for p in pubs):
+        assert time.monotonic() < deadline, 'no recorder'
+        time.sleep(0.01)
+    time.sleep(0.2)
+    i = 0
+    def send(count):
+        global i
+        for _ in range(count):
+            for pub, msg in zip(pubs, msgs):
+                msg.step = i
+                msg.header.stamp.sec, ns = divmod(i * 1_000_000, 1_000_000_000)
+                msg.header.stamp.nanosec = ns
+                pub.publish(msg)
+            i += 1
+    n = int(rate * duration / len(pubs))
+    start = time.monotonic()
+    while i < n:
+        due = min(n, int((time.monotonic() - start) * rate / len(pubs)) + 1)
+        send(due - i)
+        time.sleep(0.0005)
+    print('sent', i * len(pubs), round(time.monotonic() - start, 3), flush=True)
+    time.sleep(pause)
+    send(burst)
+    print('sent', i * len(pubs), flush=True)
+    sys.stdin.readline()  # keep the publishers until the test says so
+""")
+
+
+def start_publisher(rate_hz, duration_s, pause_s=0.0, burst=0):
+    """Start the paced publisher process."""
+    return subprocess.Popen(
+        [sys.executable, '-c', PUBLISHER, str(rate_hz), str(duration_s), str(pause_s),
+         str(burst), *SOURCE_PATHS],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def read_sent(proc):
+    """Return the count of the next 'sent N ...' line of the publisher."""
+    line = proc.stdout.readline()
+    assert line.startswith('sent'), f'publisher: {line!r}'
+    return int(line.split()[1])
+
+
+EXECUTORS = ('single', 'events')
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('executor_kind', EXECUTORS)
+def test_keeps_up_with_4000_messages_per_second(tmp_path, ros_context, executor_kind):
+    """Either executor, publisher in another process, 4000 msgs/s for 2 s: none lost."""
+    from dualstage_sim.recorder_node import make_executor, RecorderNode
+
+    recorder = RecorderNode(str(tmp_path / 'run'), context=ros_context)
+    executor = make_executor(executor_kind, ros_context)
+    executor.add_node(recorder)
+    proc = start_publisher(4000, 2.0)
+    try:
+        # spin while the publisher runs; its first line comes at the end of the paced phase
+        lines = []
+        reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()),
+                                  daemon=True)
+        reader.start()
+        assert spin_until(executor, lambda: bool(lines), 30.0), 'publisher did not finish'
+        assert lines[0].startswith('sent'), lines
+        sent, paced_s = int(lines[0].split()[1]), float(lines[0].split()[2])
+        assert spin_until(executor, lambda: sum(recorder.received.values()) >= sent, 10.0)
+        assert sent == 7998 and paced_s < 2.5
+        report = recorder.close()
+    finally:
+        proc.kill()
+        proc.wait()
+        executor.shutdown()
+        recorder.destroy_node()
+    assert report['received_total'] == report['written_total'] == sent
+    assert bag_reader.bag_summary(tmp_path / 'run').message_count == sent
+
+
+RECORDER = [sys.executable, '-m', 'dualstage_sim.recorder_node']
+
+
+def recorder_env():
+    """Return the environment of a recorder subprocess: the source trees first."""
+    path = os.pathsep.join([*SOURCE_PATHS, *filter(None, [os.environ.get('PYTHONPATH')])])
+    return dict(os.environ, PYTHONPATH=path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('executor_kind', EXECUTORS)
+def test_sigkilled_recorder_leaves_a_readable_file_up_to_the_last_flush(tmp_path,
+                                                                        executor_kind):
+    """
+    A SIGKILL loses at most the last flush period (0.5 s) of traffic; the rest reads back.
+
+    Phase 1 (1500 messages) is followed by a 1 s pause, longer than the flush bound, so it
+    must be complete; the burst right before the kill may be lost in part.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from dualstage_common import topics
+    from dualstage_sim.recorder_node import message_class
+    out = tmp_path / 'run'
+    env = recorder_env()
+    rec = subprocess.Popen([*RECORDER, '--out', str(out), '--executor', executor_kind],
+                           stdout=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    proc = start_publisher(1500, 1.0, pause_s=1.0, burst=300)
+    try:
+        phase1 = read_sent(proc)
+        total = read_sent(proc)
+        os.kill(rec.pid, signal.SIGKILL)
+        rec.wait(timeout=10)
+    finally:
+        proc.kill()
+        proc.wait()
+        if rec.poll() is None:
+            rec.kill()
+            rec.wait()
+        rec.stdout.close()
+    assert rec.returncode == -signal.SIGKILL
+    report = bag_reader.ReadReport()
+    messages = list(bag_reader.read_messages(out, report=report))
+    assert not report.complete
+    print(f'kill: {total} sent, {len(messages)} recovered, {total - len(messages)} lost')
+    assert phase1 <= len(messages) <= total
+    for topic in (topics.STATE, topics.REF, topics.FINE_CMD):
+        cls = message_class(topics.TOPIC_TYPES[topic])
+        steps = [deserialize_message(m.data, cls).step for m in messages if m.topic == topic]
+        assert steps == list(range(len(steps))) and len(steps) >= phase1 // 3
+    # metadata.yaml describes what is durable; repair makes it complete for any reader
+    assert bag_reader.repair(out).messages == len(messages)
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        assert sum(1 for _ in reader.messages()) == len(messages)
+
+
+def test_clean_sigterm_and_sigint_lose_nothing(tmp_path):
+    """SIGTERM (and SIGINT) close the recording: complete file, counts printed and saved."""
+    from dualstage_sim.recorder_node import counts_path
+    env = recorder_env()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        out = tmp_path / f'run_{sig.name}'
+        rec = subprocess.Popen([*RECORDER, '--out', str(out)], stdout=subprocess.PIPE,
+                               text=True, env=env, cwd=tmp_path)
+        proc = start_publisher(1000, 0.3)
+        try:
+            sent = read_sent(proc)
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:  # wait until the recorder has them all
+                time.sleep(0.2)
+                meta = out / 'metadata.yaml'
+                if meta.is_file() and f'message_count: {sent}\n' in meta.read_text():
+                    break
+            rec.send_signal(sig)
+            stdout, _ = rec.communicate(timeout=10)
+        finally:
+            proc.kill()
+            proc.wait()
+            if rec.poll() is None:
+                rec.kill()
+                rec.wait()
+        assert rec.returncode == 0, stdout
+        assert f'stopping (signal {sig.name})' in stdout
+        assert f'total {sent:>{33 - len("total")}} {sent:>9}' in stdout
+        counts = json.loads(counts_path(out).read_text())
+        assert counts['written_total'] == counts['received_total'] == sent
+        summary = bag_reader.bag_summary(out)
+        assert summary.complete and summary.message_count == sent
+
+
+@pytest.mark.slow
+def test_sigkill_under_continuous_traffic_loses_at_most_the_flush_bound(tmp_path):
+    """Killed while 1500 msgs/s flow: lost <= 0.5 s x 1500 msgs/s (+ 150 in flight)."""
+    out = tmp_path / 'run'
+    rec = subprocess.Popen([*RECORDER, '--out', str(out)], stdout=subprocess.PIPE, text=True,
+                           env=recorder_env(), cwd=tmp_path)
+    proc = start_publisher(1500, 2.0)
+    try:
+        sent = read_sent(proc)  # printed right after the last message of the paced phase
+        os.kill(rec.pid, signal.SIGKILL)
+        rec.wait(timeout=10)
+    finally:
+        proc.kill()
+        proc.wait()
+        if rec.poll() is None:
+            rec.kill()
+            rec.wait()
+        rec.stdout.close()
+    recovered = sum(1 for _ in bag_reader.read_messages(out))
+    print(f'kill under traffic: {sent} sent, {recovered} recovered, {sent - recovered} lost')
+    assert sent - recovered <= 0.5 * 1500 + 150

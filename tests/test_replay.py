@@ -1,0 +1,244 @@
+"""The replay node: recorded bytes back onto their topics, in order, timed, filtered."""
+
+from collections import Counter
+from pathlib import Path
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from dualstage_sim import bag_reader
+from dualstage_sim.bag_writer import BagWriter
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parent.parent
+T0_NS = 5_000_000_000  # the recording starts at sim time 5 s
+TICK_NS = 2_000_000  # 2 ms between state samples
+N_STATE = 100  # 0.2 s of recording
+
+
+@pytest.fixture
+def ros_context():
+    """Yield an initialised rclpy context of its own; shut it down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def recording(tmp_path):
+    """Write a small bag: state every 2 ms, coarse_cmd every 5th tick, 2 events."""
+    from rclpy.serialization import serialize_message
+
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_msgs.msg import CoarseCommand, GovernorEvent, StageState
+    from dualstage_sim.recorder_node import offered_qos
+
+    path = tmp_path / 'bag'
+    with BagWriter(path) as writer:
+        for topic in (topics.STATE, topics.COARSE_CMD, topics.EVENTS):
+            writer.add_topic(topic, topics.TOPIC_TYPES[topic], qos=offered_qos(qos_for(topic)))
+        for i in range(N_STATE):
+            t = T0_NS + i * TICK_NS
+            sec, nsec = divmod(t, 1_000_000_000)
+            state = StageState(step=i, coarse_pos_x_m=1e-3 * i)
+            state.header.stamp.sec, state.header.stamp.nanosec = sec, nsec
+            writer.write(topics.STATE, serialize_message(state), t)
+            if i % 5 == 0:
+                cmd = CoarseCommand(step=i // 5, torque_x_nm=0.01 * i)
+                cmd.header.stamp = state.header.stamp
+                writer.write(topics.COARSE_CMD, serialize_message(cmd), t)
+            if i in (10, 90):
+                event = GovernorEvent(step=i, kind=2, target_index=i, cause=f'reached {i}')
+                event.header.stamp = state.header.stamp
+                writer.write(topics.EVENTS, serialize_message(event), t)
+    return path
+
+
+def options(*argv):
+    """Return parsed replay options."""
+    from dualstage_sim.replay_node import build_parser
+    return build_parser().parse_args([*map(str, argv)])
+
+
+def deep(qos, depth=1000):
+    """Return qos with a deep queue: the test checks replay, not its own scheduling."""
+    qos.depth = depth
+    return qos
+
+
+class Sink:
+    """A raw subscriber on every topic of the recording (and /clock): what arrives, when."""
+
+    def __init__(self, context, topic_types):
+        import rclpy
+        from rosgraph_msgs.msg import Clock
+
+        from dualstage_common.ros_support import qos_for
+        from dualstage_sim.recorder_node import message_class
+        self.node = rclpy.create_node('sink', context=context)
+        self.got = {topic: [] for topic in topic_types}
+        self.arrival = []
+        self.clock = []
+        for topic, type_name in topic_types.items():
+            self.node.create_subscription(
+                message_class(type_name), topic,
+                lambda data, topic=topic: self._on(topic, data), deep(qos_for(topic)), raw=True)
+        self.node.create_subscription(Clock, '/clock', self.clock.append, 10)
+
+    def _on(self, topic, data):
+        self.got[topic].append(data)
+        self.arrival.append(time.monotonic())
+
+
+def play_into(context, replay, sink, expected, timeout=20.0):
+    """Play `replay` in a thread while spinning `sink` until `expected` messages arrived."""
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(sink.node)
+    deadline = time.monotonic() + 10
+    pubs = list(replay.publishers_by_topic.values())
+    while not all(p.get_subscription_count() for p in pubs):
+        assert time.monotonic() < deadline, 'sink did not match the replay publishers'
+        executor.spin_once(timeout_sec=0.02)
+    done = threading.Event()
+    started = time.monotonic()
+    thread = threading.Thread(target=lambda: (replay.play(), done.set()), daemon=True)
+    thread.start()
+    deadline = time.monotonic() + timeout
+    while (sum(map(len, sink.got.values())) < expected or not done.is_set()) \
+            and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    ended = time.monotonic()
+    for _ in range(20):  # a little more for anything still in flight
+        executor.spin_once(timeout_sec=0.01)
+    thread.join(timeout=5)
+    executor.shutdown()
+    return started, ended
+
+
+def recorded(path, topics=None):
+    """Return topic -> [data] of a recording."""
+    out = {}
+    for m in bag_reader.read_messages(path):
+        if topics is None or m.topic in topics:
+            out.setdefault(m.topic, []).append(m.data)
+    return out
+
+
+def test_replays_every_message_in_order_with_the_same_bytes(recording, ros_context):
+    """Count, per-topic order and payload bytes equal the recording; rate 2 halves the time."""
+    from dualstage_sim.replay_node import ReplayNode
+    summary = bag_reader.bag_summary(recording)
+    replay = ReplayNode(options(recording, '--rate', 2.0, '--clock', 200), context=ros_context)
+    sink = Sink(ros_context, summary.types)
+    started, _ = play_into(ros_context, replay, sink, summary.message_count)
+    assert sink.got == recorded(recording)
+    assert replay.published == summary.counts
+    # timing: 0.198 s of recording at rate 2 -> ~0.1 s (generous bounds for a loaded host)
+    span = sink.arrival[-1] - sink.arrival[0]
+    assert 0.05 < span < 0.6, span
+    # /clock: recorded sim time, non-decreasing, from the first to about the last stamp
+    stamps = [c.clock.sec * 10**9 + c.clock.nanosec for c in sink.clock]
+    assert stamps and stamps == sorted(stamps)
+    assert T0_NS <= stamps[0] and stamps[-1] <= T0_NS + (N_STATE + 50) * TICK_NS
+    replay.destroy_node()
+    sink.node.destroy_node()
+
+
+def test_schedule_scales_the_recorded_timing(recording, ros_context):
+    """The node's schedule: offsets (t - t0 - offset) / rate, filtered, in log-time order."""
+    from dualstage_common import topics
+    from dualstage_sim.replay_node import ReplayNode
+    replay = ReplayNode(options(recording, '--rate', 2.5, '--start-offset', 0.05,
+                                '--topics', topics.STATE), context=ros_context)
+    items = list(replay.schedule())
+    t_ref = T0_NS + 50_000_000
+    assert [i.log_time_ns for i in items] == [T0_NS + k * TICK_NS for k in range(25, N_STATE)]
+    for item in items:
+        assert item.topic == topics.STATE
+        assert item.wall_offset_s == pytest.approx((item.log_time_ns - t_ref) / 1e9 / 2.5,
+                                                   abs=1e-12)
+    replay.destroy_node()
+
+
+def test_topic_filter_and_start_offset(recording, ros_context):
+    """--topics plays only those; --start-offset skips the first seconds of the recording."""
+    from dualstage_common import topics
+    from dualstage_sim.replay_node import ReplayNode
+    summary = bag_reader.bag_summary(recording)
+    replay = ReplayNode(options(recording, '--rate', 4, '--start-offset', 0.1,
+                                '--topics', topics.STATE, topics.EVENTS), context=ros_context)
+    assert sorted(replay.publishers_by_topic) == sorted([topics.STATE, topics.EVENTS])
+    sink = Sink(ros_context, summary.types)
+    expected = {t: [m.data for m in bag_reader.read_messages(recording, [t])
+                    if m.log_time_ns >= T0_NS + 100_000_000] for t in (topics.STATE,
+                                                                       topics.EVENTS)}
+    play_into(ros_context, replay, sink, sum(map(len, expected.values())))
+    assert sink.got[topics.COARSE_CMD] == []
+    assert sink.got[topics.STATE] == expected[topics.STATE] and len(expected[topics.STATE]) == 50
+    assert sink.got[topics.EVENTS] == expected[topics.EVENTS] and len(expected[topics.EVENTS]) == 1
+    replay.destroy_node()
+    sink.node.destroy_node()
+
+
+def test_replay_into_the_recorder_reproduces_the_recording(recording, ros_context, tmp_path):
+    """Recording -> replay -> recorder gives the same messages and log times (with loop x2)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualstage_sim.recorder_node import RecorderNode
+    from dualstage_sim.replay_node import ReplayNode
+    replay = ReplayNode(options(recording, '--rate', 5, '--loop'), context=ros_context)
+    recorder = RecorderNode(str(tmp_path / 'again'), context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    deadline = time.monotonic() + 10
+    while not all(p.get_subscription_count() for p in replay.publishers_by_topic.values()):
+        assert time.monotonic() < deadline
+        executor.spin_once(timeout_sec=0.02)
+    stop = threading.Event()
+    thread = threading.Thread(target=replay.play, args=(stop,), daemon=True)
+    thread.start()
+    total = bag_reader.bag_summary(recording).message_count
+    deadline = time.monotonic() + 20
+    while sum(recorder.received.values()) < 2 * total and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    for _ in range(20):  # the rest of what is in flight
+        executor.spin_once(timeout_sec=0.01)
+    stop.set()
+    thread.join(timeout=5)
+    recorder.close()
+    executor.shutdown()
+    again = list(bag_reader.read_messages(tmp_path / 'again'))
+    first = list(bag_reader.read_messages(recording))
+    assert replay.loops >= 2
+    counts = Counter((m.topic, m.log_time_ns, m.data) for m in again)
+    assert set(counts) == {(m.topic, m.log_time_ns, m.data) for m in first}
+    assert min(counts.values()) >= 2  # every message of both loops, none lost
+    recorder.destroy_node()
+    replay.destroy_node()
+
+
+def test_cli_refuses_bad_options_and_answers_help(recording):
+    """--rate 0 and a missing bag are usage errors (exit 2); --help needs no ROS."""
+    from dualstage_sim import replay_node
+    assert replay_node.main([str(recording), '--rate', '0']) == replay_node.EXIT_USAGE
+    assert replay_node.main([str(recording.parent / 'missing')]) == replay_node.EXIT_USAGE
+    proc = subprocess.run([sys.executable, '-m', 'dualstage_sim.replay_node', '--help'],
+                          capture_output=True, text=True, timeout=60,
+                          cwd=recording.parent, env=_env())
+    assert proc.returncode == 0 and '--start-offset' in proc.stdout
+
+
+def _env():
+    import os
+    paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim')]
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [*paths, *filter(None, [os.environ.get('PYTHONPATH')])]))
