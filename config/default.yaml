@@ -14,8 +14,13 @@
       x:
         inertia_kg: 30.0   # [kg] J_s as an equivalent mass: table + workpiece of a small
                            #     inspection XY stage.
-        damping_nspm: 20.0 # [N s/m] b_s: light viscous friction (guides, screw); small, so
-                           #     the linear inter-sample assumption of Sec. 3.1.2 is good.
+        damping_nspm: 300.0  # [N s/m] b_s: lumped damping of the servo-driven axis (friction
+                             #     plus the drive's velocity-loop damping), J_s/b_s = 0.1 s.
+                             #     The paper's box terminal set leaves Prop. 1 a slack of only
+                             #     about delta_vel (b_s/J_s) Ts^2/6 per step: with light
+                             #     damping (20 N s/m) reachability, not the fine stroke,
+                             #     binds; at 300 N s/m eq. 19 (the stroke) binds, as in the
+                             #     paper. The inter-sample margin a_bound Ts^2/8 is 1.56 mm.
         gain_n_per_nm: 628.3185307179587  # [N/(N m)] L = 2 pi / lead, lead 10 mm.
         u_max_nm: 0.5      # [N m] u_max,s: 314 N of thrust, 10.5 m/s^2 on 30 kg: a modest
                            #     servo, so the coarse stage is slow next to the fine stage.
@@ -23,7 +28,7 @@
         v_max_mps: 0.95    # [m/s] v_max,s: the paper's value.
       y:                   # same table in Y (the paper's axes are alike).
         inertia_kg: 30.0         # [kg] as x.
-        damping_nspm: 20.0       # [N s/m] as x.
+        damping_nspm: 300.0      # [N s/m] as x.
         gain_n_per_nm: 628.3185307179587  # [N/(N m)] as x.
         u_max_nm: 0.5            # [N m] as x.
         stroke_m: 0.25           # [m] as x.
@@ -37,8 +42,8 @@
                            #     cell width, so the stroke (not the coarse limits) binds.
         v_max_mps: 3.0     # [m/s] v_max,f: must exceed v_max,s; ref then moves at up to
                            #     v_max,f - v_max,s = 2.05 m/s.
-        a_max_mps2: 100.0  # [m/s^2] a_max,f: 9x the coarse acceleration bound (11.1 m/s^2);
-                           #     ref accelerates at up to 100 - 11.1 = 88.9 m/s^2.
+        a_max_mps2: 100.0  # [m/s^2] a_max,f: 5x the coarse acceleration bound (20.0 m/s^2);
+                           #     ref accelerates at up to 100 - 20.0 = 80.0 m/s^2.
       y:
         omega_radps: 628.3185307179587  # [rad/s] as x.
         zeta: 0.7                       # [-] as x.
@@ -46,7 +51,7 @@
         v_max_mps: 3.0                  # [m/s] as x.
         a_max_mps2: 100.0               # [m/s^2] as x.
     governor:
-      n_fir: 250           # [fine ticks] N_fir: 0.25 s half window (see GovernorConfig: short
+      n_fir: 100           # [fine ticks] N_fir: 0.1 s half window, 4 Ts (see GovernorConfig: short
                            #     windows jerk ys_bar beyond Prop. 1's slack, long ones lag).
       delta_pos_m: 0.003   # [m] delta_pos of the terminal box (14): the paper's value.
       delta_vel_mps: 0.05  # [m/s] delta_vel of the terminal box (14): the paper's value.
@@ -55,7 +60,7 @@
                                   #     of full speed is the slowest scale tried.
       speed_search: bisect        # largest feasible scale by bisection (a monotone proxy of
                                   #     eq. 20); 'paper' is Algorithm 1 as printed.
-      scale_rel_tol: 0.05         # [-] bisection stops within 5 % of the best scale.
+      scale_rel_tol: 0.1          # [-] bisection stops within 10 % of the best scale.
       scale_growth: 1.4           # [-] the committed speed scale grows at most 1.4x per step
                                   #     (a smooth recovery after a slowdown).
       soft_stop_factor: 1.0       # [N_fir Tf] braking time of the preferred soft stopping

@@ -25,12 +25,14 @@ def overrides(params: Path, pattern: Path, **extra: Any) -> list:
 
 
 def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
-                         executor_kind: str = 'single', **extra: Any):
+                         executor_kind: str = 'single', recorder_out: Path | None = None,
+                         **extra: Any):
     """
     Run governor, mpc, fine and sim nodes plus a probe in one executor until the sim is done.
 
-    Return (sim node, [(topic, message)] in arrival order, wall time [s]). rclpy must be
-    initialised by the caller's fixture.
+    With recorder_out, a RecorderNode records the run there too. Return (sim node,
+    [(topic, message)] in arrival order, wall time [s]). rclpy must be initialised by the
+    caller's fixture.
     """
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -49,9 +51,12 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
         cls = getattr(dmsg, type_name.rsplit('/', 1)[1])
         probe.create_subscription(cls, topic, lambda m, t=topic: received.append((t, m)),
                                   qos_for(topic))
-    extra_sub = {'sim.start_subscribers': 4}
     nodes = [GovernorNode(parameter_overrides=ov), MpcNode(parameter_overrides=ov),
              FineNode(parameter_overrides=ov)]
+    if recorder_out is not None:
+        from dualstage_sim.recorder_node import RecorderNode
+        nodes.append(RecorderNode(str(recorder_out)))
+    extra_sub = {'sim.start_subscribers': len(nodes) + 1}
     from rclpy.parameter import Parameter
     sim = SimNode(parameter_overrides=ov + [Parameter(k, value=v)
                                             for k, v in extra_sub.items()])
@@ -73,5 +78,7 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
         wall = time.perf_counter() - t0
         executor.shutdown()
         for n in nodes + [sim, probe]:
+            if hasattr(n, 'close'):
+                n.close()
             n.destroy_node()
     return sim, received, wall

@@ -263,7 +263,10 @@ def test_graph_plan_command_lines(tmp_path):
     assert 'pattern_file:=/g.csv' in by_name['sim'] and 'sim.start_subscribers:=4' in \
         by_name['sim']
     assert '--stop-on-finished' in by_name['recorder']
-    assert by_name['recorder'][by_name['recorder'].index('--out') + 1] == str(tmp_path / 'run')
+    recorder = by_name['recorder']
+    assert recorder[recorder.index('--out') + 1] == str(tmp_path / 'run')
+    assert recorder[recorder.index('--params') + 1] == '/p.yaml'
+    assert recorder[recorder.index('--pattern') + 1] == '/g.csv'
 
 
 def test_bringup_refuses_missing_inputs(tmp_path, capsys):

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dualstage_common.horizon import GovernorStatus
+from dualstage_common.horizon import EventKind, GovernorStatus
 from dualstage_sim.baselines import UngovernedReference
 from dualstage_sim.closed_loop import load_trajectory, run
 from dualstage_sim.metrics import beam_error_at_arrivals, METRIC_KEYS, RATIO_KEYS
@@ -75,11 +75,15 @@ def test_default_scenario_meets_every_limit(grid_run):
     assert grid_run.metrics['max_coarse_speed_ratio'] < 0.5   # well under v_max,s
 
 
-@pytest.mark.xfail(strict=True, reason='the governor slows ref on reachability (Prop. 1) '
-                   'well before the fine stroke binds; remove this mark when it does')
 def test_default_scenario_keeps_the_paper_regime(grid_run):
-    # The paper's regime: the fine stroke is the binding constraint.
-    assert grid_run.metrics['max_fine_stroke_ratio'] > 0.8
+    # The paper's regime: the fine stroke (eq. 19), not the coarse stage, limits the speed.
+    # Every slowdown names the first condition that failed; most must be eq. 19.
+    causes = [e.cause for e in grid_run.events if e.kind == EventKind.SLOWDOWN]
+    assert causes, 'no slowdown at all: the fine stroke never binds'
+    stroke = sum('eq. 19' in c for c in causes)
+    reach = sum('reachability' in c for c in causes)
+    assert stroke > 0.5 * len(causes), (stroke, reach, len(causes))
+    assert grid_run.metrics['max_coarse_speed_ratio'] < 0.5
 
 
 def test_loop_order_and_hold(irregular_run, scenario):

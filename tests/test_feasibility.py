@@ -55,7 +55,7 @@ def test_the_torque_limit_breaks_reachability(model):
 
 def test_a_reference_off_the_dynamics_by_micrometres_breaks_reachability(model):
     # Prop. 1 leaves a slack of only delta_vel (b/J) Ts^2 / 6 in the position row, measured
-    # along the direction the input cannot compensate (about 3.5 um with these numbers).
+    # along the direction the input cannot compensate (about 52 um with these numbers).
     a = PLANT.coarse.x
     slack = DV * (a.damping_nspm / a.inertia_kg) * PLANT.timing.ts_s ** 2 / 6
     x = np.array([0.05, 0.02])
@@ -206,13 +206,24 @@ def test_chain_checker_names_the_first_failure(model):
     checker = ChainChecker(models)
     rows = np.zeros((4, 8))
     assert checker.first_violation(rows) is None                # at rest everything holds
+    # ref_min(2) of y 0.1 mm beyond what eq. 19 allows around ys_bar = 0: |R| + dp <= d.
     bad = rows.copy()
-    bad[2, 6 + 1] = -0.0075                                     # ref_min(2) of y too low
+    bad[2, 6 + 1] = -(models[1].stroke_bound_m - DP) - 1e-4
     assert checker.first_violation(bad) == (2, 1, Violation.REF_MIN)
-    bad = rows.copy()
-    bad[3, 0] = 1e-5                                            # x jumps 10 um at step 3
-    bad[3, 4:8] = 1e-5
-    assert checker.first_violation(bad) == (3, 0, Violation.REACH)
+    bad[2, 6 + 1] += 2e-4                                       # 0.1 mm inside: holds
+    assert checker.first_violation(bad) is None
+    # A position jump of the box at rest: the tightest vertex (-dp, -dv) of box(m-1) can
+    # reach box(m) = box(jump, 0) iff jump <= dv (B_pos (1 + A_vel,vel) / B_vel - A_pos,vel)
+    # (its position-row lower bound on u against its velocity-row upper bound).
+    (_, a12), (_, a22) = model.a
+    slack = DV * (model.b[0] * (1.0 + a22) / model.b[1] - a12)
+    assert slack > 0.0
+    for factor, want in ((0.5, None), (1.5, (3, 0, Violation.REACH))):
+        bad = rows.copy()
+        bad[3, 0] = factor * slack                              # x jumps at step 3
+        bad[3, 4:8] = factor * slack                            # ref there too: eq. 19 holds
+        assert checker.first_violation(bad) == want
+        assert reachable(model, np.zeros(2), bad[3, [0, 2]]) == (want is None)
     bad = rows.copy()
     bad[1, 2] = 0.95                                            # x box faster than v_max
     assert checker.first_violation(bad)[2] in (Violation.REACH, Violation.SPEED)

@@ -44,6 +44,12 @@ def run(plant, cfg, pattern, max_steps=3000):
     return gov, steps
 
 
+def cosine_taps(n_fir):
+    """Return the 2 N_fir + 1 taps of eq. 10 from their definition (cosine window, sum 1)."""
+    taps = np.cos(np.arange(-n_fir, n_fir + 1) * np.pi / (2 * n_fir))
+    return taps / taps.sum()
+
+
 def recheck(plant, cfg, pattern, steps):
     """
     Re-derive ys_bar, x_bar and the bounds from the published ref and check both conditions.
@@ -62,9 +68,7 @@ def recheck(plant, cfg, pattern, steps):
     p0 = pattern.targets_m[0]
     pad = np.concatenate([np.broadcast_to(p0, (n_fir + nf, 2)), ref])    # ticks -n_fir-nf..
     vpad = np.concatenate([np.zeros((n_fir + nf, 2)), vel])
-    i = np.arange(-n_fir, n_fir + 1)
-    taps = np.cos(i * np.pi / (2 * n_fir))
-    taps = taps / taps.sum()
+    taps = cosine_taps(n_fir)
 
     def fir(x, centre_tick):
         j = centre_tick + n_fir + nf
@@ -232,14 +236,17 @@ def test_runs_are_deterministic():
 
 def test_start_is_at_rest_on_the_first_target():
     pattern = Pattern.from_points([(0.01, -0.02), (0.03, -0.02)], [0.1, 0.0])
-    gov = Governor(PLANT, GovernorConfig(), pattern)
+    cfg = GovernorConfig()
+    gov = Governor(PLANT, cfg, pattern)
     s = gov.step()
     assert s.k == 0
-    np.testing.assert_array_equal(s.ref_pos_m, np.broadcast_to([0.01, -0.02], (25, 2)))
+    np.testing.assert_array_equal(s.ref_pos_m,
+                                  np.broadcast_to([0.01, -0.02], (PLANT.timing.nf, 2)))
     assert not s.ref_vel_mps.any()
     reached = [e for e in s.events if e.kind == EventKind.TARGET_REACHED]
     assert [e.target_index for e in reached] == [0]
-    assert gov.start_hold_s == pytest.approx(0.25)
+    # ref leads ys_bar by the FIR half window, so it rests N_fir Tf on the first target.
+    assert gov.start_hold_s == pytest.approx(cfg.n_fir * PLANT.timing.tf_s)
 
 
 def test_bad_setups_are_refused():
@@ -271,6 +278,57 @@ def test_config_is_validated_and_read_from_params():
         GovernorConfig.from_params({'governor.slowdown_factor': 1.5})
 
 
+# A generated machine must leave rest at a speed scale this many times the slowest one the
+# governor tries (the check below is a proxy for the governor's own first move, which it
+# matches to within about 20 %).
+LEAVE_REST_MARGIN = 2.0
+
+
+def leaves_rest(plant, n_fir, delta_pos_m, delta_vel_mps, scale):
+    """
+    Return True if ys_bar of the shortest move at speed scale `scale` passes Prop. 1.
+
+    The shortest move from rest: ref accelerates at scale a_ref for one coarse period and
+    brakes at scale a_ref for one (on one axis). Prop. 1 leaves ys_bar a slack of about
+    delta_vel (b/J) Ts^2 / 6 off the coarse dynamics per step, while the N_fir window turns the
+    steps of ref's acceleration into a jerk of ys_bar of about scale a_ref / (N_fir Tf): with
+    little damping, a heavy table, a small delta_vel and a short window the slack is too thin
+    for even the slowest scale, and the governor (rightly) stalls at rest. Independent of the
+    governor's code: the FIR from its definition, Prop. 1 by the per-vertex intervals.
+    """
+    nf, ts, tf = plant.timing.nf, plant.timing.ts_s, plant.timing.tf_s
+    taps = cosine_taps(n_fir)
+    n_steps = (2 * n_fir) // nf + 4
+    # Ticks -N_fir .. n_steps Nf + N_fir; ref leaves rest after tick N_fir, so that ys_bar(0)
+    # is at rest and ys_bar(1) sees the first moving samples at the edge of its window.
+    t = np.clip((np.arange(-n_fir, n_steps * nf + n_fir + 1) - n_fir) * tf, 0.0, 2.0 * ts)
+    up = np.minimum(t, ts)
+    down = t - up
+    for name in ('x', 'y'):
+        a = scale * plant.ref_a_max_mps2(name)
+        pos = 0.5 * a * up ** 2 + a * ts * down - 0.5 * a * down ** 2
+        vel = a * (up - down)
+        x = np.array([[taps @ pos[m * nf:m * nf + 2 * n_fir + 1],
+                       taps @ vel[m * nf:m * nf + 2 * n_fir + 1]] for m in range(n_steps + 1)])
+        model = AxisFeasibilityModel.from_plant(plant, name, delta_pos_m, delta_vel_mps)
+        for m in range(1, n_steps + 1):
+            lo, hi = vertex_input_intervals(model, x[m - 1], x[m])
+            if not np.all(lo <= hi):
+                return False
+    return True
+
+
+def test_leaves_rest_tells_the_default_machine_from_a_stalling_one():
+    cfg = GovernorConfig()
+    assert leaves_rest(PLANT, cfg.n_fir, cfg.delta_pos_m, cfg.delta_vel_mps,
+                       LEAVE_REST_MARGIN * cfg.min_speed_scale)
+    # Little damping, a heavy table and a thin box: Prop. 1 has no room for a 0.1 s window.
+    slack = PlantConfig.from_params({'coarse.x.damping_nspm': 20.0,
+                                     'coarse.x.inertia_kg': 45.0})
+    assert not leaves_rest(slack, 100, 0.002, 0.02, 0.9 ** 45)
+    assert leaves_rest(slack, 250, 0.002, 0.02, LEAVE_REST_MARGIN * 0.9 ** 45)
+
+
 @st.composite
 def scenarios(draw):
     nf = draw(st.sampled_from([10, 25]))
@@ -287,13 +345,22 @@ def scenarios(draw):
     plant = PlantConfig.from_params(flat)
     d = min(plant.fine[a].stroke_m - plant.intersample_margin_m(n) for a, n in
             ((0, 'x'), (1, 'y')))
+    delta_pos_m = draw(st.floats(0.0005, 0.5 * d))
+    delta_vel_mps = draw(st.floats(0.02, 0.06))
+    max_slowdown_iters = 45
+    # Windows of 0.1 s and more, among those with which this machine can leave rest (with
+    # little damping only the longer one): a machine that cannot is not a valid machine.
+    slowest = GovernorConfig(max_slowdown_iters=max_slowdown_iters).min_speed_scale
+    windows = [w for w in (100, 250) if leaves_rest(plant, w, delta_pos_m, delta_vel_mps,
+                                                    LEAVE_REST_MARGIN * slowest)]
+    assume(windows)
     cfg = GovernorConfig(
-        n_fir=draw(st.sampled_from([100, 250])),    # windows of 0.1 s and more
-        delta_pos_m=draw(st.floats(0.0005, 0.5 * d)),
-        delta_vel_mps=draw(st.floats(0.02, 0.06)),
+        n_fir=draw(st.sampled_from(windows)),
+        delta_pos_m=delta_pos_m,
+        delta_vel_mps=delta_vel_mps,
         speed_search=draw(st.sampled_from(['bisect', 'bisect', 'paper'])),
         soft_stop_factor=draw(st.sampled_from([0.5, 1.0])),
-        max_slowdown_iters=45)
+        max_slowdown_iters=max_slowdown_iters)
     n = draw(st.integers(2, 4))
     pts = [(0.0, 0.0)]
     while len(pts) < n:

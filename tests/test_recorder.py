@@ -333,7 +333,9 @@ def test_sigkilled_recorder_leaves_a_readable_file_up_to_the_last_flush(tmp_path
     from dualstage_sim.recorder_node import message_class
     out = tmp_path / 'run'
     env = recorder_env()
-    rec = subprocess.Popen([*RECORDER, '--out', str(out), '--executor', executor_kind],
+    params, pattern = ROOT / 'config' / 'default.yaml', ROOT / 'config' / 'patterns' / 'grid.csv'
+    rec = subprocess.Popen([*RECORDER, '--out', str(out), '--executor', executor_kind,
+                            '--params', str(params), '--pattern', str(pattern)],
                            stdout=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
     proc = start_publisher(1500, 1.0, pause_s=1.0, burst=300)
     try:
@@ -358,6 +360,9 @@ def test_sigkilled_recorder_leaves_a_readable_file_up_to_the_last_flush(tmp_path
         cls = message_class(topics.TOPIC_TYPES[topic])
         steps = [deserialize_message(m.data, cls).step for m in messages if m.topic == topic]
         assert steps == list(range(len(steps))) and len(steps) >= phase1 // 3
+    # the run's files, attached before the first chunk, survive the kill
+    assert bag_reader.attachments(out) == {'params.yaml': params.read_bytes(),
+                                           'pattern.csv': pattern.read_bytes()}
     # metadata.yaml describes what is durable; repair makes it complete for any reader
     assert bag_reader.repair(out).messages == len(messages)
     from rosbags.highlevel import AnyReader

@@ -44,7 +44,7 @@ class CoarseAxisConfig:
 
     inertia_kg: float = param_field(30.0, 'J_s: lumped inertia as equivalent mass [kg]',
                                     lb=0.0, lb_open=True)
-    damping_nspm: float = param_field(20.0, 'b_s: lumped viscous damping [N s/m]', lb=0.0)
+    damping_nspm: float = param_field(300.0, 'b_s: lumped viscous damping [N s/m]', lb=0.0)
     gain_n_per_nm: float = param_field(628.3185307179587,
                                        'L: torque-to-force gain, 2 pi / lead [N/(N m)]',
                                        lb=0.0, lb_open=True)

@@ -83,7 +83,8 @@ def declare_plant(node: Node) -> PlantConfig:
 
 def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
     """
-    Like spin_node, but return once the node sets `done` (a run that ends by itself).
+    Like spin_node, but the node runs itself (`node.spin(executor, should_stop)`) and
+    returns when its run ends.
 
     A configuration error while building the node is one line on stderr and exit code 2:
     no node publishes with an invalid configuration.
@@ -98,8 +99,7 @@ def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> in
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, 'done', False):
-            executor.spin_once(timeout_sec=0.1)
+        node.spin(executor, lambda: not rclpy.ok())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

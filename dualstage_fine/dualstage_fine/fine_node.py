@@ -19,10 +19,12 @@ class FineNode(Node):
     """
     ROS adapter of dualstage_fine.tracker.FineTracker.
 
-    Tick i is computed once its StageState, the Nf FineReference samples of its coarse period
-    and (at the period's first tick) the period's CoarseCommand are there; the command carries
-    the state's stamp. Ticks are processed in order; a state older than the last one computed
-    is ignored and counted.
+    Tick i is computed once its StageState, the FineReference samples of its coarse period
+    and (lockstep, at the period's first tick) the period's CoarseCommand are there; the
+    command carries the state's stamp. Ticks are processed in order; a state older than the
+    last one computed is ignored and counted. Realtime (sim.mode): only the newest state is
+    computed (older ones are skipped and counted), and the torque in use is the latest one
+    received, updated when the period's command arrives, as the sim applies it.
     """
 
     def __init__(self, **kwargs) -> None:
@@ -35,8 +37,12 @@ class FineNode(Node):
         self.refs: dict[int, FineReference] = {}
         self.torques: dict[int, tuple[float, float]] = {}
         self.states: dict[int, StageState] = {}
+        self.realtime = self.declare_parameter('sim.mode', 'lockstep').value == 'realtime'
         self.next_tick = 0
+        self.period_k = -1
+        self.last_torque = (0.0, 0.0)
         self.ignored = 0
+        self.skipped = 0
         self.cmd_pub = self.create_publisher(
             FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
         self.create_subscription(FineReference, topics.REF, self.on_ref, qos_for(topics.REF))
@@ -55,7 +61,14 @@ class FineNode(Node):
 
     def on_coarse_cmd(self, msg: CoarseCommand) -> None:
         """Keep the torque held over coarse period msg.step (for the coarse acceleration)."""
-        self.torques[int(msg.step)] = (msg.torque_x_nm, msg.torque_y_nm)
+        k = int(msg.step)
+        torque = (msg.torque_x_nm, msg.torque_y_nm)
+        if self.realtime and k == self.period_k:
+            # realtime: the sim applies a torque from the tick it arrives in
+            self.tracker.torque_nm = torque
+            self.last_torque = torque
+        elif k > self.period_k:
+            self.torques[k] = torque
         self.try_ticks()
 
     def on_state(self, msg: StageState) -> None:
@@ -66,18 +79,47 @@ class FineNode(Node):
         self.states[int(msg.step)] = msg
         self.try_ticks()
 
+    def _skip_to_newest_state(self) -> None:
+        """Realtime: a late fine command is useless; compute only the newest state."""
+        newest = max(self.states)
+        for old in [s for s in self.states if s < newest]:
+            del self.states[old]
+            self.skipped += 1
+        for old in [s for s in self.refs if s < newest]:
+            del self.refs[old]
+        self.next_tick = max(self.next_tick, newest)
+
+    def _begin_period(self, k: int) -> bool:
+        """Start period k if its Nf ref samples and (lockstep) its torque are there."""
+        period = [self.refs.get(k * self.nf + n) for n in range(self.nf)]
+        if any(r is None for r in period[self.next_tick - k * self.nf:]):
+            return False
+        if k in self.torques:
+            torque = self.torques.pop(k)
+        elif self.realtime:
+            torque = self.last_torque
+        else:
+            return False
+        for old in [s for s in self.torques if s < k]:
+            del self.torques[old]
+        first = period[0] if period[0] is not None else period[self.next_tick - k * self.nf]
+        period = [r if r is not None else first for r in period]
+        self.tracker.begin_period(np.array([r.velocity_mps for r in period]),
+                                  np.array([r.acceleration_mps2 for r in period]), torque)
+        self.period_k = k
+        self.last_torque = torque
+        return True
+
     def try_ticks(self) -> None:
         """Compute every tick whose inputs are complete, in order."""
+        if self.realtime and self.states:
+            self._skip_to_newest_state()
         while self.next_tick in self.states:
             i = self.next_tick
             k, j = divmod(i, self.nf)
-            if j == 0:
-                period = [self.refs.get(k * self.nf + n) for n in range(self.nf)]
-                if any(r is None for r in period) or k not in self.torques:
+            if k != self.period_k:
+                if not self._begin_period(k):
                     return
-                self.tracker.begin_period(
-                    np.array([r.velocity_mps for r in period]),
-                    np.array([r.acceleration_mps2 for r in period]), self.torques.pop(k))
             elif i not in self.refs:
                 return
             ref = self.refs.pop(i)

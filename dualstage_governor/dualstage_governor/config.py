@@ -17,15 +17,16 @@ class GovernorConfig:
     """
     Reference governor settings (Sec. 3 of the paper).
 
-    n_fir: the FIR half window N_fir in fine ticks (eq. 10). The default 250 (0.25 s at
-    Tf = 1 ms) balances the two ways the coarse reference fails on the default machine: a
-    short window lets ys_bar jerk too hard for the exact reachability test of the terminal
-    boxes (Prop. 1 leaves a slack of about delta_vel (b/J) Ts^2 / 6 = 3.5 um per step), a
-    long one makes ys_bar lag ref when ref stops (about 0.18 N_fir Tf times the ref speed),
-    which eq. 19 turns into a lower speed. Measured on a 6 x 5 serpentine of 30 mm x 10 mm
-    cells, time for ref to reach the last target: N_fir 150: 18.1 s, 200: 11.3 s, 250: 8.2 s,
-    300: 9.7 s, 400: 14.2 s. The window must stay within the time scale of the pattern (a
-    window much longer than a cell crossing averages several cells) and ref is generated
+    n_fir: the FIR half window N_fir in fine ticks (eq. 10). The default 100 (0.1 s at
+    Tf = 1 ms) balances the two ways the coarse reference fails: a short window lets ys_bar
+    jerk too hard for the exact reachability test of the terminal boxes (Prop. 1 leaves a
+    slack of about delta_vel (b/J) Ts^2 / 6 per step: 52 um with the default damping of
+    300 N s/m on 30 kg, 3.5 um with 20 N s/m), a long one makes ys_bar lag ref when ref
+    stops (about 0.18 N_fir Tf times the ref speed), which eq. 19 turns into a lower speed.
+    Measured on config/patterns/grid.csv (80 targets), inspection time: N_fir 100: 14.7 s,
+    150: 17.8 s; with 20 N s/m of damping N_fir 250 was best (21.2 s). The window must stay
+    within the time scale of the pattern (a window much longer than a cell crossing averages
+    several cells) and ref is generated
     N_fir Tf ahead of ys_bar, so the first move starts after N_fir Tf. It must be at least Nf
     (checked by the governor).
 
@@ -43,7 +44,7 @@ class GovernorConfig:
     of docs/internals.md; without it (0) the same serpentine takes 28 s instead of 8.2 s.
     """
 
-    n_fir: int = param_field(250, 'FIR half window N_fir [fine ticks] (eq. 10)', lb=1,
+    n_fir: int = param_field(100, 'FIR half window N_fir [fine ticks] (eq. 10)', lb=1,
                              ub=100000)
     delta_pos_m: float = param_field(0.003, 'delta_pos: terminal box half width in position '
                                      '(eq. 14) [m] (paper: 0.003)', lb=0.0, lb_open=True,

@@ -22,9 +22,12 @@ class GovernorNode(Node):
     """
     ROS adapter of dualstage_governor.governor.Governor.
 
-    At each coarse step k (the StageState of tick k Nf) it commits step k and publishes the
-    CoarseReference of k, then the Nf FineReference samples of the period [k Ts, (k+1) Ts]
-    at once (the fine node buffers them by tick), then the step's events.
+    At the start of coarse period k (the StageState of tick k Nf) it commits step k+1 (and
+    step k at the very start) and publishes, per step m: the CoarseReference of m, the Nf
+    FineReference samples of the period [m Ts, (m+1) Ts] at once (the fine node buffers
+    them by tick), then the step's events. One period ahead, the MPC and the fine node never
+    wait for the governor in realtime mode; the governor needs no measurement, so the order
+    of its steps, and therefore every output, is the same as in the offline loop.
     """
 
     def __init__(self, **kwargs) -> None:
@@ -55,7 +58,7 @@ class GovernorNode(Node):
         i = int(msg.step)
         if i % self.nf != 0:
             return
-        k = i // self.nf
+        k = i // self.nf + 1
         if k < self.next_k:
             self.ignored += 1
             return

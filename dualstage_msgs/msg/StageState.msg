@@ -16,3 +16,8 @@ float64 beam_y_m                # beam position y_s + y_f, y axis [m]
 
 uint64 deadline_misses_fine     # realtime mode: fine ticks run without their fine command so far
 uint64 deadline_misses_coarse   # realtime mode: coarse steps run without their torque so far
+
+float64 applied_torque_x_nm     # coarse torque the plant held over the previous tick [(i-1) Tf, i Tf], x [N m]
+float64 applied_torque_y_nm     # coarse torque held over the previous tick, y [N m]
+float64 applied_fine_u_x_m      # fine input held over the previous tick, x [m]
+float64 applied_fine_u_y_m      # fine input held over the previous tick, y [m]

@@ -11,7 +11,7 @@ from typing import (Any, Dict, Iterable, Iterator, NamedTuple, Optional, Sequenc
                     Union)
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 import yaml
 
@@ -158,6 +158,19 @@ def _iter_records(mcap: Path, topics: Optional[Sequence[str]], report: ReadRepor
         _LOG.warning('%s has no summary (recording interrupted?): recovered %d messages '
                      'from complete chunks%s', mcap, report.messages,
                      f' ({report.error})' if report.error else '')
+
+
+def attachments(path: PathLike) -> Dict[str, bytes]:
+    """Return the attachments of a recording by name (read as a stream: a cut file too)."""
+    found: Dict[str, bytes] = {}
+    with open(resolve_mcap(path), 'rb') as stream:
+        try:
+            for record in StreamReader(stream, skip_magic=False).records:
+                if isinstance(record, Attachment):
+                    found[record.name] = bytes(record.data)
+        except Exception:  # noqa: BLE001 - a cut file ends in any kind of garbage
+            pass
+    return found
 
 
 def read_messages(path: PathLike, topics: Optional[Sequence[str]] = None, *,

@@ -294,6 +294,18 @@ class BagWriter:
                     or self._clock() - self._last_flush >= self._flush_period_s):
                 self._flush_locked()
 
+    def add_attachment(self, name: str, data: bytes, media_type: str = 'text/plain',
+                       log_time_ns: int = 0) -> None:
+        """
+        Store a file (the run's params YAML, its pattern) as an MCAP attachment.
+
+        rosbag2 ignores attachments; `report` reads them to rebuild the scenario.
+        """
+        with self._lock:
+            self._check_open()
+            self._mcap.add_attachment(log_time=int(log_time_ns), create_time=int(log_time_ns),
+                                      name=name, media_type=media_type, data=bytes(data))
+
     def maybe_flush(self) -> bool:
         """Flush if the flush period has passed (call from a timer when traffic stops)."""
         with self._lock:

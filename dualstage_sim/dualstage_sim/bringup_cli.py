@@ -111,12 +111,15 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
                grace_s: float = 1.0,
                find: Callable[[str, str], Path] = find_executable) -> GraphPlan:
     """Return the command lines of the five processes (see the README, bringup)."""
-    common = ['--ros-args', '--params-file', str(params), '-p', 'use_sim_time:=true']
+    # sim.mode goes to every node: the fine node computes only the newest state in realtime
+    common = ['--ros-args', '--params-file', str(params), '-p', 'use_sim_time:=true',
+              '-p', f'sim.mode:={mode}']
     exe = {name: str(find(pkg, name)) for pkg, name in GRAPH}
     return GraphPlan(
         recorder=ChildCommand('recorder', [
             # no use_sim_time: stamps come from the headers; no /clock subscription needed
-            exe['recorder'], '--out', str(bag), '--stop-on-finished', '--grace', str(grace_s)]),
+            exe['recorder'], '--out', str(bag), '--stop-on-finished', '--grace', str(grace_s),
+            '--params', str(params), '--pattern', str(pattern)]),
         nodes=[
             ChildCommand('governor', [exe['governor'], *common,
                                       '-p', f'pattern_file:={pattern}']),
@@ -211,9 +214,9 @@ class Supervisor:
         try:
             outcome = self._run()
         except Interrupted as exc:
-            outcome = RunOutcome(False, f'interrupted ({exc}): stopping every process',
+            outcome = RunOutcome(False, f'interrupted ({exc}); every process stopped',
                                  interrupted=True)
-            self.say(outcome.message)
+            self.say(f'interrupted ({exc}): stopping every process')
         finally:
             self.stopping = True  # a signal from now on only hurries the stop
             # the sim first (no new data), the controllers, the recorder last (it closes
@@ -309,16 +312,17 @@ def _validate_inputs(params: Path, pattern: Path) -> Optional[str]:
     return None
 
 
-def run_report(bag: Path, out: Path) -> int:
+def run_report(bag: Path, out: Path, params: Path, pattern: Path) -> int:
     """
-    Call the report on the recording; return its exit status.
+    Run the report (metrics JSON, plots) on the recording in this process; return its status.
 
-    TODO(report): report_cli takes `--bag BAG --out OUT` once it reads MCAP; until then it
-    refuses and bringup exits with EXIT_REPORT_FAILED after printing the recorder counts.
+    report_cli takes the recording as its positional argument; the params and pattern are
+    passed explicitly (the recorder also stores them in the MCAP as attachments).
     """
     from dualstage_sim import report_cli
+    argv = [str(bag), '--params', str(params), '--pattern', str(pattern), '--out', str(out)]
     try:
-        status = report_cli.main(['--bag', str(bag), '--out', str(out)])
+        status = report_cli.main(argv)
     except SystemExit as exc:
         status = exc.code
     except Exception as exc:  # noqa: BLE001 - the run is recorded; report the failure
@@ -422,7 +426,8 @@ def _finish(outcome: RunOutcome, bag: Path, out: Path, options: argparse.Namespa
         return EXIT_RUN_FAILED
     if options.no_report:
         return EXIT_OK
-    status = run_report(bag, out)
+    status = run_report(bag, out, Path(options.params).resolve(),
+                        Path(options.pattern).resolve())
     if status != 0:
         print(f'bringup: the report failed (exit {status}); the recording is {mcap}',
               file=sys.stderr)

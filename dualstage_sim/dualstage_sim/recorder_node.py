@@ -43,6 +43,12 @@ EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
 
+# Files of the run stored in the MCAP (attachments; rosbag2 ignores them, `report` reads them
+# to rebuild the scenario): --params FILE -> params.yaml, --pattern FILE -> pattern.csv.
+PARAMS_ATTACHMENT = 'params.yaml'
+PATTERN_ATTACHMENT = 'pattern.csv'
+ATTACHMENT_MEDIA_TYPES = {'.yaml': 'application/yaml', '.csv': 'text/csv'}
+
 # GovernorEvent kinds that end a run (dualstage_common.horizon.EventKind).
 KIND_FINISHED = 3
 KIND_STALLED = 4
@@ -113,6 +119,7 @@ class RecorderNode(Node):
     def __init__(self, out: Optional[str] = None, *, stop_on_finished: bool = False,
                  grace_s: float = DEFAULT_GRACE_S, queue_depth: int = DEFAULT_QUEUE_DEPTH,
                  flush_period_s: float = FLUSH_PERIOD_S, compression: str = 'auto',
+                 attachments: Optional[Dict[str, str]] = None,
                  announce: bool = False, **kwargs):
         super().__init__('recorder', **kwargs)
         self.declare_parameter('output', 'out/run', ParameterDescriptor(
@@ -140,6 +147,11 @@ class RecorderNode(Node):
                                 compression=compression,
                                 custom_data={'recorder': 'dualstage_sim recorder'})
         self._write = self.writer.write
+        for name, source in (attachments or {}).items():
+            # written before any chunk: a killed recording keeps them too
+            self.writer.add_attachment(name, Path(source).read_bytes(),
+                                       media_type=ATTACHMENT_MEDIA_TYPES.get(
+                                           Path(name).suffix, 'text/plain'))
         self.subs = []
         for topic, type_name in topics.TOPIC_TYPES.items():
             qos = qos_for(topic)
@@ -278,6 +290,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--queue-depth', type=int, default=DEFAULT_QUEUE_DEPTH, metavar='N',
                         help='subscription queue depth per topic, at least the QoS depth of '
                         'the topic (default: %(default)s)')
+    parser.add_argument('--params', default=None, metavar='FILE',
+                        help=f'params YAML of the run, stored in the MCAP as attachment '
+                        f'{PARAMS_ATTACHMENT} (for report)')
+    parser.add_argument('--pattern', default=None, metavar='FILE',
+                        help=f'pattern CSV of the run, stored as attachment {PATTERN_ATTACHMENT}')
     parser.add_argument('--compression', choices=('auto', 'zstd', 'lz4', 'none'),
                         default='auto', help='MCAP chunk compression (default: %(default)s)')
     parser.add_argument('--executor', choices=('events', 'single'), default='events',
@@ -285,6 +302,11 @@ def build_parser() -> argparse.ArgumentParser:
                         'CPU per message, measured) or the SingleThreadedExecutor '
                         '(default: %(default)s)')
     return parser
+
+
+def _attachments(options: argparse.Namespace) -> Dict[str, str]:
+    files = {PARAMS_ATTACHMENT: options.params, PATTERN_ATTACHMENT: options.pattern}
+    return {name: path for name, path in files.items() if path}
 
 
 def make_executor(kind: str, context):
@@ -322,7 +344,7 @@ def main(args: Sequence[str] | None = None) -> int:
             node = RecorderNode(options.out, stop_on_finished=options.stop_on_finished,
                                 grace_s=options.grace, queue_depth=options.queue_depth,
                                 compression=options.compression, announce=True,
-                                context=context)
+                                attachments=_attachments(options), context=context)
         except (ValueError, FileExistsError, OSError, LookupError) as exc:
             print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
             return EXIT_USAGE

@@ -37,8 +37,9 @@ def trajectory_from_messages(scenario: Scenario, pattern: Pattern,
     """
     Return the trajectory dict (as closed_loop.run makes) of a run's (topic, message) pairs.
 
-    Ticks run from 0 while the state, the reference sample and the period's command are all
-    present (a recording cut short yields the prefix it holds).
+    Ticks run from 0 while the state of the tick and of the next one (which carries the inputs
+    the plants held over the tick, in lockstep and realtime alike) and the reference sample
+    are present: a recording cut short yields the whole coarse periods it holds.
     """
     plant = scenario.plant
     nf = plant.timing.nf
@@ -49,7 +50,6 @@ def trajectory_from_messages(scenario: Scenario, pattern: Pattern,
     states = _by_step(grouped[topics.STATE])
     refs = _by_step(grouped[topics.REF])
     coarse_cmds = _by_step(grouped[topics.COARSE_CMD])
-    fine_cmds = _by_step(grouped[topics.FINE_CMD])
     coarse_refs = _by_step(grouped[topics.COARSE_REF])
     ticks: dict[str, list] = {c: [] for c in TICK_CHANNELS}
     steps: dict[str, list] = {c: [] for c in (
@@ -58,28 +58,33 @@ def trajectory_from_messages(scenario: Scenario, pattern: Pattern,
     coarse_axes = tuple(plant.coarse)
     fine_axes = tuple(plant.fine)
     i = 0
-    while i in states and i in refs and i // nf in coarse_cmds and i in fine_cmds:
+    while i in states and i + 1 in states and i in refs and i // nf in coarse_refs:
         k, j = divmod(i, nf)
-        if i // nf not in coarse_refs:
-            break
-        s, r, c, f = states[i], refs[i], coarse_cmds[k], fine_cmds[i]
-        torque = (float(c.torque_x_nm), float(c.torque_y_nm))
+        s, r, after = states[i], refs[i], states[i + 1]
+        torque = (float(after.applied_torque_x_nm), float(after.applied_torque_y_nm))
+        cmd = (float(after.applied_fine_u_x_m), float(after.applied_fine_u_y_m))
         if j == 0:
             cr = coarse_refs[k]
+            c = coarse_cmds.get(k)
             steps['step_k'].append(k)
             steps['governor_status'].append(int(cr.status))
             steps['speed_scale'].append(float(cr.speed_scale))
-            steps['mpc_ok'].append([c.status_x == MPC_SOLVED, c.status_y == MPC_SOLVED])
-            steps['mpc_iterations'].append([int(c.iterations_x), int(c.iterations_y)])
-            steps['mpc_solve_s'].append([float(c.solve_time_s), 0.0])
-            steps['step_compute_s'].append(float(c.solve_time_s))
+            if c is None:   # the command never arrived: the previous torque was held
+                steps['mpc_ok'].append([False, False])
+                steps['mpc_iterations'].append([0, 0])
+                steps['mpc_solve_s'].append([0.0, 0.0])
+                steps['step_compute_s'].append(0.0)
+            else:
+                steps['mpc_ok'].append([c.status_x == MPC_SOLVED, c.status_y == MPC_SOLVED])
+                steps['mpc_iterations'].append([int(c.iterations_x), int(c.iterations_y)])
+                steps['mpc_solve_s'].append([float(c.solve_time_s), 0.0])
+                steps['step_compute_s'].append(float(c.solve_time_s))
             steps['stroke_bound_m'].append([float(v) for v in cr.stroke_bound_m])
             steps['ys_bar_next_m'].append([float(cr.ys_bar_x_m[0]), float(cr.ys_bar_y_m[0])])
         pos_c = (s.coarse_pos_x_m, s.coarse_pos_y_m)
         vel_c = (s.coarse_vel_x_mps, s.coarse_vel_y_mps)
         pos_f = (s.fine_pos_x_m, s.fine_pos_y_m)
         vel_f = (s.fine_vel_x_mps, s.fine_vel_y_mps)
-        cmd = (f.u_x_m, f.u_y_m)
         acc_c = tuple(coarse_acceleration_mps2(a, v, u)
                       for a, v, u in zip(coarse_axes, vel_c, torque))
         acc_f = tuple(fine_model.acceleration_mps2(a, p, v, u)

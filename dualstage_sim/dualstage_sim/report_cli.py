@@ -14,32 +14,75 @@ EXIT_USAGE = 2
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='report', description='Compute the metrics and draw the plots of a run from '
-        'the output folder of `simulate` (trajectory.npz).')
-    p.add_argument('run', help='output folder of simulate (or its trajectory.npz)')
+        'the output folder of `simulate` (trajectory.npz) or from a recording (MCAP).')
+    p.add_argument('run', help='output folder of simulate (or its trajectory.npz), or a '
+                   'recording: a bag folder or its .mcap file')
+    p.add_argument('--params', default=None,
+                   help='params YAML of a recording (default: the copy the recorder stored '
+                   'in the MCAP as attachment params.yaml)')
+    p.add_argument('--pattern', default=None,
+                   help='pattern CSV of a recording (default: the attachment pattern.csv)')
     p.add_argument('--out', default=None,
                    help='folder for metrics.json and the PNGs (default: the run folder)')
     return p
+
+
+def is_recording(path: Path) -> bool:
+    """Return True for an .mcap file or a folder holding one (a rosbag2 bag)."""
+    return path.suffix == '.mcap' or (path.is_dir() and any(path.glob('*.mcap')))
+
+
+def trajectory_from_recording(path: Path, params: str | None,
+                              pattern: str | None) -> tuple[dict, int]:
+    """
+    Return (trajectory, deadline misses) of a recording.
+
+    The scenario comes from --params/--pattern, else from the attachments params.yaml and
+    pattern.csv that the recorder stores in the MCAP.
+    """
+    import tempfile
+
+    from dualstage_sim.bag_reader import attachments, decode
+    from dualstage_sim.recording import deadline_misses, trajectory_from_messages
+    from dualstage_sim.scenario import Scenario
+    stored = attachments(path)
+    with tempfile.TemporaryDirectory() as tmp:
+        if params is None:
+            if 'params.yaml' not in stored:
+                raise ValueError('no --params given and no params.yaml attachment in the MCAP')
+            params = str(Path(tmp) / 'params.yaml')
+            Path(params).write_bytes(stored['params.yaml'])
+        if pattern is None:
+            if 'pattern.csv' not in stored:
+                raise ValueError('no --pattern given and no pattern.csv attachment in the MCAP')
+            pattern = str(Path(tmp) / 'pattern.csv')
+            Path(pattern).write_bytes(stored['pattern.csv'])
+        scenario = Scenario.from_yaml(params)
+        pat = scenario.load_pattern(pattern)
+    messages = [(m.topic, m.message) for m in decode(path)]
+    return trajectory_from_messages(scenario, pat, messages), deadline_misses(messages)
 
 
 def report_main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with argv (sys.argv[1:] if None); return the exit status."""
     args = _parser().parse_args(argv)
     run_path = Path(args.run)
-    if run_path.suffix == '.mcap':
-        print('report: MCAP input is not supported yet; pass the simulate output folder',
-              file=sys.stderr)
-        return EXIT_USAGE
     from dualstage_sim.closed_loop import load_trajectory, METRICS_FILE, metrics_json
     from dualstage_sim.metrics import compute_metrics, fine_plant_peak_ratios
     from dualstage_sim.report_plots import write_plots
     try:
-        traj = load_trajectory(run_path)
+        if is_recording(run_path):
+            traj, misses = trajectory_from_recording(run_path, args.params, args.pattern)
+        else:
+            traj, misses = load_trajectory(run_path), None
     except (OSError, ValueError, KeyError) as exc:
         print(f'report: cannot read a trajectory from {run_path}: {exc}', file=sys.stderr)
         return EXIT_USAGE
     out = Path(args.out) if args.out else (run_path if run_path.is_dir() else run_path.parent)
     out.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(traj)
+    if misses is not None:
+        metrics['deadline_misses'] = misses
     (out / METRICS_FILE).write_text(metrics_json(metrics) + '\n')
     for f in write_plots(traj, out):
         print(f'report: wrote {f}', file=sys.stderr)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Sequence
 
 from rclpy.clock import Clock, ClockType
@@ -25,7 +26,9 @@ class SimNode(Node):
     ROS adapter of the plants (dualstage_sim.plants): one fine tick per step.
 
     Lockstep: state(i) is published, the tick advances once fine_cmd(i) and, at a coarse step,
-    coarse_cmd(k) have arrived. Realtime: a steady wall-clock timer at Tf applies the latest
+    coarse_cmd(k) have arrived. Each state also carries the inputs the plants held over the
+    tick before it, so a recording says what was applied in either mode; the state of the
+    last tick is published too. Realtime: a steady wall-clock timer at Tf applies the latest
     commands (zero-order hold) and counts commands that missed their tick.
     """
 
@@ -49,6 +52,8 @@ class SimNode(Node):
         self.coarse_cmds: dict[int, tuple[float, float]] = {}
         self.misses_fine = 0
         self.misses_coarse = 0
+        self.applied_k = -1
+        self.applied_i = -1
         self.ignored = 0
         self.started = False
         self.done = False
@@ -64,7 +69,7 @@ class SimNode(Node):
                                  qos_for(topics.EVENTS))
         self.steady = Clock(clock_type=STEADY)
         self.start_timer = self.create_timer(0.02, self.try_start, clock=self.steady)
-        self.tick_timer = None
+        self.overruns = 0
 
     # -- start and end ---------------------------------------------------------------------
     def try_start(self) -> None:
@@ -74,9 +79,6 @@ class SimNode(Node):
         self.start_timer.cancel()
         self.started = True
         self.get_logger().info(f'starting in {self.cfg.mode} mode')
-        if self.cfg.mode == 'realtime':
-            self.tick_timer = self.create_timer(self.plant_cfg.timing.tf_s, self.on_tick,
-                                                clock=self.steady)
         self.publish_state()
 
     def on_event(self, msg: GovernorEvent) -> None:
@@ -99,28 +101,30 @@ class SimNode(Node):
         if self.end_tick is not None and self.plants.tick >= self.end_tick:
             if not self.done:
                 self.done = True
-                if self.tick_timer is not None:
-                    self.tick_timer.cancel()
                 self.get_logger().info(
                     f'run {self.status} at tick {self.plants.tick}; deadline misses fine '
-                    f'{self.misses_fine}, coarse {self.misses_coarse}; ignored {self.ignored}')
+                    f'{self.misses_fine}, coarse {self.misses_coarse}; overruns '
+                    f'{self.overruns}; ignored {self.ignored}')
             return True
         return False
 
     # -- commands ----------------------------------------------------------------------------
     def on_coarse_cmd(self, msg: CoarseCommand) -> None:
-        """Store the torque of coarse step msg.step; stale or duplicate steps are ignored."""
+        """Store the torque of coarse step msg.step; duplicate or stale steps are ignored."""
         k = int(msg.step)
-        if k * self.nf < self.plants.tick or k in self.coarse_cmds:
+        stale = k <= self.applied_k if self.cfg.mode == 'realtime' \
+            else k * self.nf < self.plants.tick
+        if stale or k in self.coarse_cmds:
             self.ignored += 1
             return
         self.coarse_cmds[k] = (msg.torque_x_nm, msg.torque_y_nm)
         self.try_advance()
 
     def on_fine_cmd(self, msg: FineCommand) -> None:
-        """Store the fine input of tick msg.step; stale or duplicate ticks are ignored."""
+        """Store the fine input of tick msg.step; duplicate or stale ticks are ignored."""
         i = int(msg.step)
-        if i < self.plants.tick or i in self.fine_cmds:
+        stale = i <= self.applied_i if self.cfg.mode == 'realtime' else i < self.plants.tick
+        if stale or i in self.fine_cmds:
             self.ignored += 1
             return
         self.fine_cmds[i] = (msg.u_x_m, msg.u_y_m)
@@ -141,31 +145,66 @@ class SimNode(Node):
                 self.torque_nm = self.coarse_cmds.pop(i // self.nf)
             self.fine_cmd_m = self.fine_cmds.pop(i)
             self.plants.advance(self.torque_nm, self.fine_cmd_m)
+            self.publish_state()
             if self.check_end():
                 return
-            self.publish_state()
 
     def on_tick(self) -> None:
-        """Realtime: apply the latest commands (ZOH), count what missed this tick, advance."""
+        """
+        Realtime: apply the latest commands (zero-order hold), count misses, advance one tick.
+
+        The fine command of state i is due at the next tick (one Tf); the coarse command of
+        step k by the end of its period (Ts). A late command still replaces an older one when
+        it arrives (it is the latest); the tick it missed is counted.
+        """
         if self.done:
             return
         i = self.plants.tick
-        if i % self.nf == 0:
-            torque = self.coarse_cmds.pop(i // self.nf, None)
-            if torque is None:
-                self.misses_coarse += 1
-            else:
-                self.torque_nm = torque
-        cmd = self.fine_cmds.pop(i, None)
-        if cmd is None:
+        k, j = divmod(i, self.nf)
+        if self.coarse_cmds:
+            newest = max(self.coarse_cmds)
+            self.torque_nm = self.coarse_cmds[newest]
+            self.applied_k = newest
+            self.coarse_cmds.clear()
+        if j == 0 and k > 0 and self.applied_k < k - 1:
+            self.misses_coarse += 1
+        if i not in self.fine_cmds:
             self.misses_fine += 1
-        else:
-            self.fine_cmd_m = cmd
-        for old in [s for s in self.fine_cmds if s < i]:
-            del self.fine_cmds[old]
+        if self.fine_cmds:
+            newest = max(self.fine_cmds)
+            self.fine_cmd_m = self.fine_cmds[newest]
+            self.applied_i = newest
+            self.fine_cmds.clear()
         self.plants.advance(self.torque_nm, self.fine_cmd_m)
-        if not self.check_end():
-            self.publish_state()
+        self.publish_state()
+        self.check_end()
+
+    def spin(self, executor, should_stop=lambda: False) -> None:
+        """
+        Run the node in executor until the run ends.
+
+        Realtime ticks are paced here, not by an rclpy timer: an overdue timer is served
+        before subscriptions, so a loop that falls behind would starve the very commands it
+        waits for. Between two ticks every ready callback runs; a tick that starts more than
+        one period late is counted as an overrun and the schedule restarts from now.
+        """
+        tf_s = self.plant_cfg.timing.tf_s
+        next_s = None
+        while not self.done and not should_stop():
+            if self.cfg.mode != 'realtime' or not self.started:
+                executor.spin_once(timeout_sec=0.05)
+                continue
+            now = time.perf_counter()
+            if next_s is None:
+                next_s = now + tf_s
+            if now < next_s:
+                executor.spin_once(timeout_sec=next_s - now)
+                continue
+            self.on_tick()
+            next_s += tf_s
+            if now - next_s > tf_s:
+                self.overruns += 1
+                next_s = now + tf_s
 
     def publish_state(self) -> None:
         """Publish /clock and the measured state of the current tick."""
@@ -183,6 +222,8 @@ class SimNode(Node):
         msg.fine_pos_x_m, msg.fine_pos_y_m = fx.pos_m, fy.pos_m
         msg.fine_vel_x_mps, msg.fine_vel_y_mps = fx.vel_mps, fy.vel_mps
         msg.beam_x_m, msg.beam_y_m = cx.pos_m + fx.pos_m, cy.pos_m + fy.pos_m
+        msg.applied_torque_x_nm, msg.applied_torque_y_nm = self.torque_nm
+        msg.applied_fine_u_x_m, msg.applied_fine_u_y_m = self.fine_cmd_m
         msg.deadline_misses_fine = self.misses_fine
         msg.deadline_misses_coarse = self.misses_coarse
         self.state_pub.publish(msg)

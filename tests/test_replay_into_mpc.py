@@ -1,0 +1,72 @@
+"""Replaying a recording into a fresh mpc node reproduces the recorded torques."""
+
+import threading
+import time
+
+import pytest
+
+from graph_harness import DEFAULT_PARAMS, IRREGULAR, overrides, run_graph_in_process
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def rclpy_context():
+    import rclpy
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def test_replay_into_fresh_mpc_reproduces_recorded_torques(rclpy_context, tmp_path):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_mpc.mpc_node import MpcNode
+    from dualstage_msgs.msg import CoarseCommand
+    from dualstage_sim import bag_reader
+    from dualstage_sim.replay_node import build_parser, ReplayNode
+
+    bag = tmp_path / 'run'
+    sim, received, _ = run_graph_in_process(DEFAULT_PARAMS, IRREGULAR, recorder_out=bag)
+    assert sim.status == 'finished'
+    recorded = [(m.message.step, m.message.torque_x_nm, m.message.torque_y_nm)
+                for m in bag_reader.decode(bag, [topics.COARSE_CMD])]
+    live = [(m.step, m.torque_x_nm, m.torque_y_nm) for t, m in received
+            if t == topics.COARSE_CMD]
+    assert recorded == live and len(recorded) > 100   # nothing lost in lockstep
+
+    mpc = MpcNode(parameter_overrides=overrides(DEFAULT_PARAMS, IRREGULAR))
+    got = []
+    sink = Node('sink')
+    sink.create_subscription(CoarseCommand, topics.COARSE_CMD, got.append,
+                             qos_for(topics.COARSE_CMD))
+    replay = ReplayNode(build_parser().parse_args(
+        [str(bag), '--rate', '1', '--topics', topics.STATE, topics.COARSE_REF]))
+    executor = SingleThreadedExecutor()
+    for n in (mpc, sink):
+        executor.add_node(n)
+    deadline = time.monotonic() + 10
+    while not all(p.get_subscription_count() for p in replay.publishers_by_topic.values()):
+        assert time.monotonic() < deadline, 'mpc did not match the replay publishers'
+        executor.spin_once(timeout_sec=0.02)
+    settle = time.monotonic() + 1.0   # discovery completes on the subscriber side too
+    while time.monotonic() < settle:
+        executor.spin_once(timeout_sec=0.02)
+    done = threading.Event()
+    thread = threading.Thread(target=lambda: (replay.play(), done.set()), daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while (not done.is_set() or len(got) < len(recorded)) and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    thread.join(timeout=5)
+    executor.shutdown()
+    replayed = [(m.step, m.torque_x_nm, m.torque_y_nm) for m in got]
+    assert len(replayed) == len(recorded)
+    for (k, ux, uy), (k0, ux0, uy0) in zip(replayed, recorded):
+        assert k == k0
+        assert ux == pytest.approx(ux0, abs=1e-12) and uy == pytest.approx(uy0, abs=1e-12)
+    for n in (mpc, sink, replay):
+        n.destroy_node()
