@@ -1,8 +1,8 @@
 # dualstage default scenario: every parameter of every node and of the offline simulator.
 # One ROS 2 params file: each node reads the groups it needs; `simulate` reads all of them and
 # refuses any key no config reads. Units in every comment; the reasoning follows each value.
-# Regime kept from the paper: the fine stroke is the binding constraint (governor slowdowns,
-# max_fine_stroke_ratio close to 1) and the coarse stage stays well under v_max,s.
+# Regime kept from the paper: the fine stroke (eq. 19) is the binding constraint (most governor
+# slowdowns fail eq. 19 first) and the coarse stage stays well under v_max,s (0.19 of it).
 /**:
   ros__parameters:
     timing:

@@ -142,14 +142,19 @@ def reference_solution(axis: CoarseAxisConfig, a: np.ndarray, b: np.ndarray, x0:
                        horizon: AxisHorizon, q1: float, q2: float, r: float
                        ) -> ReferenceSolution:
     """
-    Solve QP (25) with cost (21) to high accuracy, independently of the dualstage_mpc forms.
+    Solve QP (25) with cost (21) exactly, independently of the dualstage_mpc forms and solvers.
 
-    Built from condensed_by_simulation in physical units (torque, not normalised) and solved by
-    OSQP at 1e-10 with polishing. The merged interval rows come from qp.merge_bounds, whose
-    exactness test_qp checks against the unmerged rows of (25).
+    Built from condensed_by_simulation in physical units (torque, not normalised); the merged
+    interval rows come from qp.merge_bounds, whose exactness test_qp checks against the
+    unmerged rows of (25). min |W u - t|^2 s.t. lo <= C u <= hi is a least-squares problem
+    with inequality constraints, solved by a finite active-set method: reduced to least
+    distance programming and NNLS (Lawson and Hanson, Solving Least Squares Problems, ch. 23;
+    scipy's nnls), then the equality-constrained QP on the active rows it finds is solved by
+    its KKT system and every KKT condition is asserted (no iteration limit or tolerance of an
+    iterative solver decides the answer; a wrong active set fails loudly).
     """
-    import osqp
-    import scipy.sparse as sp
+    from scipy.linalg import solve_triangular
+    from scipy.optimize import nnls
 
     from dualstage_mpc.qp import merge_bounds
 
@@ -164,12 +169,47 @@ def reference_solution(axis: CoarseAxisConfig, a: np.ndarray, b: np.ndarray, x0:
                          p.vel_lo_mps - free[:, 1]))
     hi = np.concatenate((np.full(n, axis.u_max_nm), p.pos_hi_m - free[:, 0],
                          p.vel_hi_mps - free[:, 1]))
-    solver = osqp.OSQP()
-    solver.setup(P=sp.csc_matrix(2.0 * w.T @ w), q=-2.0 * w.T @ t, A=sp.csc_matrix(rows),
-                 l=lo, u=hi, eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=200000,
-                 polish_refine_iter=10, verbose=False)
-    res = solver.solve(raise_error=False)
-    assert res.info.status_val == osqp.SolverStatus.OSQP_SOLVED, res.info.status
-    u = res.x.copy()
+    # LSI -> LDP: W = Q R, z = R u - Q't turns the cost into |z|^2 + const and the rows
+    # G u >= h (G = [C; -C], h = [lo; -hi]) into E z >= f, E = G R^-1, f = h - E Q't.
+    q_w, r_w = np.linalg.qr(w)
+    qt = q_w.T @ t
+    g = np.vstack((rows, -rows))
+    e = solve_triangular(r_w, g.T, trans='T').T
+    f = np.concatenate((lo, -hi)) - e @ qt
+    # LDP -> NNLS: min |M l - (0, .., 0, 1)| over l >= 0 with M = [E'; f']; the rows with
+    # l > 0 are the active rows of the LDP solution z = -res[:n] / res[n].
+    m_ldp = np.vstack((e.T, f[None, :]))
+    rhs = np.zeros(n + 1)
+    rhs[-1] = 1.0
+    lam, _ = nnls(m_ldp, rhs, maxiter=50 * m_ldp.shape[1])
+    res = m_ldp @ lam - rhs
+    assert abs(res[-1]) > 1e-12, 'QP (25) infeasible (the LDP residual vanishes)'
+    m_rows = rows.shape[0]
+    upper = lam[m_rows:] > 0.0
+    lower = (lam[:m_rows] > 0.0) & ~upper          # both only if lo == hi: one equality
+    # KKT system of the equality-constrained QP on the active rows (0.5 u'P u + q'u, the
+    # cost (21) up to a constant), multipliers y with the sign convention of OSQP (> 0 at an
+    # upper bound, < 0 at a lower bound).
+    hess = 2.0 * w.T @ w
+    grad0 = -2.0 * w.T @ t
+    act = np.flatnonzero(upper | lower)
+    c_act = rows[act]
+    kkt = np.block([[hess, c_act.T], [c_act, np.zeros((act.size, act.size))]])
+    sol = np.linalg.solve(kkt, np.concatenate((-grad0, np.where(upper[act], hi[act],
+                                                                 lo[act]))))
+    u = sol[:n]
+    y = np.zeros(m_rows)
+    y[act] = sol[n:]
+    # The KKT conditions, to rounding: primal feasibility (relative to each row's scale),
+    # dual signs, stationarity. Together they make u the unique optimum (H > 0).
+    scale = np.abs(rows).max(axis=1) * np.abs(u).max() + np.maximum(np.abs(lo), np.abs(hi))
+    cu = rows @ u
+    assert np.all(np.maximum(lo - cu, cu - hi) <= 1e-12 * scale), 'reference not feasible'
+    y_tol = 1e-9 * max(1.0, np.abs(y).max())
+    assert np.all(y[upper] >= -y_tol) and np.all(y[lower] <= y_tol), 'multiplier sign'
+    stat = hess @ u + grad0 + rows.T @ y
+    assert np.max(np.abs(stat)) <= 1e-9 * max(1.0, np.abs(grad0).max(),
+                                              np.abs(hess).max() * np.abs(u).max()), \
+        'reference not stationary'
     cost = float(np.sum((w @ u - t) ** 2))
-    return ReferenceSolution(u, cost, res.y.copy())
+    return ReferenceSolution(u.copy(), cost, y)
