@@ -19,13 +19,14 @@ def rclpy_context():
     rclpy.try_shutdown()
 
 
-def offline_and_graph(pattern_path, rclpy_context):
+def offline_and_graph(pattern_path, rclpy_context, executor_kind='single'):
     from dualstage_sim.closed_loop import run
     from dualstage_sim.scenario import Scenario
     scenario = Scenario.from_yaml(DEFAULT_PARAMS)
     pattern = scenario.load_pattern(pattern_path)
     offline = run(scenario, pattern, progress=False)
-    sim, received, wall = run_graph_in_process(DEFAULT_PARAMS, pattern_path)
+    sim, received, wall = run_graph_in_process(DEFAULT_PARAMS, pattern_path,
+                                               executor_kind=executor_kind)
     return scenario, pattern, offline, sim, received, wall
 
 
@@ -58,8 +59,9 @@ def test_lockstep_graph_reproduces_simulate_on_default_scenario(rclpy_context):
     assert metrics['points_reached'] == metrics['points_total']
 
 
-def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context):
-    scenario, pattern, offline, sim, received, wall = offline_and_graph(IRREGULAR,
-                                                                        rclpy_context)
+@pytest.mark.parametrize('executor_kind', ['single', 'events'])
+def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context, executor_kind):
+    scenario, pattern, offline, sim, received, wall = offline_and_graph(
+        IRREGULAR, rclpy_context, executor_kind)
     compare(scenario, pattern, offline, sim, received)
     assert sim.misses_fine == 0 and sim.misses_coarse == 0

@@ -1,0 +1,53 @@
+"""Multi-process bringup of the real graph: lockstep meets every limit, realtime reports misses."""
+
+import json
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def bringup(tmp_path, mode, pattern):
+    out = tmp_path / mode
+    cmd = [sys.executable, '-m', 'dualstage_sim.bringup_cli', '--params',
+           str(ROOT / 'config' / 'default.yaml'), '--pattern', str(pattern), '--out', str(out),
+           '--bag', 'run', '--mode', mode, '--timeout', '300']
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
+    return proc, out
+
+
+def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tmp_path):
+    from rosbags.highlevel import AnyReader
+    from dualstage_sim.metrics import RATIO_KEYS
+    proc, out = bringup(tmp_path, 'lockstep', ROOT / 'config' / 'patterns' / 'irregular.csv')
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['points_reached'] == metrics['points_total']
+    for key in RATIO_KEYS:
+        assert metrics[key] <= 1.0, key
+    assert metrics['mpc_infeasible_steps'] == 0
+    counts = json.loads((out / 'run.counts.json').read_text())
+    per_topic = counts['topics'] if 'topics' in counts else counts
+    # an independent reader of the bag sees what the recorder received, per topic
+    with AnyReader([out / 'run']) as reader:
+        seen = {}
+        for conn, _, _ in reader.messages():
+            seen[conn.topic] = seen.get(conn.topic, 0) + 1
+    for topic, c in per_topic.items():
+        received = c['received'] if isinstance(c, dict) else c
+        written = c['written'] if isinstance(c, dict) else c
+        assert received == written == seen.get(topic, 0), topic
+    assert sorted(out.glob('*.png'))
+
+
+def test_realtime_bringup_completes_and_reports_deadline_misses(tmp_path):
+    proc, out = bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv')
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert isinstance(metrics['deadline_misses'], int) and metrics['deadline_misses'] >= 0
+    sim_log = (out / 'logs' / 'sim.log').read_text()
+    assert 'deadline misses fine' in sim_log
