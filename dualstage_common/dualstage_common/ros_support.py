@@ -33,7 +33,20 @@ def spin_node(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
     Initialise rclpy with ros_argv, spin the node that make_node builds, shut down cleanly.
 
     Jazzy idiom: init, spin, stop on Ctrl-C or external shutdown, try_shutdown in any case.
+    A configuration error while building the node (ValueError) is one line on stderr and
+    exit code 2: no node publishes with an invalid configuration.
     """
+    return _run_node(make_node, ros_argv, lambda node, executor: executor.spin())
+
+
+def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
+    """Like spin_node, but the node runs itself (`node.spin(executor, should_stop)`)."""
+    return _run_node(make_node, ros_argv,
+                     lambda node, executor: node.spin(executor, lambda: not rclpy.ok()))
+
+
+def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
+              body: Callable[[Node, SingleThreadedExecutor], None]) -> int:
     rclpy.init(args=list(ros_argv))
     node = None
     try:
@@ -42,7 +55,9 @@ def spin_node(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
         except ValueError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 2
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        body(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -79,31 +94,3 @@ def declare_plant(node: Node) -> PlantConfig:
         flat.update(declare_config(node, CoarseAxisConfig, f'coarse.{axis}.'))
         flat.update(declare_config(node, FineAxisConfig, f'fine.{axis}.'))
     return PlantConfig.from_params(flat, f'{node.get_name()} node')
-
-
-def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
-    """
-    Like spin_node, but the node runs itself (`node.spin(executor, should_stop)`) and
-    returns when its run ends.
-
-    A configuration error while building the node is one line on stderr and exit code 2:
-    no node publishes with an invalid configuration.
-    """
-    rclpy.init(args=list(ros_argv))
-    node = None
-    try:
-        try:
-            node = make_node()
-        except ValueError as exc:
-            print(f'error: {exc}', file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        node.spin(executor, lambda: not rclpy.ok())
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0

@@ -8,9 +8,9 @@ the workpiece) and u the commanded position [m]. State x = (position [m], veloci
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from dualstage_common.plant_config import FineAxisConfig
+from dualstage_common.zoh import zoh_discretize
 
 
 def continuous_model(axis: FineAxisConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -27,14 +27,7 @@ def discretize(axis: FineAxisConfig, dt_s: float) -> tuple[np.ndarray, np.ndarra
 
     Exact for a zero-order-hold input: the exponential of the augmented matrix [[Ac, Bc], [0, 0]].
     """
-    if not dt_s > 0.0:
-        raise ValueError(f'dt_s must be > 0, got {dt_s}')
-    ac, bc = continuous_model(axis)
-    m = np.zeros((3, 3))
-    m[:2, :2] = ac
-    m[:2, 2] = bc
-    e = expm(m * dt_s)
-    return e[:2, :2].copy(), e[:2, 2].copy()
+    return zoh_discretize(*continuous_model(axis), dt_s)
 
 
 def acceleration_mps2(axis: FineAxisConfig, pos_m: float, vel_mps: float,

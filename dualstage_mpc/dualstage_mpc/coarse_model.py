@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from dualstage_common.plant_config import CoarseAxisConfig
+from dualstage_common.zoh import zoh_discretize
 
 C_OUTPUT = np.array([1.0, 0.0])   # y_s = C x_s (eq. 4b), x_s = (position [m], velocity [m/s])
 
@@ -23,11 +23,4 @@ def discretize(axis: CoarseAxisConfig, dt_s: float) -> tuple[np.ndarray, np.ndar
 
     Exact for a zero-order-hold input: the exponential of the augmented matrix [[Ac, Bc], [0, 0]].
     """
-    if not dt_s > 0.0:
-        raise ValueError(f'dt_s must be > 0, got {dt_s}')
-    ac, bc = continuous_model(axis)
-    m = np.zeros((3, 3))
-    m[:2, :2] = ac
-    m[:2, 2] = bc
-    e = expm(m * dt_s)
-    return e[:2, :2].copy(), e[:2, 2].copy()
+    return zoh_discretize(*continuous_model(axis), dt_s)
