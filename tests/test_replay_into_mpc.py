@@ -43,13 +43,15 @@ def test_replay_into_fresh_mpc_reproduces_recorded_torques(rclpy_context, tmp_pa
     sink = Node('sink')
     sink.create_subscription(CoarseCommand, topics.COARSE_CMD, got.append,
                              qos_for(topics.COARSE_CMD))
+    # half speed: 500 states/s into depth-10 queues leaves headroom on a loaded 2-core host
     replay = ReplayNode(build_parser().parse_args(
-        [str(bag), '--rate', '1', '--topics', topics.STATE, topics.COARSE_REF]))
+        [str(bag), '--rate', '0.5', '--topics', topics.STATE, topics.COARSE_REF]))
     executor = SingleThreadedExecutor()
     for n in (mpc, sink):
         executor.add_node(n)
     deadline = time.monotonic() + 10
-    while not all(p.get_subscription_count() for p in replay.publishers_by_topic.values()):
+    pubs = list(replay.publishers_by_topic.values()) + [mpc.cmd_pub]
+    while not all(p.get_subscription_count() for p in pubs):
         assert time.monotonic() < deadline, 'mpc did not match the replay publishers'
         executor.spin_once(timeout_sec=0.02)
     settle = time.monotonic() + 1.0   # discovery completes on the subscriber side too

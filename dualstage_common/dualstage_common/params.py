@@ -52,9 +52,13 @@ def validate_fields(obj: Any) -> None:
         elif kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ParamError(f'{name}: expected a number, got {value!r}')
+            try:
+                value = float(value)   # an int beyond the float range overflows
+            except OverflowError:
+                value = math.inf
             if not math.isfinite(value):
-                raise ParamError(f'{name}: must be finite, got {value!r}')
-            object.__setattr__(obj, f.name, float(value))
+                raise ParamError(f'{name}: must be finite, got {getattr(obj, f.name)!r:.40}')
+            object.__setattr__(obj, f.name, value)
         elif kind is str:
             if not isinstance(value, str):
                 raise ParamError(f'{name}: expected a string, got {value!r}')
@@ -96,13 +100,19 @@ def load_params_yaml(path: str | Path, node_name: str | None = None) -> dict[str
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode('utf-8-sig')
     except OSError as exc:
         raise ParamError(f'{path}: cannot read params file ({exc.strerror})') from exc
+    except UnicodeDecodeError as exc:
+        raise ParamError(f'{path}: not UTF-8 text (byte {exc.start})') from None
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ParamError(f'{path}: not valid YAML ({exc})') from exc
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+        # PyYAML's constructors raise these on e.g. `2001-02-30` (an impossible date) or
+        # nesting deeper than the interpreter's recursion limit.
+        raise ParamError(f'{path}: not valid YAML ({type(exc).__name__}: {exc})') from None
     if not isinstance(doc, Mapping):
         raise ParamError(f'{path}: expected a mapping of node names to ros__parameters')
     sections = []
@@ -121,7 +131,11 @@ def load_params_yaml(path: str | Path, node_name: str | None = None) -> dict[str
         if not isinstance(section, Mapping) or not isinstance(
                 section.get('ros__parameters'), Mapping):
             raise ParamError(f'{path}: section {key!r} has no ros__parameters mapping')
-        flat.update(flatten(section['ros__parameters']))
+        try:
+            flat.update(flatten(section['ros__parameters']))
+        except RecursionError:   # a mapping that contains itself through a YAML alias
+            raise ParamError(f'{path}: section {key!r}: nesting too deep (recursive '
+                             'alias?)') from None
     return flat
 
 
@@ -146,7 +160,13 @@ def config_from_params(cls: type[C], flat: Mapping[str, Any], prefix: str,
     try:
         return cls(**kwargs)
     except ParamError as exc:
-        raise ParamError(f'{source}: {prefix}: {exc}') from exc
+        message = str(exc)
+        head = f'{cls.__name__}.'   # validate_fields names `Class.field`: give the dotted key
+        if message.startswith(head):
+            message = prefix + message[len(head):]
+        else:
+            message = f'{prefix}: {message}'
+        raise ParamError(f'{source}: {message}') from exc
 
 
 def config_to_params(obj: Any, prefix: str) -> dict[str, Any]:

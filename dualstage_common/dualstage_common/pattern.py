@@ -7,12 +7,17 @@ from dataclasses import dataclass
 import math
 from pathlib import Path
 from typing import Sequence
+import warnings
 
 import numpy as np
 
 
 class PatternError(ValueError):
     """A pattern file that cannot be used; the message names the file, the row and the reason."""
+
+
+class PatternWarning(UserWarning):
+    """A pattern file that loads but looks suspicious (revisits, units); names the file."""
 
 
 @dataclass(frozen=True)
@@ -63,19 +68,51 @@ def load_pattern_csv(path: str | Path, reach_m: tuple[float, float] | None = Non
 
     reach_m is the reachable half-range per axis (coarse stroke plus fine field); a target
     outside it is refused. Every refusal names the file, the row (1 = header) and the reason.
-    Consecutive duplicate targets are refused (a zero-length move is a typo, not a visit).
+    The file is UTF-8 (a byte-order mark is allowed).
+
+    Duplicates: a target equal to the previous one is refused (a zero-length move is a typo,
+    not a visit). A later return to an earlier target is legitimate (re-inspecting a point)
+    and is accepted with a PatternWarning naming both rows. A PatternWarning is also issued
+    when the magnitudes suggest millimetres (every coordinate an integer, some |coordinate| >
+    1 m): only a warning, since a large machine may mean it. With reach_m given, such values
+    are refused by the reach check first, whose message carries the same millimetre hint.
     """
     path = Path(path)
     src = str(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as exc:
         raise PatternError(f'{src}: cannot read pattern file ({exc.strerror})') from exc
+    try:
+        text = data.decode('utf-8-sig')
+    except UnicodeDecodeError as exc:
+        row = data[:exc.start].count(b'\n') + 1
+        raise PatternError(f'{src}: row {row}: not UTF-8 text (byte {exc.start})') from None
     lines = text.splitlines()
     if not any(line.strip() for line in lines):
         raise PatternError(f'{src}: file is empty (expected a header "x,y[,dwell_s]")')
+    try:
+        return _parse_rows(src, lines, reach_m)
+    except csv.Error as exc:
+        raise PatternError(f'{src}: row {_row_of(exc)}: not valid CSV ({exc})') from None
+
+
+def _row_of(exc: csv.Error) -> int:
+    """Return the row number _parse_rows attached to a csv.Error (0 if unknown)."""
+    return int(getattr(exc, 'row_no', 0))
+
+
+def _parse_rows(src: str, lines: list[str], reach_m: tuple[float, float] | None) -> Pattern:
+    """Parse the CSV lines of load_pattern_csv; see there for the rules."""
     reader = csv.reader(lines)
-    header = [h.strip().lower() for h in next(reader)]
+    try:
+        header = [h.strip().lower() for h in next(reader)]
+    except csv.Error as exc:
+        exc.row_no = 1  # type: ignore[attr-defined]
+        raise
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if repeated:
+        raise PatternError(f'{src}: row 1: repeated column(s) {repeated}')
     for col in ('x', 'y'):
         if col not in header:
             raise PatternError(f'{src}: row 1: missing column "{col}" (header is {header})')
@@ -86,7 +123,19 @@ def load_pattern_csv(path: str | Path, reach_m: tuple[float, float] | None = Non
     idw = header.index('dwell_s') if 'dwell_s' in header else None
     points: list[tuple[float, float]] = []
     dwell: list[float] = []
-    for row_no, row in enumerate(reader, start=2):
+    first_row: dict[tuple[float, float], int] = {}
+    revisits: list[str] = []
+    rows = iter(reader)
+    row_no = 1
+    while True:
+        try:
+            row = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            exc.row_no = reader.line_num  # type: ignore[attr-defined]
+            raise
+        row_no = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(header):
@@ -118,8 +167,30 @@ def load_pattern_csv(path: str | Path, reach_m: tuple[float, float] | None = Non
                         f'+-{r:.6g} m (coarse stroke + fine field){hint}')
         if points and (x, y) == points[-1]:
             raise PatternError(f'{src}: row {row_no}: duplicate of the previous target')
+        if (x, y) in first_row:
+            revisits.append(f'row {row_no} revisits row {first_row[(x, y)]}')
+        else:
+            first_row[(x, y)] = row_no
         points.append((x, y))
         dwell.append(dw)
     if len(points) < 2:
         raise PatternError(f'{src}: needs at least two targets, found {len(points)}')
-    return Pattern(np.array(points), np.array(dwell), source=src)
+    if revisits:
+        more = f' (+{len(revisits) - 3} more)' if len(revisits) > 3 else ''
+        warnings.warn(PatternWarning(
+            f'{src}: {len(revisits)} revisited target(s): {", ".join(revisits[:3])}{more}'),
+            stacklevel=3)
+    targets = np.array(points)
+    hint = _units_hint(targets)
+    if hint:
+        warnings.warn(PatternWarning(f'{src}: {hint}'), stacklevel=3)
+    return Pattern(targets, np.array(dwell), source=src)
+
+
+def _units_hint(targets_m: np.ndarray) -> str:
+    """Return why the magnitudes look like millimetres, or '' if they look like metres."""
+    largest = float(np.max(np.abs(targets_m)))
+    if largest > 1.0 and np.all(targets_m == np.round(targets_m)):
+        return (f'every coordinate is an integer and the largest is {largest:g} m: '
+                'the values look like millimetres (the unit is metres)')
+    return ''

@@ -23,12 +23,15 @@ TOPIC_TYPES = {
 # KEEP_LAST depth per topic. Control loop rule: a subscriber must never lose a sample it waits
 # for in lockstep, and must not act on a stale one in realtime. /ref may come in bursts of one
 # coarse period (Nf samples), so its depth holds several periods; events are rare but each one
-# counts; the rest carry one sample per tick and are consumed before the next.
+# counts. The 1 kHz topics (/state, /fine_cmd) hold 0.1 s: a subscriber that falls behind
+# that much (a loaded host, a replay) loses nothing, and every consumer drops stale samples
+# itself (by step), so a deep queue never makes a node act on an old one. The 40 Hz topics
+# carry one sample per coarse step and are consumed before the next.
 QOS_DEPTH = {
     REF: 200,
     COARSE_REF: 10,
     COARSE_CMD: 10,
-    FINE_CMD: 10,
-    STATE: 10,
+    FINE_CMD: 100,
+    STATE: 100,
     EVENTS: 100,
 }

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from dualstage_common.params import config_from_params, config_keys, config_to_params
-from dualstage_common.params import load_params_yaml, reject_unknown
+from dualstage_common.params import load_params_yaml, ParamError, reject_unknown
 from dualstage_common.pattern import load_pattern_csv, Pattern
 from dualstage_common.plant_config import AXES, PlantConfig
 from dualstage_fine.config import FinePidConfig
@@ -29,6 +29,21 @@ class Scenario:
     fine_pid: FinePidConfig
     sim: SimConfig
     source: str = field(default='<defaults>', compare=False)
+
+    def __post_init__(self) -> None:
+        """
+        Check what no single config can: the terminal box against the fine stroke.
+
+        Ts a multiple of Tf needs no check: Tf = Ts / Nf with an integer Nf by construction.
+        """
+        for name in ('x', 'y'):
+            fine = self.plant.fine[self.plant.axis_index(name)]
+            d = fine.stroke_m - self.plant.intersample_margin_m(name)
+            if not self.governor.delta_pos_m < d:
+                raise ParamError(
+                    f'{self.source}: governor.delta_pos_m ({self.governor.delta_pos_m}) must be '
+                    f'below fine.{name}.stroke_m ({fine.stroke_m}) minus the inter-sample '
+                    f'margin (d = {d:.6g} m, eq. 19)')
 
     @staticmethod
     def keys() -> list[str]:
