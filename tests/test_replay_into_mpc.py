@@ -38,14 +38,32 @@ def test_replay_into_fresh_mpc_reproduces_recorded_torques(rclpy_context, tmp_pa
             if t == topics.COARSE_CMD]
     assert recorded == live and len(recorded) > 100   # nothing lost in lockstep
 
+    # What the MPC consumes, cut from the recording with its bytes and times unchanged: the
+    # coarse references and the states of the coarse steps (25x fewer messages than every
+    # state, so the replay cannot overrun a queue on a loaded host).
+    from dualstage_sim.bag_writer import BagWriter
+    from dualstage_sim.scenario import Scenario
+    nf = Scenario.from_yaml(DEFAULT_PARAMS).plant.timing.nf
+    steps = {int(m.log_time_ns) for m in bag_reader.decode(bag, [topics.STATE])
+             if m.message.step % nf == 0}
+    summary = bag_reader.bag_summary(bag)
+    cut = tmp_path / 'mpc_inputs'
+    with BagWriter(cut) as writer:
+        for topic in (topics.STATE, topics.COARSE_REF):
+            info = summary.topics[topic]
+            writer.add_topic(topic, info.msgtype, qos=info.offered_qos_profiles)
+        for m in bag_reader.read_messages(bag, [topics.STATE, topics.COARSE_REF]):
+            if m.topic == topics.COARSE_REF or m.log_time_ns in steps:
+                writer.write(m.topic, m.data, m.log_time_ns)
+    bag = cut
+
     mpc = MpcNode(parameter_overrides=overrides(DEFAULT_PARAMS, IRREGULAR))
     got = []
     sink = Node('sink')
     sink.create_subscription(CoarseCommand, topics.COARSE_CMD, got.append,
                              qos_for(topics.COARSE_CMD))
-    # half speed: 500 states/s into depth-10 queues leaves headroom on a loaded 2-core host
     replay = ReplayNode(build_parser().parse_args(
-        [str(bag), '--rate', '0.5', '--topics', topics.STATE, topics.COARSE_REF]))
+        [str(bag), '--rate', '1', '--topics', topics.STATE, topics.COARSE_REF]))
     executor = SingleThreadedExecutor()
     for n in (mpc, sink):
         executor.add_node(n)
