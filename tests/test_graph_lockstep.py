@@ -65,3 +65,31 @@ def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context, 
         IRREGULAR, rclpy_context, executor_kind)
     compare(scenario, pattern, offline, sim, received)
     assert sim.misses_fine == 0 and sim.misses_coarse == 0
+
+
+def test_lockstep_sim_aborts_when_a_command_never_comes(rclpy_context):
+    # No fine node: the sim waits for fine_cmd 0, then ends the run naming it, exit code 1.
+    import time
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from dualstage_governor.governor_node import GovernorNode
+    from dualstage_mpc.mpc_node import MpcNode
+    from dualstage_sim.sim_node import SimNode
+    from graph_harness import overrides
+    ov = overrides(DEFAULT_PARAMS, IRREGULAR)
+    nodes = [GovernorNode(parameter_overrides=ov), MpcNode(parameter_overrides=ov)]
+    sim = SimNode(parameter_overrides=ov + [Parameter('sim.start_subscribers', value=2),
+                                            Parameter('sim.lockstep_timeout_s', value=0.5)])
+    executor = SingleThreadedExecutor()
+    for n in nodes + [sim]:
+        executor.add_node(n)
+    t0 = time.perf_counter()
+    sim.spin(executor, lambda: time.perf_counter() - t0 > 30)
+    assert sim.done and sim.plants.tick == 0
+    assert 'fine_cmd 0' in sim.status and 'coarse_cmd' not in sim.status
+    assert sim.exit_code == 1
+    executor.shutdown()
+    for n in nodes + [sim]:
+        n.destroy_node()

@@ -40,7 +40,11 @@ def spin_node(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
 
 
 def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
-    """Like spin_node, but the node runs itself (`node.spin(executor, should_stop)`)."""
+    """
+    Like spin_node, but the node runs itself (`node.spin(executor, should_stop)`).
+
+    The exit code is the node's `exit_code` once its run ended (0 when it has none).
+    """
     return _run_node(make_node, ros_argv,
                      lambda node, executor: node.spin(executor, lambda: not rclpy.ok()))
 
@@ -58,13 +62,13 @@ def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         body(node, executor)
+        return int(getattr(node, 'exit_code', 0))
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        return 0
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
 
 
 def declare_config(node: Node, cls: type, prefix: str) -> dict[str, Any]:

@@ -56,6 +56,7 @@ class SimNode(Node):
         self.applied_i = -1
         self.ignored = 0
         self.started = False
+        self.last_advance_s = 0.0
         self.done = False
         self.end_tick: int | None = None
         self.status = 'running'
@@ -78,6 +79,7 @@ class SimNode(Node):
             return
         self.start_timer.cancel()
         self.started = True
+        self.last_advance_s = time.perf_counter()
         self.get_logger().info(f'starting in {self.cfg.mode} mode')
         self.publish_state()
 
@@ -145,6 +147,7 @@ class SimNode(Node):
                 self.torque_nm = self.coarse_cmds.pop(i // self.nf)
             self.fine_cmd_m = self.fine_cmds.pop(i)
             self.plants.advance(self.torque_nm, self.fine_cmd_m)
+            self.last_advance_s = time.perf_counter()
             self.publish_state()
             if self.check_end():
                 return
@@ -179,6 +182,33 @@ class SimNode(Node):
         self.publish_state()
         self.check_end()
 
+    def check_lockstep_timeout(self) -> None:
+        """
+        Lockstep: end the run if a tick's commands are missing for sim.lockstep_timeout_s.
+
+        Simulated time stands still while the sim waits, so the plants do not move; the run
+        ends with a status naming what is missing, and the node exits non-zero.
+        """
+        if not self.started or self.done or self.cfg.mode != 'lockstep':
+            return
+        if time.perf_counter() - self.last_advance_s < self.cfg.lockstep_timeout_s:
+            return
+        i = self.plants.tick
+        missing = []
+        if i not in self.fine_cmds:
+            missing.append(f'fine_cmd {i}')
+        if i % self.nf == 0 and i // self.nf not in self.coarse_cmds:
+            missing.append(f'coarse_cmd {i // self.nf}')
+        self.status = (f'aborted: no {" and ".join(missing)} within '
+                       f'{self.cfg.lockstep_timeout_s} s')
+        self.done = True
+        self.get_logger().error(f'run {self.status} at tick {i}')
+
+    @property
+    def exit_code(self) -> int:
+        """Return 0 for a finished run, 1 otherwise (stalled, timed out, aborted)."""
+        return 0 if self.status == 'finished' else 1
+
     def spin(self, executor, should_stop=lambda: False) -> None:
         """
         Run the node in executor until the run ends.
@@ -193,6 +223,7 @@ class SimNode(Node):
         while not self.done and not should_stop():
             if self.cfg.mode != 'realtime' or not self.started:
                 executor.spin_once(timeout_sec=0.05)
+                self.check_lockstep_timeout()
                 continue
             now = time.perf_counter()
             if next_s is None:
