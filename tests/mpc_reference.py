@@ -195,8 +195,8 @@ def reference_solution(axis: CoarseAxisConfig, a: np.ndarray, b: np.ndarray, x0:
     act = np.flatnonzero(upper | lower)
     c_act = rows[act]
     kkt = np.block([[hess, c_act.T], [c_act, np.zeros((act.size, act.size))]])
-    sol = np.linalg.solve(kkt, np.concatenate((-grad0, np.where(upper[act], hi[act],
-                                                                 lo[act]))))
+    bound = np.where(upper[act], hi[act], lo[act])
+    sol = np.linalg.solve(kkt, np.concatenate((-grad0, bound)))
     u = sol[:n]
     y = np.zeros(m_rows)
     y[act] = sol[n:]

@@ -142,8 +142,8 @@ def _parse_rows(src: str, lines: list[str], reach_m: tuple[float, float] | None)
             raise PatternError(
                 f'{src}: row {row_no}: {len(row)} fields, header has {len(header)}')
         values = []
-        for i, name in ((ix, 'x'), (iy, 'y')) + (((idw, 'dwell_s'),) if idw is not None
-                                                   else ()):
+        columns = ((ix, 'x'), (iy, 'y')) + (((idw, 'dwell_s'),) if idw is not None else ())
+        for i, name in columns:
             cell = row[i].strip()
             try:
                 v = float(cell)

@@ -242,7 +242,7 @@ def run(scenario: Scenario, pattern: Pattern,
 
 
 def assemble_trajectory(scenario: Scenario, pattern: Pattern, ticks: dict[str, list],
-              steps: dict[str, list]) -> dict[str, np.ndarray]:
+                        steps: dict[str, list]) -> dict[str, np.ndarray]:
     """Return the trajectory dict: tick and step channels, limits, targets, constants."""
     plant = scenario.plant
     n = len(ticks['ref_pos_m'])
