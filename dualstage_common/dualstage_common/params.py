@@ -6,7 +6,7 @@ import dataclasses
 import math
 from pathlib import Path
 import typing
-from typing import Any, Iterable, Mapping, TypeVar
+from typing import Any, ClassVar, Iterable, Mapping, TypeVar
 
 import yaml
 
@@ -167,6 +167,26 @@ def config_from_params(cls: type[C], flat: Mapping[str, Any], prefix: str,
         else:
             message = f'{prefix}: {message}'
         raise ParamError(f'{source}: {message}') from exc
+
+
+class ParamGroup:
+    """
+    Mixin of a config dataclass read from one group of the params YAML (`PREFIX` + field).
+
+    Subclasses set the class attribute PREFIX (e.g. 'mpc.').
+    """
+
+    PREFIX: ClassVar[str] = ''
+
+    @classmethod
+    def from_params(cls: type[C], flat: Mapping[str, Any], source: str = 'parameters') -> C:
+        """Build from the flat dotted parameters of the group (missing keys: defaults)."""
+        return config_from_params(cls, flat, cls.PREFIX, source)
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        """Return every dotted parameter name this config reads."""
+        return config_keys(cls, cls.PREFIX)
 
 
 def config_to_params(obj: Any, prefix: str) -> dict[str, Any]:

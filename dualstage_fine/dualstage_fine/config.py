@@ -3,22 +3,22 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import ClassVar
 
-from dualstage_common.params import config_from_params, config_keys, param_field
+from dualstage_common.params import param_field, ParamGroup
 from dualstage_common.params import validate_fields
-
-PREFIX = 'fine_pid.'
 
 
 @dataclass(frozen=True)
-class FinePidConfig:
+class FinePidConfig(ParamGroup):
     """
     Gains of the discrete PID on the fine-stage error and its feedforward and limits.
 
     The error is e = target - measured [m] with target = ref - y_s (eq. 1); the command u_f is
     a commanded position [m] (the input of eq. 6), so kp is dimensionless.
     """
+
+    PREFIX: ClassVar[str] = 'fine_pid.'
 
     kp: float = param_field(0.5, 'proportional gain [m/m]', lb=0.0, ub=10.0)
     ki_per_s: float = param_field(200.0, 'integral gain [1/s]', lb=0.0, ub=1e5)
@@ -37,14 +37,3 @@ class FinePidConfig:
 
     def __post_init__(self) -> None:
         validate_fields(self)
-
-    @classmethod
-    def from_params(cls, flat: Mapping[str, Any],
-                    source: str = 'parameters') -> 'FinePidConfig':
-        """Build from flat dotted parameters `fine_pid.*` (missing keys take the defaults)."""
-        return config_from_params(cls, flat, PREFIX, source)
-
-    @staticmethod
-    def keys() -> list[str]:
-        """Return every dotted parameter name this config reads."""
-        return config_keys(FinePidConfig, PREFIX)

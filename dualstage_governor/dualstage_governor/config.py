@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import ClassVar
 
-from dualstage_common.params import config_from_params, config_keys, param_field, ParamError
+from dualstage_common.params import param_field, ParamError, ParamGroup
 from dualstage_common.params import validate_fields
 
-PREFIX = 'governor.'
 SPEED_SEARCHES = ('bisect', 'paper')
 
 
 @dataclass(frozen=True)
-class GovernorConfig:
+class GovernorConfig(ParamGroup):
     """
     Reference governor settings (Sec. 3 of the paper).
 
@@ -43,6 +42,8 @@ class GovernorConfig:
     soft_stop_factor N_fir Tf (gentle on ys_bar) and falls back to the full-deceleration tail
     of docs/internals.md; without it (0) the same serpentine takes 28 s instead of 8.2 s.
     """
+
+    PREFIX: ClassVar[str] = 'governor.'
 
     n_fir: int = param_field(100, 'FIR half window N_fir [fine ticks] (eq. 10)', lb=1,
                              ub=100000)
@@ -84,14 +85,3 @@ class GovernorConfig:
     def min_speed_scale(self) -> float:
         """Return the slowest speed scale a slowdown tries, sigma ** max_slowdown_iters."""
         return self.slowdown_factor ** self.max_slowdown_iters
-
-    @classmethod
-    def from_params(cls, flat: Mapping[str, Any],
-                    source: str = 'parameters') -> 'GovernorConfig':
-        """Build from flat dotted parameters `governor.*` (missing keys take the defaults)."""
-        return config_from_params(cls, flat, PREFIX, source)
-
-    @staticmethod
-    def keys() -> list[str]:
-        """Return every dotted parameter name this config reads."""
-        return config_keys(GovernorConfig, PREFIX)

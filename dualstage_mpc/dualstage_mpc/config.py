@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import ClassVar
 
-from dualstage_common.params import config_from_params, config_keys, param_field
+from dualstage_common.params import param_field, ParamGroup
 from dualstage_common.params import validate_fields
 
-PREFIX = 'mpc.'
 SOLVERS = ('osqp', 'pqp')
 
 
 @dataclass(frozen=True)
-class MpcConfig:
+class MpcConfig(ParamGroup):
     """
     Weights of cost (21), the QP solver and its stopping rules.
 
@@ -31,6 +30,8 @@ class MpcConfig:
     keeps every row within feas_tol and needs about 30 ADMM iterations per warm-started step;
     polishing (exact active rows) costs one extra factorisation per step.
     """
+
+    PREFIX: ClassVar[str] = 'mpc.'
 
     q1: float = param_field(1.0e6, 'Q1: weight on (ys_bar - y_s)^2 in (21) [1/m^2]', lb=0.0,
                             lb_open=True, ub=1e12)
@@ -71,13 +72,3 @@ class MpcConfig:
 
     def __post_init__(self) -> None:
         validate_fields(self)
-
-    @classmethod
-    def from_params(cls, flat: Mapping[str, Any], source: str = 'parameters') -> 'MpcConfig':
-        """Build from flat dotted parameters `mpc.*` (missing keys take the defaults)."""
-        return config_from_params(cls, flat, PREFIX, source)
-
-    @staticmethod
-    def keys() -> list[str]:
-        """Return every dotted parameter name this config reads."""
-        return config_keys(MpcConfig, PREFIX)

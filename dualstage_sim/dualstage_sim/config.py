@@ -4,17 +4,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Any, Mapping
+from typing import ClassVar
 
-from dualstage_common.params import config_from_params, config_keys, param_field
+from dualstage_common.params import param_field, ParamGroup
 from dualstage_common.params import validate_fields
-
-PREFIX = 'sim.'
 
 
 @dataclass(frozen=True)
-class SimConfig:
+class SimConfig(ParamGroup):
     """How the plants are integrated, how time advances and when a run ends."""
+
+    PREFIX: ClassVar[str] = 'sim.'
 
     mode: str = param_field('lockstep', 'lockstep: advance a tick once its commands arrived; '
                             'realtime: paced by the wall clock at 1/Tf, latest command held',
@@ -47,13 +47,3 @@ class SimConfig:
     def settle_steps(self, ts_s: float) -> int:
         """Return the coarse steps run after the step at which the governor FINISHED."""
         return int(math.ceil(self.settle_time_s / ts_s))
-
-    @classmethod
-    def from_params(cls, flat: Mapping[str, Any], source: str = 'parameters') -> 'SimConfig':
-        """Build from flat dotted parameters `sim.*` (missing keys take the defaults)."""
-        return config_from_params(cls, flat, PREFIX, source)
-
-    @staticmethod
-    def keys() -> list[str]:
-        """Return every dotted parameter name this config reads."""
-        return config_keys(SimConfig, PREFIX)

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from dualstage_common.params import config_from_params, config_keys, config_to_params
+from dualstage_common.params import config_to_params
 from dualstage_common.params import load_params_yaml, ParamError, reject_unknown
 from dualstage_common.pattern import load_pattern_csv, Pattern
 from dualstage_common.plant_config import AXES, PlantConfig
@@ -15,8 +15,6 @@ from dualstage_governor.config import GovernorConfig
 from dualstage_governor.governor import pattern_reach_m
 from dualstage_mpc.config import MpcConfig
 from dualstage_sim.config import SimConfig
-
-GOVERNOR_PREFIX = 'governor.'
 
 
 @dataclass(frozen=True)
@@ -48,7 +46,7 @@ class Scenario:
     @staticmethod
     def keys() -> list[str]:
         """Return every dotted parameter name some config of the scenario reads."""
-        return (PlantConfig.keys() + config_keys(GovernorConfig, GOVERNOR_PREFIX)
+        return (PlantConfig.keys() + GovernorConfig.keys()
                 + MpcConfig.keys() + FinePidConfig.keys() + SimConfig.keys())
 
     @classmethod
@@ -60,7 +58,7 @@ class Scenario:
         """
         reject_unknown(flat, cls.keys(), source)
         return cls(plant=PlantConfig.from_params(flat, source),
-                   governor=config_from_params(GovernorConfig, flat, GOVERNOR_PREFIX, source),
+                   governor=GovernorConfig.from_params(flat, source),
                    mpc=MpcConfig.from_params(flat, source),
                    fine_pid=FinePidConfig.from_params(flat, source),
                    sim=SimConfig.from_params(flat, source),
@@ -83,10 +81,8 @@ class Scenario:
         for name, c, f in zip(AXES, self.plant.coarse, self.plant.fine):
             flat.update(config_to_params(c, f'coarse.{name}.'))
             flat.update(config_to_params(f, f'fine.{name}.'))
-        flat.update(config_to_params(self.governor, GOVERNOR_PREFIX))
-        flat.update(config_to_params(self.mpc, 'mpc.'))
-        flat.update(config_to_params(self.fine_pid, 'fine_pid.'))
-        flat.update(config_to_params(self.sim, 'sim.'))
+        for group in (self.governor, self.mpc, self.fine_pid, self.sim):
+            flat.update(config_to_params(group, group.PREFIX))
         return flat
 
     @property
