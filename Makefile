@@ -9,6 +9,7 @@ SHELL := /bin/bash
 PARAMS ?= config/default.yaml
 OUT ?= out
 PYTEST_ARGS ?=
+BENCH_ARGS ?=
 ENV := source ./env.sh
 
 .PHONY: help bootstrap rebuild run simulate test bench lock clean distclean
@@ -17,7 +18,8 @@ help:
 	@echo 'make run        default scenario through the ROS 2 graph (bringup), output in $(OUT)/'
 	@echo 'make simulate   the same scenario without ROS (one process)'
 	@echo 'make test       bootstrap, then pytest over tests/'
-	@echo 'make bench      bootstrap, then every bench/*.py'
+	@echo 'make bench      bootstrap, then bench/run_all.py: every bench section, written to'
+	@echo '                bench/results.{json,md} (BENCH_ARGS="--quick" or "--only NAME ...")'
 	@echo 'make bootstrap  .venv from requirements.lock + colcon build of ros2_ws (idempotent)'
 	@echo 'make rebuild    bootstrap --force: reinstall every pin, rebuild every package'
 	@echo 'make lock       re-resolve requirements.in into requirements.lock'
@@ -39,9 +41,7 @@ test: bootstrap
 	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(PYTEST_ARGS) tests
 
 bench: bootstrap
-	@$(ENV) && shopt -s nullglob && files=(bench/*.py) && \
-	  if [ $${#files[@]} -eq 0 ]; then echo 'bench: no benchmarks yet'; fi && \
-	  for f in "$${files[@]}"; do echo "== $$f"; python "$$f"; done
+	@$(ENV) && python bench/run_all.py $(BENCH_ARGS)
 
 lock:
 	python3 tools/lock.py

@@ -5,7 +5,8 @@ Time the governor core per coarse step (mean, p99, max, and as a fraction of Ts)
 Runs Governor.step() until FINISHED on a pattern: a CSV (--pattern) or, by default, a
 serpentine grid of rectangular cells (--cols x --rows, cells --dx by --dy). Parameters come
 from a params YAML (--params, the `/**` section) or the built-in defaults. Prints one table;
-the ref duration is the time at which ref reaches the last target.
+the ref duration is the time at which ref reaches the last target. bench_section(quick)
+(bench/run_all.py): the default grid with the built-in defaults; quick: a 3 x 2 grid.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import sys
 import time
 
 ROOT = Path(__file__).resolve().parent.parent
-for pkg in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc'):
+for pkg in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'bench'):
     if str(ROOT / pkg) not in sys.path:
         sys.path.insert(0, str(ROOT / pkg))
 
@@ -29,6 +30,11 @@ from dualstage_common.pattern import load_pattern_csv, Pattern  # noqa: E402
 from dualstage_common.plant_config import PlantConfig  # noqa: E402
 from dualstage_governor.config import GovernorConfig  # noqa: E402
 from dualstage_governor.governor import Governor, pattern_reach_m  # noqa: E402
+from report_format import goal, print_section, section, table  # noqa: E402
+
+DEFAULT_COLS, DEFAULT_ROWS = 6, 5
+DEFAULT_DX_M, DEFAULT_DY_M = 0.03, 0.01
+DEFAULT_MAX_STEPS = 20000
 
 
 def serpentine(cols: int, rows: int, dx_m: float, dy_m: float) -> Pattern:
@@ -63,18 +69,68 @@ def run(plant: PlantConfig, cfg: GovernorConfig, pattern: Pattern, max_steps: in
             'peak_speed_mps': peak_speed, 'finished': gov.finished}
 
 
+COLUMNS = ('search', 'steps', 'mean ms', 'p99 ms', 'max ms', 'mean/Ts', 'p99/Ts', 'max/Ts',
+           'evals/step', 'ref s', 'peak ys_bar m/s', 'statuses')
+
+
+def measure(plant: PlantConfig, base: GovernorConfig, pattern: Pattern, what: str,
+            searches: tuple[str, ...], max_steps: int) -> dict:
+    """Run each speed search on the pattern; return the bench section."""
+    ts_s = plant.timing.ts_s
+    ts_ms = ts_s * 1e3
+    rows, goals, data = [], [], {'pattern': what, 'targets': len(pattern), 'ts_s': ts_s,
+                                 'horizon_n': plant.timing.horizon_n, 'nf': plant.timing.nf,
+                                 'n_fir': base.n_fir, 'searches': {}}
+    for search in searches:
+        print(f'governor: speed search {search}', file=sys.stderr, flush=True)
+        cfg = GovernorConfig(**{**base.__dict__, 'speed_search': search})
+        r = run(plant, cfg, pattern, max_steps)
+        t = r['times_s'] * 1e3
+        mean, p99, mx = float(t.mean()), float(np.percentile(t, 99)), float(t.max())
+        ref = round(r['last_reached_s'], 3) if r['last_reached_s'] is not None else None
+        statuses = ', '.join(f'{k} {v}' for k, v in r['statuses'].items())
+        rows.append([search, int(t.size), round(mean, 3), round(p99, 3), round(mx, 3),
+                     round(mean / ts_ms, 4), round(p99 / ts_ms, 4), round(mx / ts_ms, 4),
+                     round(r['evaluations'] / t.size, 2), ref, round(r['peak_speed_mps'], 4),
+                     statuses + ('' if r['finished'] else ' (NOT FINISHED)')])
+        goals += [goal(f'{search}: the governor finishes the pattern',
+                       'finished' if r['finished'] else f'not finished after {t.size} steps',
+                       r['finished']),
+                  goal(f'{search}: p99 time per step < Ts ({ts_ms:g} ms)', f'{p99:.3f} ms',
+                       p99 < ts_ms, 'a step must fit its coarse period')]
+        data['searches'][search] = {
+            'steps': int(t.size), 'mean_s': mean * 1e-3, 'p99_s': p99 * 1e-3,
+            'max_s': mx * 1e-3, 'init_s': r['init_s'], 'evaluations': int(r['evaluations']),
+            'last_reached_s': r['last_reached_s'], 'peak_speed_mps': r['peak_speed_mps'],
+            'statuses': dict(r['statuses']), 'finished': bool(r['finished'])}
+    note = (f'{what}, {len(pattern)} targets, Ts = {ts_ms:g} ms, N = {plant.timing.horizon_n}'
+            f', Nf = {plant.timing.nf}, N_fir = {base.n_fir}; ref s = time at which ref '
+            'reaches the last target')
+    tab = table('Governor core: time per coarse step', COLUMNS, rows, [note])
+    return section('governor', 'Governor time per step', [tab], goals, data)
+
+
+def bench_section(quick: bool = False) -> dict:
+    """Measure both speed searches on the default 6 x 5 grid (quick: 3 x 2)."""
+    plant, base = PlantConfig.from_params({}), GovernorConfig.from_params({})
+    cols, rows = (3, 2) if quick else (DEFAULT_COLS, DEFAULT_ROWS)
+    what = f'serpentine {cols} x {rows}, cells {DEFAULT_DX_M} m x {DEFAULT_DY_M} m'
+    return measure(plant, base, serpentine(cols, rows, DEFAULT_DX_M, DEFAULT_DY_M), what,
+                   ('bisect', 'paper'), DEFAULT_MAX_STEPS)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse the arguments, run each speed search and print the table."""
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--params', help='ROS 2 params YAML (default: built-in defaults)')
     parser.add_argument('--pattern', help='pattern CSV x,y[,dwell_s] in m (default: grid)')
-    parser.add_argument('--cols', type=int, default=6)
-    parser.add_argument('--rows', type=int, default=5)
-    parser.add_argument('--dx', type=float, default=0.03, help='cell width [m]')
-    parser.add_argument('--dy', type=float, default=0.01, help='cell height [m]')
+    parser.add_argument('--cols', type=int, default=DEFAULT_COLS)
+    parser.add_argument('--rows', type=int, default=DEFAULT_ROWS)
+    parser.add_argument('--dx', type=float, default=DEFAULT_DX_M, help='cell width [m]')
+    parser.add_argument('--dy', type=float, default=DEFAULT_DY_M, help='cell height [m]')
     parser.add_argument('--search', choices=('bisect', 'paper', 'both'), default='both')
-    parser.add_argument('--max-steps', type=int, default=20000)
+    parser.add_argument('--max-steps', type=int, default=DEFAULT_MAX_STEPS)
     args = parser.parse_args(argv)
     flat = load_params_yaml(args.params) if args.params else {}
     plant = PlantConfig.from_params(flat)
@@ -85,23 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         pattern = serpentine(args.cols, args.rows, args.dx, args.dy)
         what = f'serpentine {args.cols} x {args.rows}, cells {args.dx} m x {args.dy} m'
-    ts_ms = plant.timing.ts_s * 1e3
-    print(f'governor bench: {what}, {len(pattern)} targets, Ts = {ts_ms:g} ms, '
-          f'N = {plant.timing.horizon_n}, Nf = {plant.timing.nf}, N_fir = {base.n_fir}')
-    print(f'{"search":>7} {"steps":>6} {"mean ms":>8} {"p99 ms":>7} {"max ms":>7} '
-          f'{"mean/Ts":>8} {"p99/Ts":>7} {"max/Ts":>7} {"evals/step":>10} {"ref s":>7} '
-          f'{"peak ys_bar m/s":>15}  statuses')
     searches = ('bisect', 'paper') if args.search == 'both' else (args.search,)
-    for search in searches:
-        cfg = GovernorConfig(**{**base.__dict__, 'speed_search': search})
-        r = run(plant, cfg, pattern, args.max_steps)
-        t = r['times_s'] * 1e3
-        mean, p99, mx = t.mean(), np.percentile(t, 99), t.max()
-        ref = f'{r["last_reached_s"]:.3f}' if r['last_reached_s'] is not None else 'n/a'
-        print(f'{search:>7} {t.size:>6} {mean:>8.3f} {p99:>7.3f} {mx:>7.3f} '
-              f'{mean / ts_ms:>8.4f} {p99 / ts_ms:>7.4f} {mx / ts_ms:>7.4f} '
-              f'{r["evaluations"] / t.size:>10.2f} {ref:>7} {r["peak_speed_mps"]:>15.4f}  '
-              f'{dict(r["statuses"])}' + ('' if r['finished'] else '  (NOT FINISHED)'))
+    print_section(measure(plant, base, pattern, what, searches, args.max_steps))
     return 0
 
 

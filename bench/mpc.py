@@ -15,6 +15,7 @@ The machine is shared: compare columns of one run, not runs.
 
 Usage: python3 bench/mpc.py [--params config/default.yaml] [--pattern PATH]
        [--horizons 10 20 40 80] [--stress-steps 1000]
+bench_section(quick) (bench/run_all.py): the defaults; quick: N = 40, 200 stress steps.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import time
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-for _path in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'tests'):
+for _path in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'tests', 'bench'):
     if str(ROOT / _path) not in sys.path:
         sys.path.insert(0, str(ROOT / _path))
 
@@ -42,10 +43,14 @@ from dualstage_governor.governor import Governor, pattern_reach_m  # noqa: E402
 from dualstage_mpc.config import MpcConfig  # noqa: E402
 from dualstage_mpc.mpc import DualAxisMpc, MpcStatus  # noqa: E402
 from mpc_reference import make_reference  # noqa: E402
+from report_format import goal, print_section, section, table  # noqa: E402
 
 PAPER_N = 40
 PAPER_MEAN_S = 0.0047      # Sec. 5: mean computation time per step, N = 40, one i7 core
 SOLVERS = ('osqp', 'pqp')
+DEFAULT_HORIZONS = (10, 20, 40, 80)
+DEFAULT_PARAMS = ROOT / 'config' / 'default.yaml'
+DEFAULT_PATTERN = ROOT / 'config' / 'patterns' / 'grid.csv'
 
 
 def governor_steps(plant: PlantConfig, gcfg: GovernorConfig, pattern_path: Path):
@@ -102,64 +107,103 @@ def summary(rec: dict, ts_s: float) -> dict:
             'other': int(status.sum() - status[MpcStatus.SOLVED] - status[MpcStatus.MAX_ITER])}
 
 
-def print_table(title: str, rows: list[tuple[int, str, dict]]) -> None:
-    """Print one scenario's table: ms, fraction of Ts, ratio PQP/OSQP, the paper's figure."""
-    print(f'\n{title}: solve time per step, both axes together [ms]; /Ts = fraction of Ts')
-    head = (f'{"N":>3} {"solver":<6} {"steps":>5} {"mean":>7} {"p50":>7} {"p99":>7} '
-            f'{"max":>7} {"mean/Ts":>8} {"p99/Ts":>7} {"PQP/OSQP":>8} {"iter/axis":>9} '
-            f'{"capped":>6} {"other":>5}  paper')
-    print(head)
-    print('-' * len(head))
+COLUMNS = ('N', 'solver', 'steps', 'mean ms', 'p50 ms', 'p99 ms', 'max ms', 'mean/Ts',
+           'p99/Ts', 'PQP/OSQP', 'iter/axis', 'capped', 'other', 'paper')
+SCENARIOS = {'governor': 'governor ({pattern})',
+             'stress': 'stress (ys_bar 4 mm off the feasible tube)'}
+
+
+def measure(params: str | Path, pattern: str | Path, horizons: list[int],
+            stress_steps: int) -> dict:
+    """Run both scenarios for every N; return {scenario: [(N, solver, summary)]}."""
+    flat = load_params_yaml(params)
+    base = PlantConfig.from_params(flat)
+    gcfg = GovernorConfig.from_params(flat)
+    tables: dict[str, list[tuple[int, str, dict]]] = {'governor': [], 'stress': []}
+    for n in horizons:
+        print(f'mpc: N = {n}', file=sys.stderr, flush=True)
+        plant = dataclasses.replace(base, timing=dataclasses.replace(base.timing, horizon_n=n))
+        assert isinstance(plant.timing, TimingConfig)
+        steps = list(governor_steps(plant, gcfg, Path(pattern)))
+        first = steps[0]
+        x0 = np.array([[first.ref_pos_m[0, 0], 0.0], [first.ref_pos_m[0, 1], 0.0]])
+        rec = run_paired(plant, x0, (s.horizon for s in steps))
+        tables['governor'] += [(n, s, summary(rec[s], plant.timing.ts_s)) for s in SOLVERS]
+        x0, horizons_iter = stress_horizons(plant, stress_steps)
+        rec = run_paired(plant, x0, horizons_iter)
+        tables['stress'] += [(n, s, summary(rec[s], plant.timing.ts_s)) for s in SOLVERS]
+    return tables
+
+
+def table_rows(rows: list[tuple[int, str, dict]]) -> list[list]:
+    """Return one scenario's rows: ms, fraction of Ts, ratio PQP/OSQP, the paper's figure."""
     means = {(n, s): st['mean'] for n, s, st in rows}
+    out = []
     for n, s, st in rows:
-        ratio = f'{st["mean"] / means[(n, "osqp")]:8.2f}' if s == 'pqp' else f'{"":8}'
+        ratio = round(st['mean'] / means[(n, 'osqp')], 2) if s == 'pqp' else None
         paper = f'{PAPER_MEAN_S * 1e3:.1f} ms mean (PQP, i7 2.6 GHz)' if n == PAPER_N else ''
-        print(f'{n:3d} {s:<6} {st["steps"]:5d} {st["mean"] * 1e3:7.3f} {st["p50"] * 1e3:7.3f} '
-              f'{st["p99"] * 1e3:7.3f} {st["max"] * 1e3:7.3f} {st["mean"] / st["ts"]:8.4f} '
-              f'{st["p99"] / st["ts"]:7.4f} {ratio} {st["it"]:9.1f} {int(st["capped"]):6d} '
-              f'{int(st["other"]):5d}  {paper}')
+        ms = [round(st[q] * 1e3, 3) for q in ('mean', 'p50', 'p99', 'max')]
+        out.append([n, s, int(st['steps']), *ms,
+                    round(st['mean'] / st['ts'], 4), round(st['p99'] / st['ts'], 4), ratio,
+                    round(st['it'], 1), int(st['capped']), int(st['other']), paper])
+    return out
+
+
+def goals_of(name: str, rows: list[tuple[int, str, dict]]) -> list[dict]:
+    """Return the goals at N = 40 of one scenario (none if N = 40 was not run)."""
+    st = {s: r for m, s, r in rows if m == PAPER_N}
+    if len(st) < 2:
+        return []
+    osqp, pqp = st['osqp'], st['pqp']
+    why = 'noisy shared machine: compare with the load average'
+    return [
+        goal(f'{name}, N = 40: OSQP mean <= 0.5 ms', f'{osqp["mean"] * 1e3:.3f} ms',
+             osqp['mean'] <= 0.5e-3, why),
+        goal(f'{name}, N = 40: OSQP p99 <= 2 ms', f'{osqp["p99"] * 1e3:.3f} ms',
+             osqp['p99'] <= 2e-3, why),
+        goal(f'{name}, N = 40: PQP mean <= 5x OSQP', f'{pqp["mean"] / osqp["mean"]:.2f}x',
+             pqp['mean'] <= 5.0 * osqp['mean'], 'paired: both solvers on the same steps'),
+    ]
+
+
+def make_section(tables: dict, pattern: str | Path, load: tuple[float, float]) -> dict:
+    """Return the bench section of measured tables."""
+    notes = [f'load average (1 min) at start {load[0]:.2f}, at end {load[1]:.2f} (2 cores '
+             'shared: timings are noisy)',
+             'capped = axis-steps that hit the iteration cap (shifted plan applied); other = '
+             'axis-steps with any other status than SOLVED (none expected)']
+    out_tables, goals, data = [], [], {'load_avg_1min': list(load)}
+    for i, (name, rows) in enumerate(tables.items()):
+        title = SCENARIOS[name].format(pattern=Path(pattern).name)
+        out_tables.append(table(f'{title}: solve time per step, both axes together [ms]; '
+                                '/Ts = fraction of Ts', COLUMNS, table_rows(rows),
+                                notes if i == len(tables) - 1 else ()))
+        goals += goals_of(name, rows)
+        data[name] = [{'N': n, 'solver': s, **{k: (float(v) if not isinstance(v, int) else v)
+                                               for k, v in st.items()}}
+                      for n, s, st in rows]
+    return section('mpc', 'MPC solve time (OSQP and PQP)', out_tables, goals, data)
+
+
+def bench_section(quick: bool = False) -> dict:
+    """Measure the default workload (quick: N = 40 only, 200 stress steps)."""
+    horizons, stress = ([PAPER_N], 200) if quick else (list(DEFAULT_HORIZONS), 1000)
+    load0 = os.getloadavg()[0]
+    tables = measure(DEFAULT_PARAMS, DEFAULT_PATTERN, horizons, stress)
+    return make_section(tables, DEFAULT_PATTERN, (load0, os.getloadavg()[0]))
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run both scenarios for every N and print the tables and the goal check."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--params', default=str(ROOT / 'config' / 'default.yaml'))
-    parser.add_argument('--pattern', default=str(ROOT / 'config' / 'patterns' / 'grid.csv'))
-    parser.add_argument('--horizons', type=int, nargs='+', default=[10, 20, 40, 80])
+    parser.add_argument('--params', default=str(DEFAULT_PARAMS))
+    parser.add_argument('--pattern', default=str(DEFAULT_PATTERN))
+    parser.add_argument('--horizons', type=int, nargs='+', default=list(DEFAULT_HORIZONS))
     parser.add_argument('--stress-steps', type=int, default=1000)
     args = parser.parse_args(argv)
-    flat = load_params_yaml(args.params)
-    base = PlantConfig.from_params(flat)
-    gcfg = GovernorConfig.from_params(flat)
-    load0 = os.getloadavg()
-    print(f'load average at start: {load0[0]:.2f} (2 cores shared: timings are noisy)')
-    tables = {'governor': [], 'stress': []}
-    for n in args.horizons:
-        plant = dataclasses.replace(base, timing=dataclasses.replace(base.timing, horizon_n=n))
-        assert isinstance(plant.timing, TimingConfig)
-        steps = list(governor_steps(plant, gcfg, Path(args.pattern)))
-        first = steps[0]
-        x0 = np.array([[first.ref_pos_m[0, 0], 0.0], [first.ref_pos_m[0, 1], 0.0]])
-        rec = run_paired(plant, x0, (s.horizon for s in steps))
-        tables['governor'] += [(n, s, summary(rec[s], plant.timing.ts_s)) for s in SOLVERS]
-        x0, horizons = stress_horizons(plant, args.stress_steps)
-        rec = run_paired(plant, x0, horizons)
-        tables['stress'] += [(n, s, summary(rec[s], plant.timing.ts_s)) for s in SOLVERS]
-    print_table(f'governor ({Path(args.pattern).name})', tables['governor'])
-    print_table('stress (ys_bar 4 mm off the feasible tube)', tables['stress'])
-    print(f'\nload average at end: {os.getloadavg()[0]:.2f}')
-    print('capped = axis-steps that hit the iteration cap (shifted plan applied); other = '
-          'axis-steps with any other status than SOLVED (none expected)')
-    for name, rows in tables.items():
-        st = {s: r for m, s, r in rows if m == PAPER_N}
-        if len(st) < 2:
-            continue
-        ok_mean = st['osqp']['mean'] <= 0.5e-3
-        ok_p99 = st['osqp']['p99'] <= 2e-3
-        ok_ratio = st['pqp']['mean'] <= 5.0 * st['osqp']['mean']
-        print(f'goal at N = 40, {name}: OSQP mean <= 0.5 ms: {"yes" if ok_mean else "NO"}, '
-              f'OSQP p99 <= 2 ms: {"yes" if ok_p99 else "NO"}, '
-              f'PQP mean <= 5x OSQP: {"yes" if ok_ratio else "NO"}')
+    load0 = os.getloadavg()[0]
+    tables = measure(args.params, args.pattern, args.horizons, args.stress_steps)
+    print_section(make_section(tables, args.pattern, (load0, os.getloadavg()[0])))
     return 0
 
 

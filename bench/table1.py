@@ -10,6 +10,8 @@ the stroke rows). Exit status 1 if a governed cell violated a limit.
 
 Usage: python3 bench/table1.py [--params config/default.yaml]
        [--pattern config/patterns/grid.csv] [--workers 2]
+bench_section(quick) (bench/run_all.py): the defaults; quick: only the default cell (one
+worker) and the baselines.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import time
 
 ROOT = Path(__file__).resolve().parent.parent
 for _pkg in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
-             'dualstage_sim'):
+             'dualstage_sim', 'bench'):
     if str(ROOT / _pkg) not in sys.path:
         sys.path.insert(0, str(ROOT / _pkg))
 
@@ -32,6 +34,11 @@ from dualstage_sim.baselines import UngovernedReference  # noqa: E402
 from dualstage_sim.closed_loop import run  # noqa: E402
 from dualstage_sim.metrics import RATIO_KEYS  # noqa: E402
 from dualstage_sim.scenario import Scenario  # noqa: E402
+from report_format import all_goals_met, goal, print_section, section, table  # noqa: E402
+
+DEFAULT_PARAMS = ROOT / 'config' / 'default.yaml'
+DEFAULT_PATTERN = ROOT / 'config' / 'patterns' / 'grid.csv'
+DEFAULT_WORKERS = 2
 
 DELTA_POS_M = (0.001, 0.002, 0.003, 0.004, 0.005)
 DELTA_VEL_MPS = (0.025, 0.05, 0.075)
@@ -66,74 +73,128 @@ def _cell(args: tuple[str, str, float, float]) -> tuple[float, float, dict, bool
             end)
 
 
-def _fmt(value: float | None, width: int = 7) -> str:
-    return f'{value:{width}.3f}' if value is not None else f'{"-":>{width}}'
+def _r3(value: float | None) -> float | None:
+    return round(value, 3) if value is not None else None
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the sweep and the baselines, print the tables; return 1 on a violated limit."""
-    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    p.add_argument('--params', default=str(ROOT / 'config' / 'default.yaml'))
-    p.add_argument('--pattern', default=str(ROOT / 'config' / 'patterns' / 'grid.csv'))
-    p.add_argument('--workers', type=int, default=2, help='processes (2 cores here)')
-    args = p.parse_args(argv)
+def sweep(params: str, pattern: str, delta_pos: tuple[float, ...],
+          delta_vel: tuple[float, ...], workers: int) -> tuple[dict, float]:
+    """Run every (delta_pos, delta_vel) cell; return ({(dp, dv): cell}, wall time [s])."""
     wall0 = time.perf_counter()
-    jobs = [(args.params, args.pattern, dp, dv) for dv in DELTA_VEL_MPS for dp in DELTA_POS_M]
-    if args.workers > 1:
-        with Pool(args.workers) as pool:
+    jobs = [(params, pattern, dp, dv) for dv in delta_vel for dp in delta_pos]
+    if workers > 1:
+        with Pool(workers) as pool:
             cells = pool.map(_cell, jobs, chunksize=1)
     else:
         cells = [_cell(j) for j in jobs]
-    by_key = {(c[0], c[1]): c for c in cells}
-    print('Table 1: inspection time [s], ours / paper (the paper used its own pattern and '
-          'plant; compare trends)')
-    print('delta_vel \\ delta_pos ' + ''.join(f'{dp:>17}' for dp in DELTA_POS_M))
-    all_ok = True
-    for dv in DELTA_VEL_MPS:
-        row = f'{dv:<22}'
-        for i, dp in enumerate(DELTA_POS_M):
-            m, ok = by_key[(dp, dv)][2], by_key[(dp, dv)][3]
-            all_ok &= ok
-            row += f'  {_fmt(m["inspection_time_s"])} / {PAPER_TABLE1_S[dv][i]:6.3f}' + (
-                '' if ok else '!')
-        print(row)
-    print('every cell met every limit: ' + ('yes' if all_ok else 'NO (! marks the cells)'))
-    print('per cell (delta_vel, delta_pos): how the run ended, max fine stroke ratio, max '
-          'beam error, points reached, slowdown / fallback / MPC infeasible steps')
-    for dv in DELTA_VEL_MPS:
-        for dp in DELTA_POS_M:
-            m, end = by_key[(dp, dv)][2], by_key[(dp, dv)][5]
-            print(f'  {dv:<6} {dp:<6} {end:<9} stroke {m["max_fine_stroke_ratio"]:.3f}  beam '
-                  f'{m["max_beam_error_m"] * 1e6:6.1f} um  points {m["points_reached"]}/'
-                  f'{m["points_total"]}  steps {m["slowdown_steps"]}/{m["fallback_steps"]}/'
-                  f'{m["mpc_infeasible_steps"]}')
-    sweep_wall = time.perf_counter() - wall0
-    print(f'sweep: {len(cells)} runs, {sweep_wall:.1f} s wall with {args.workers} workers '
-          f'({sum(c[4] for c in cells):.1f} s of run time)')
+    return {(c[0], c[1]): c for c in cells}, time.perf_counter() - wall0
 
-    scenario = Scenario.from_yaml(args.params)
-    pattern = scenario.load_pattern(args.pattern)
-    ours = by_key[(scenario.governor.delta_pos_m, scenario.governor.delta_vel_mps)][2] \
-        if (scenario.governor.delta_pos_m, scenario.governor.delta_vel_mps) in by_key \
-        else run(scenario, pattern, progress=False).metrics
+
+def baselines(params: str, pattern_path: str, by_key: dict) -> tuple[list, dict]:
+    """Run the baselines on the default scenario; return (table rows, raw numbers)."""
+    scenario = Scenario.from_yaml(params)
+    pattern = scenario.load_pattern(pattern_path)
+    key = (scenario.governor.delta_pos_m, scenario.governor.delta_vel_mps)
+    ours = by_key[key][2] if key in by_key else run(scenario, pattern, progress=False).metrics
     a = fine_only_bound(scenario.plant, pattern)
     b = coarse_only_bound(scenario.plant, pattern)
     print('table1: baseline (c), the loop without governor', file=sys.stderr, flush=True)
     c = run(scenario, pattern, progress=False,
             reference=UngovernedReference(scenario.plant, scenario.governor, pattern)).metrics
-    print()
-    print('Baselines (default scenario)          inspection [s]  max fine stroke ratio')
-    rows = (('ours (governor + MPC + fine PID)', ours['inspection_time_s'],
-             ours['max_fine_stroke_ratio']),
-            ('(a) fine only, stroke ignored', a.inspection_time_s, a.max_fine_stroke_ratio),
-            ('(b) coarse only, bang-bang', b.inspection_time_s, b.max_fine_stroke_ratio),
-            ('(c) no governor (MPC w/o stroke rows)', c['inspection_time_s'],
-             c['max_fine_stroke_ratio']))
-    for name, t, r in rows:
-        print(f'{name:<38}{_fmt(t, 10)}      {r:8.3f}')
-    print(f'(c): points reached {c["points_reached"]}/{c["points_total"]}, MPC infeasible '
-          f'steps {c["mpc_infeasible_steps"]}, max beam error {c["max_beam_error_m"]:.2e} m')
-    return 0 if all_ok else 1
+    rows = [['ours (governor + MPC + fine PID)', ours['inspection_time_s'],
+             ours['max_fine_stroke_ratio']],
+            ['(a) fine only, stroke ignored', a.inspection_time_s, a.max_fine_stroke_ratio],
+            ['(b) coarse only, bang-bang', b.inspection_time_s, b.max_fine_stroke_ratio],
+            ['(c) no governor (MPC w/o stroke rows)', c['inspection_time_s'],
+             c['max_fine_stroke_ratio']]]
+    data = {'ours': ours, 'fine_only': {'inspection_time_s': a.inspection_time_s,
+                                        'max_fine_stroke_ratio': a.max_fine_stroke_ratio},
+            'coarse_only': {'inspection_time_s': b.inspection_time_s,
+                            'max_fine_stroke_ratio': b.max_fine_stroke_ratio},
+            'no_governor': c}
+    return [[name, _r3(t), _r3(r)] for name, t, r in rows], data
+
+
+def make_section(by_key: dict, sweep_wall_s: float, workers: int, base_rows: list,
+                 base_data: dict) -> dict:
+    """Return the bench section: Table 1, the per-cell details, the baselines, the goal."""
+    dps = sorted({k[0] for k in by_key})
+    dvs = sorted({k[1] for k in by_key})
+    rows, bad = [], []
+    for dv in dvs:
+        row: list = [dv]
+        for dp in dps:
+            m, ok = by_key[(dp, dv)][2], by_key[(dp, dv)][3]
+            if not ok:
+                bad.append((dv, dp))
+            t = m['inspection_time_s']
+            paper = (f'{PAPER_TABLE1_S[dv][DELTA_POS_M.index(dp)]:.3f}'
+                     if dv in PAPER_TABLE1_S and dp in DELTA_POS_M else '-')
+            row.append(('-' if t is None else f'{t:.3f}') + f' / {paper}'
+                       + ('' if ok else ' !'))
+        rows.append(row)
+    runs = sum(c[4] for c in by_key.values())
+    t1 = table('Table 1: inspection time [s], ours / paper',
+               ['delta_vel \\ delta_pos'] + [str(dp) for dp in dps], rows,
+               ['the paper used its own pattern and plant; compare trends',
+                '! marks a cell that violated a limit or did not finish',
+                f'sweep: {len(by_key)} runs, {sweep_wall_s:.1f} s wall with {workers} workers '
+                f'({runs:.1f} s of run time)'])
+    detail = []
+    for dv in dvs:
+        for dp in dps:
+            m, end = by_key[(dp, dv)][2], by_key[(dp, dv)][5]
+            detail.append([dv, dp, end, round(m['max_fine_stroke_ratio'], 3),
+                           round(m['max_beam_error_m'] * 1e6, 1),
+                           f'{m["points_reached"]}/{m["points_total"]}', m['slowdown_steps'],
+                           m['fallback_steps'], m['mpc_infeasible_steps']])
+    t2 = table('Table 1 per cell', ['delta_vel', 'delta_pos', 'end', 'max fine stroke ratio',
+                                    'max beam error um', 'points', 'slowdown steps',
+                                    'fallback steps', 'MPC infeasible steps'], detail)
+    c = base_data['no_governor']
+    t3 = table('Baselines (default scenario)',
+               ['', 'inspection [s]', 'max fine stroke ratio'], base_rows,
+               [f'(c): points reached {c["points_reached"]}/{c["points_total"]}, MPC '
+                f'infeasible steps {c["mpc_infeasible_steps"]}, max beam error '
+                f'{c["max_beam_error_m"]:.2e} m'])
+    n = len(by_key)
+    goals = [goal('Table 1: every cell met every limit (ratios <= 1, every target reached)',
+                  f'{n - len(bad)}/{n} cells' + (f'; failed (delta_vel, delta_pos): {bad}'
+                                                 if bad else ''), not bad)]
+    data = {'cells': [{'delta_pos_m': dp, 'delta_vel_mps': dv, 'end': c[5], 'ok': c[3],
+                       'wall_s': c[4], 'metrics': c[2]}
+                      for (dp, dv), c in sorted(by_key.items())],
+            'sweep_wall_s': sweep_wall_s, 'workers': workers, 'baselines': base_data}
+    return section('table1', 'Table 1: inspection time against the terminal set size',
+                   [t1, t2, t3], goals, data)
+
+
+def bench_section(quick: bool = False) -> dict:
+    """Run the full sweep and the baselines (quick: only the default cell, one worker)."""
+    params, pattern = str(DEFAULT_PARAMS), str(DEFAULT_PATTERN)
+    if quick:
+        gov = Scenario.from_yaml(params).governor
+        dps, dvs, workers = (gov.delta_pos_m,), (gov.delta_vel_mps,), 1
+    else:
+        dps, dvs, workers = DELTA_POS_M, DELTA_VEL_MPS, DEFAULT_WORKERS
+    by_key, wall = sweep(params, pattern, dps, dvs, workers)
+    base_rows, base_data = baselines(params, pattern, by_key)
+    return make_section(by_key, wall, workers, base_rows, base_data)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the sweep and the baselines, print the tables; return 1 on a violated limit."""
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--params', default=str(DEFAULT_PARAMS))
+    p.add_argument('--pattern', default=str(DEFAULT_PATTERN))
+    p.add_argument('--workers', type=int, default=DEFAULT_WORKERS,
+                   help='processes (2 cores here)')
+    args = p.parse_args(argv)
+    by_key, wall = sweep(args.params, args.pattern, DELTA_POS_M, DELTA_VEL_MPS, args.workers)
+    base_rows, base_data = baselines(args.params, args.pattern, by_key)
+    sec = make_section(by_key, wall, args.workers, base_rows, base_data)
+    print_section(sec)
+    return 0 if all_goals_met(sec) else 1
 
 
 if __name__ == '__main__':

@@ -60,9 +60,23 @@
                                   #     of full speed is the slowest scale tried.
       speed_search: bisect        # largest feasible scale by bisection (a monotone proxy of
                                   #     eq. 20); 'paper' is Algorithm 1 as printed.
-      scale_rel_tol: 0.1          # [-] bisection stops within 10 % of the best scale.
-      scale_growth: 1.4           # [-] the committed speed scale grows at most 1.4x per step
-                                  #     (a smooth recovery after a slowdown).
+      scale_rel_tol: 0.3          # [-] bisection stops within 30 % of the best scale: a finer
+                                  #     search commits greedier speeds that cost more later.
+      scale_growth: 2.0           # [-] the committed speed scale grows at most 2x per step.
+                                  #     Ref at the last target, governor only, random.csv:
+                                  #     (growth, tol) (1.4, 0.1) 25.50 s, (2, 0.1) 25.29 s,
+                                  #     (2, 0.3) 23.82 s; grid.csv 12.52 / 12.42 / 12.39 s.
+      cruise_cap_factor: 1.0      # [-] ref speed per axis <= (d - delta_pos) / Ts = 0.218 m/s,
+                                  #     the fastest steady cruise eq. 19 admits (0 = off).
+                                  #     Governor only, grid / dense_grid / random /
+                                  #     sparse_jumps: off 12.99 / 12.65 / 25.83 / 12.06 s,
+                                  #     1.0 12.68 / 10.44 / 26.15 / 13.06 s, 0.9 12.39 / 9.88 /
+                                  #     23.82 / 11.86 s (but at 0.9 most slowdowns fail Prop. 1:
+                                  #     the cap then does eq. 19's work, and the default
+                                  #     scenario would leave the paper's regime).
+      align_arrivals: true        # [-] each move's final deceleration and arrival on a fine
+                                  #     tick: with it 80/80 grid targets within 10 um at the
+                                  #     arrival tick, without 54/80 (beam error up to 31 um).
       soft_stop_factor: 1.0       # [N_fir Tf] braking time of the preferred soft stopping
                                   #     tail (0.25 s); the full-deceleration tail is the backup.
       stall_steps: 400            # [coarse steps] 10 s at rest without resuming: STALLED.
@@ -84,6 +98,8 @@
       pqp_gap_tol: 1.0e-6  # [-] PQP duality-gap tolerance relative to max(1, |J|).
       pqp_check_every: 10  # [-] PQP iterations between two termination checks.
       pqp_cold_start: 1.0e-3      # [-] PQP cold-start dual, relative to max |h|.
+      ref_timeout_s: 0.5   # [s] node: a step's horizon not there 0.5 s (wall) after its state
+                           #     is lost: the shifted plan is applied (a step takes ~5 ms).
       pqp_floor: 1.0e-12   # [-] PQP floor of a warm-started dual (a zero never grows again).
     fine_pid:              # PID on y_f_bar = ref - y_s (eq. 1) plus the inverse of eq. 6.
       kp: 0.5              # [m/m] proportional gain: half the plant's DC gain, well inside
@@ -97,6 +113,10 @@
       feedforward: true    # [-] model feedforward u = y + 2 zeta/w y' + y''/w^2 on the target.
       command_limit_scale: 1.0    # [-] clamp at the largest command an admissible target
                                   #     needs (d + 2 zeta v/w + a/w^2 = 16.9 mm).
+      ref_timeout_s: 0.5   # [s] node, lockstep: a period's refs not there 0.5 s (wall) after
+                           #     its first state: the governor is gone, hold the last ref
+                           #     (shorter than sim.lockstep_timeout_s, so the sim gets the
+                           #     held commands before it declares the governor silent).
     sim:
       mode: lockstep       # [-] lockstep: deterministic, as fast as the machine allows.
       substeps: 4          # [-] exact ZOH substeps per tick: 0.25 ms samples of the fine
@@ -106,7 +126,21 @@
       target_tol_m: 1.0e-5 # [m] beam within 10 um of a target counts as reached: a fraction
                            #     of a typical inspection spot; the fine loop's transient at
                            #     the last deceleration jump is below it.
-      lockstep_timeout_s: 5.0     # [s] lockstep: wall time to wait for a tick's commands.
+      lockstep_timeout_s: 2.0     # [s] lockstep: a tick's command missing this long (wall)
+                                  #     means its node is gone: safe stop (README, What
+                                  #     happens when). A tick normally takes < 5 ms.
+      resend_after_s: 0.2  # [s] lockstep: the awaited state is published again after
+                           #     0.2 s (a lost message is re-delivered, 10 tries before
+                           #     the timeout).
+      watchdog_s: 0.5      # [s] realtime: coarse_cmd or fine_cmd silent for 0.5 s (20 Ts,
+                           #     counted from the first fine_cmd) means its node is gone:
+                           #     safe stop. Shorter gaps are deadline misses: a coarse period
+                           #     without its torque is followed by braking, so a torque is
+                           #     never held longer than 2 Ts, whatever this value.
+      governor_watchdog_s: 1.0    # [s] realtime: no coarse_ref for 1 s: the governor is gone.
+                                  #     Shorter lags are covered (mpc: shifted plan at once).
+      safe_stop_time_s: 1.0       # [s] a safe stop ends the run after at most 1 s
+                                  #     simulated (braking from v_max,s takes 0.09 s).
       start_subscribers: 3 # [-] lockstep/realtime start once governor, mpc and fine listen.
       deadline_s: 0.0      # [s] realtime: command lateness counted as a miss; 0 = one
                            #     period of that command (Tf fine, Ts coarse).

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from dualstage_common import topics
 from dualstage_common.params import load_params_yaml
@@ -26,13 +26,19 @@ def overrides(params: Path, pattern: Path, **extra: Any) -> list:
 
 def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
                          executor_kind: str = 'single', recorder_out: Path | None = None,
-                         **extra: Any):
+                         node_args: dict[str, list[str]] | None = None,
+                         make_extra_nodes: Callable[[], list] | None = None,
+                         hook: Callable[..., None] | None = None,
+                         nodes_out: dict | None = None, **extra: Any):
     """
     Run governor, mpc, fine and sim nodes plus a probe in one executor until the sim is done.
 
-    With recorder_out, a RecorderNode records the run there too. Return (sim node,
-    [(topic, message)] in arrival order, wall time [s]). rclpy must be initialised by the
-    caller's fixture.
+    With recorder_out, a RecorderNode records the run there too. Fault tests: node_args gives
+    a node ('governor', 'mpc', 'fine') extra ROS arguments (e.g. topic remaps onto a test
+    relay); make_extra_nodes() returns more nodes to spin (relays); hook(sim, nodes,
+    executor) runs after every spin (e.g. to kill a node mid-run); nodes_out receives the
+    nodes by name. Return (sim node, [(topic, message)] in arrival order, wall time [s]).
+    rclpy must be initialised by the caller's fixture.
     """
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -51,12 +57,26 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
         cls = getattr(dmsg, type_name.rsplit('/', 1)[1])
         probe.create_subscription(cls, topic, lambda m, t=topic: received.append((t, m)),
                                   qos_for(topic))
-    nodes = [GovernorNode(parameter_overrides=ov), MpcNode(parameter_overrides=ov),
-             FineNode(parameter_overrides=ov)]
+    node_args = node_args or {}
+
+    def args(name: str) -> dict:
+        return {'cli_args': ['--ros-args', *node_args[name]]} if name in node_args else {}
+
+    named = {'governor': GovernorNode(parameter_overrides=ov, **args('governor')),
+             'mpc': MpcNode(parameter_overrides=ov, **args('mpc')),
+             'fine': FineNode(parameter_overrides=ov, **args('fine'))}
+    if nodes_out is not None:
+        nodes_out.update(named)
+    nodes = list(named.values())
+    if make_extra_nodes is not None:
+        nodes.extend(make_extra_nodes())
     if recorder_out is not None:
         from dualstage_sim.recorder_node import RecorderNode
         nodes.append(RecorderNode(str(recorder_out)))
-    extra_sub = {'sim.start_subscribers': len(nodes) + 1}
+    # every node and the probe listen to the state, unless the caller says otherwise (a node
+    # whose state subscription is remapped onto a relay)
+    extra_sub = {} if 'sim.start_subscribers' in extra else {
+        'sim.start_subscribers': len(nodes) + 1}
     from rclpy.parameter import Parameter
     sim = SimNode(parameter_overrides=ov + [Parameter(k, value=v)
                                             for k, v in extra_sub.items()])
@@ -69,15 +89,23 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
         executor.add_node(n)
     t0 = time.perf_counter()
     try:
-        while not sim.done and time.perf_counter() - t0 < timeout_s:
-            executor.spin_once(timeout_sec=0.05)
-        # drain what is still queued (the probe's last messages)
-        for _ in range(50):
+        def should_stop() -> bool:
+            if hook is not None:
+                hook(sim, named, executor)
+            return time.perf_counter() - t0 >= timeout_s
+
+        sim.spin(executor, should_stop)    # the sim's loop: lockstep re-sends and watchdogs
+        # drain what is still queued (the probe's last messages): one callback per spin_once,
+        # so spin for a while rather than a number of times
+        drain_until = time.perf_counter() + 0.5
+        while time.perf_counter() < drain_until:
             executor.spin_once(timeout_sec=0.01)
     finally:
         wall = time.perf_counter() - t0
         executor.shutdown()
         for n in nodes + [sim, probe]:
+            if getattr(n, 'killed', False):
+                continue
             if hasattr(n, 'close'):
                 n.close()
             n.destroy_node()

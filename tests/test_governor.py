@@ -178,12 +178,51 @@ def test_grid_is_finished_feasibly_and_in_order():
     np.testing.assert_allclose(h.y.ys_bar_m, pattern.targets_m[-1, 1], atol=ROUNDING_M)
     assert h.x.terminal[1] == 0.0 and h.y.terminal[1] == 0.0
     assert all(s.finished for s in steps[steps.index(finish):])
-    # Slowdowns and fallbacks happened (the fine stroke and Prop. 1 bind) and are reported.
-    statuses = [s.status for s in steps]
-    assert GovernorStatus.SLOWED in statuses
-    for s in steps[1:]:
+    # Slowdowns happened (the fine stroke and Prop. 1 bind) and are reported. With the
+    # default cruise cap they all fall into the N steps the constructor commits (reported
+    # with step 0); the previous bisect settings (no cap, no alignment, growth 1.4, tolerance
+    # 0.1) slow down later too, so that SLOWED statuses are checked as well.
+    assert any(e.kind == EventKind.SLOWDOWN for s in steps for e in s.events)
+    before = GovernorConfig(cruise_cap_factor=0.0, align_arrivals=False, scale_growth=1.4,
+                            scale_rel_tol=0.1)
+    gov_b, steps_b = run(PLANT, before, pattern)
+    assert gov_b.finished
+    recheck(PLANT, before, pattern, steps_b)
+    assert GovernorStatus.SLOWED in [s.status for s in steps_b]
+    for s in steps[1:] + steps_b[1:]:
         fallbacks = [e for e in s.events if e.kind == EventKind.FALLBACK]
         assert bool(fallbacks) == (s.status == GovernorStatus.FALLBACK)
+        slowdowns = [e for e in s.events if e.kind == EventKind.SLOWDOWN]
+        assert bool(slowdowns) <= (s.status == GovernorStatus.SLOWED or s.status.value >= 3)
+
+
+def test_ours_caps_the_cruise_at_eq_19_and_arrives_on_ticks():
+    # Default (bisect): ref never faster than (d - delta_pos) / Ts per axis, the steady cruise
+    # eq. 19 admits, and every target is reached at a tick. Paper mode ignores both.
+    pattern = Pattern.from_points([(0.0, 0.0), (0.06, 0.0), (0.06, 0.012), (0.0, 0.03)],
+                                  [0.0, 0.0, 0.0123, 0.0])
+    cfg = GovernorConfig()
+    gov, steps = run(PLANT, cfg, pattern)
+    assert gov.finished
+    recheck(PLANT, cfg, pattern, steps)
+    assert reached_targets(PLANT, pattern, steps) == [0, 1, 2, 3]
+    tf, ts = PLANT.timing.tf_s, PLANT.timing.ts_s
+    cap = np.array([PLANT.fine[a].stroke_m - PLANT.intersample_margin_m(n) - cfg.delta_pos_m
+                    for a, n in ((0, 'x'), (1, 'y'))]) / ts
+    np.testing.assert_allclose(gov.cruise_cap_mps(), cap, rtol=1e-12)
+    vel = np.concatenate([s.ref_vel_mps for s in steps])
+    assert np.all(np.abs(vel) <= cap * (1 + 1e-9))
+    assert np.abs(vel[:, 0]).max() > 0.9 * cap[0]          # the cap is what limits the speed
+    times = [float(e.cause.split('t = ')[1].split()[0]) for s in steps for e in s.events
+             if e.kind == EventKind.TARGET_REACHED and e.target_index > 0]
+    assert len(times) == 3
+    for t in times:
+        assert abs(t / tf - round(t / tf)) <= 1e-6, t     # printed to 1 us
+    paper = GovernorConfig(speed_search='paper')
+    gov_p, steps_p = run(PLANT, paper, pattern)
+    assert gov_p.finished
+    vel_p = np.concatenate([s.ref_vel_mps for s in steps_p])
+    assert np.abs(vel_p[:, 0]).max() > cap[0]
 
 
 def test_paper_mode_terminates_and_stays_feasible():

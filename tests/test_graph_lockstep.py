@@ -67,8 +67,8 @@ def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context, 
     assert sim.misses_fine == 0 and sim.misses_coarse == 0
 
 
-def test_lockstep_sim_aborts_when_a_command_never_comes(rclpy_context):
-    # No fine node: the sim waits for fine_cmd 0, then ends the run naming it, exit code 1.
+def test_lockstep_sim_stops_safely_when_a_command_never_comes(rclpy_context):
+    # No fine node: the sim waits for fine_cmd 0, then stops safely naming it, exit code 1.
     import time
 
     from rclpy.executors import SingleThreadedExecutor
@@ -87,8 +87,12 @@ def test_lockstep_sim_aborts_when_a_command_never_comes(rclpy_context):
         executor.add_node(n)
     t0 = time.perf_counter()
     sim.spin(executor, lambda: time.perf_counter() - t0 > 30)
-    assert sim.done and sim.plants.tick == 0
-    assert 'fine_cmd 0' in sim.status and 'coarse_cmd' not in sim.status
+    from dualstage_sim.safe_stop import Fault
+    # at rest from the start: one safe-stop tick finds both stages resting
+    assert sim.done and sim.fault == Fault.FINE_CMD and sim.fault_tick == 0
+    assert sim.plants.tick == 1
+    assert 'fine_cmd for tick 0' in sim.status and 'coarse_cmd' not in sim.status
+    assert sim.status.startswith('safe stop') and sim.resent >= 1
     assert sim.exit_code == 1
     executor.shutdown()
     for n in nodes + [sim]:

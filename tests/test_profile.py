@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from dualstage_common.plant_config import PlantConfig
-from dualstage_governor.profile import (bang_bang_times, move_phases, nominal_reference,
-                                        plan_reference, ref_limits, RefCursor, Route,
-                                        stopping_plan)
+from dualstage_governor.profile import (_tick_aligned_phases, bang_bang_times, move_phases,
+                                        nominal_reference, plan_reference, ref_limits,
+                                        RefCursor, Route, stopping_plan)
 
 TF = 1e-3
 
@@ -201,3 +201,79 @@ def test_zero_scale_is_refused():
     with pytest.raises(ValueError):
         plan_reference(RefCursor(0), route, 0.0, 0.025)
     assert math.isinf(route.v_path_mps[0])
+
+
+# ------------------------------------------------------------------- tick-aligned arrivals
+
+def on_tick(t_s, tick_s=TF):
+    """Return True if t_s is a whole number of ticks (to rounding of a few ulps)."""
+    return abs(t_s / tick_s - round(t_s / tick_s)) <= 1e-9
+
+
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(s0=st.floats(-0.05, 0.05), v0=st.floats(-0.5, 0.5), goal=st.floats(-0.05, 0.05),
+       v_lim=st.floats(0.02, 2.5), a_acc=st.floats(1.0, 100.0), a_ratio=st.floats(1.0, 3.0),
+       t_start_ticks=st.integers(0, 30), t_frac=st.sampled_from([0.0, 0.37]))
+def test_aligned_move_keeps_the_limits_and_arrives_on_a_tick(s0, v0, goal, v_lim, a_acc,
+                                                             a_ratio, t_start_ticks, t_frac):
+    a_dec = a_acc * a_ratio
+    phases = move_phases(s0, v0, goal, v_lim, a_acc, a_dec, a_dec)
+    t_start = (t_start_ticks + t_frac) * TF
+    out = _tick_aligned_phases(s0, v0, goal, v_lim, a_acc, a_dec, t_start, TF, phases)
+    if not phases:
+        assert out == phases
+        return
+    s_end, v_end = integrate(s0, v0, out)[-1]
+    assert s_end == pytest.approx(goal, abs=1e-12)
+    assert abs(v_end) <= 1e-9
+    assert all(d > 0.0 for d, _ in out)
+    assert all(abs(a) <= a_dec * (1 + 1e-9) for _, a in out)
+    # Never faster than the time-optimal move; the speed stays within its limit or v0.
+    assert sum(d for d, _ in out) >= sum(d for d, _ in phases) - 1e-12
+    v, peak = v0, abs(v0)
+    for d, a in out:
+        v += a * d
+        peak = max(peak, abs(v))
+    assert peak <= max(v_lim, abs(v0)) * (1 + 1e-9)
+    if out is not phases:
+        # The last two switches (start of the final deceleration, arrival) are ticks.
+        t_arrive = t_start + sum(d for d, _ in out)
+        assert on_tick(t_arrive) and on_tick(t_arrive - out[-1][0])
+        assert np.sign(out[-1][1]) == -np.sign(goal - s0)
+        if abs(out[0][1]) > a_acc * (1 + 1e-9):       # faster than a_acc only to slow down
+            assert np.sign(out[0][1]) == -np.sign(v0)
+
+
+@pytest.mark.parametrize('d', [1e-4, 0.003, 0.01, 0.03, 0.047, 0.2])
+def test_moves_from_rest_are_aligned_within_a_few_ticks(d):
+    v, a = 0.218, 80.0
+    phases = move_phases(0.0, 0.0, d, v, a, a)
+    out = _tick_aligned_phases(0.0, 0.0, d, v, a, a, 0.0, TF, phases)
+    assert out is not phases, 'a move from rest found no tick-aligned profile'
+    t_opt, t_al = sum(p[0] for p in phases), sum(p[0] for p in out)
+    assert on_tick(t_al) and t_al - t_opt < 4 * TF
+
+
+def test_plan_with_ticks_arrives_on_ticks_and_holds_whole_ticks():
+    plant = PlantConfig.from_params({})
+    v_ref, a_ref = ref_limits(plant)
+    targets = np.array([[0.0, 0.0], [0.03, 0.0], [0.03, 0.01], [0.0, 0.01], [-0.02, 0.03]])
+    route = Route.build(targets, np.array([0.0, 0.0, 0.0123, 0.0, 0.0]),
+                        np.minimum(v_ref, 0.218), a_ref)
+    start = RefCursor(0, 0.0, 0.0, True, 0.0)
+    plan, _, arrivals = plan_reference(start, route, 1.0, math.inf, True, TF)
+    free, _, arr_free = plan_reference(start, route, 1.0, math.inf, True)
+    assert [j for _, j in arrivals] == [1, 2, 3, 4]
+    assert all(on_tick(t) for t, _ in arrivals)
+    assert not all(on_tick(t) for t, _ in arr_free)   # the unaligned plan arrives anywhere
+    # The dwell of target 2 (12.3 ms) is held for 13 whole ticks: the next move leaves on a tick.
+    rows = plan.table
+    dwell = [r for r in rows if int(r[1]) == 1 and int(r[2]) == 2]
+    assert len(dwell) == 1 and dwell[0][6] == pytest.approx(0.013, abs=1e-12)
+    t = np.arange(0, int(round(arrivals[-1][0] / TF)) + 50) * TF
+    pos, vel, acc = plan.sample(t)
+    for (ta, j) in arrivals:
+        i = int(round(ta / TF))
+        np.testing.assert_allclose(pos[i], targets[j], atol=1e-12)
+    assert np.all(np.abs(vel) <= np.minimum(v_ref, 0.218) * (1 + 1e-9))
+    assert np.all(np.abs(acc) <= a_ref * (1 + 1e-9))

@@ -32,6 +32,8 @@ class EventKind(enum.IntEnum):
     TARGET_REACHED = 2
     FINISHED = 3
     STALLED = 4
+    HALTED = 5        # governor node: the state reports a safe stop, no more commits
+    ABORTED = 6       # sim node: the run ended after a safe stop
 
 
 @dataclass(frozen=True)

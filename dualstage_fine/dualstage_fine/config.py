@@ -34,6 +34,10 @@ class FinePidConfig(ParamGroup):
     command_limit_scale: float = param_field(
         1.0, 'command clamp as a multiple of the largest command an admissible target needs '
         '(d_max,f + 2 zeta v_max,f / w + a_max,f / w^2) [-]', lb=0.0, lb_open=True, ub=10.0)
+    ref_timeout_s: float = param_field(
+        0.5, 'node, lockstep: wall time to wait for a period\'s references after its first '
+        'state before holding the last reference (governor gone) [s]', lb=0.0, lb_open=True,
+        ub=3600.0)
 
     def __post_init__(self) -> None:
         validate_fields(self)

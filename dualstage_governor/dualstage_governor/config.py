@@ -38,6 +38,28 @@ class GovernorConfig(ParamGroup):
     slowdown_factor ** max_slowdown_iters. In 'bisect' a start faster than the new limit sheds
     the excess at the full ref deceleration (a slowdown must be able to slow down quickly).
 
+    cruise_cap_factor ('bisect' only; 0: off): the ref speed limit of each axis becomes
+    min(v_ref, factor (d - delta_pos) / Ts), the fastest steady cruise that eq. 19 admits
+    (Governor.cruise_cap_mps); the acceleration limit stays a_ref. Without it the speed scale
+    lowers the speed and the acceleration together, and the search keeps committing speeds
+    that no stopping tail can shed later (deep slowdowns, slow recoveries). A tighter ref
+    limit only: every check stays as it is. Ref at the last target, governor only, on
+    grid / dense_grid / random / sparse_jumps of config/patterns/ (with align_arrivals,
+    scale_growth 2, scale_rel_tol 0.3): factor 1.0 (default): 12.68 / 10.44 / 26.15 /
+    13.06 s, 0.95: 12.37 / 10.14 / 25.37 / 12.14 s, 0.9: 12.39 / 9.88 / 23.82 / 11.86 s, off:
+    12.99 / 12.65 / 25.83 / 12.06 s; the previous defaults (no cap, no alignment,
+    scale_growth 1.4, scale_rel_tol 0.1): 14.67 / 16.01 / 28.12 / 12.78 s. Below 1 the cap
+    does eq. 19's work and most slowdowns fail Prop. 1 instead (the default scenario keeps
+    the paper's regime, eq. 19 first, at 1.0).
+
+    align_arrivals ('bisect' only): every move's final deceleration and its arrival fall on
+    fine ticks (profile._tick_aligned_phases), dwells are held to the next tick. The fine
+    stage's tick-mean feedforward cannot follow an acceleration step inside a tick; at a
+    zero-dwell target the step is the deceleration plus the next acceleration (up to
+    2 a_ref with the cruise cap) and the default grid run, unaligned, had a beam error of
+    up to 31 um and only 54 of 80 targets within sim.target_tol_m (10 um) at the arrival
+    tick; aligned: 80/80. It costs at most a few ticks per move.
+
     soft_stop_factor: the governor prefers a stopping tail that brakes over
     soft_stop_factor N_fir Tf (gentle on ys_bar) and falls back to the full-deceleration tail
     of docs/internals.md; without it (0) the same serpentine takes 28 s instead of 8.2 s.
@@ -61,11 +83,16 @@ class GovernorConfig(ParamGroup):
     speed_search: str = param_field('bisect', 'bisect: largest feasible speed scale by '
                                     'bisection; paper: Algorithm 1 (sigma^i)',
                                     choices=SPEED_SEARCHES)
-    scale_rel_tol: float = param_field(0.1, 'bisection stops when hi/lo <= 1 + tol [-] '
+    scale_rel_tol: float = param_field(0.3, 'bisection stops when hi/lo <= 1 + tol [-] '
                                        '(bisect only)', lb=0.0, lb_open=True, ub=1.0)
-    scale_growth: float = param_field(1.4, 'largest factor by which the committed speed scale '
+    scale_growth: float = param_field(2.0, 'largest factor by which the committed speed scale '
                                       'may grow from one coarse step to the next [-] '
                                       '(bisect only)', lb=1.0, ub=1000.0)
+    cruise_cap_factor: float = param_field(
+        1.0, 'ref speed limit per axis: min(v_ref, factor (d - delta_pos) / Ts), the steady '
+        'cruise eq. 19 admits (bisect only; 0: off) [-]', lb=0.0, ub=10.0)
+    align_arrivals: bool = param_field(
+        True, 'final deceleration and arrival of every move on fine ticks (bisect only)')
     soft_stop_factor: float = param_field(
         1.0, 'braking time of the preferred (soft) stopping tail in units of N_fir Tf; the '
         'full-deceleration tail is the backup; 0: full-deceleration tail only [-]', lb=0.0,

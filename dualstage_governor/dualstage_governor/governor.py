@@ -18,11 +18,14 @@ accepts is accepted here too; the soft tail, when it passes, is the gentler fall
 Candidates are profiles at a speed scale s (ref limits s v_ref, s a_ref), re-planned from the
 committed ref state, so continuous in position and velocity: 'paper' runs Algorithm 1
 (s = sigma^i from 1), 'bisect' the largest feasible s not above growth x the last committed
-one. If no candidate passes within the evaluation budget, the governor follows the verified
-stopping tail of the previous commit: its steps are checked already and its remainder is
-again a verified stopping tail, so it never hands out an unchecked step. From rest the
-search retries every step (down to the slowest scale); after stall_steps steps at rest
-without resuming it reports STALLED.
+one. In 'bisect' v_ref is first capped at the steady cruise eq. 19 admits (cruise_cap_mps)
+and each move decelerates and arrives on fine ticks (GovernorConfig.align_arrivals): both
+only shape the candidates (tighter ref limits, the same checks). If no candidate passes
+within the evaluation budget, the governor follows the verified stopping tail of the
+previous commit: its steps are checked already and its remainder is again a verified
+stopping tail, so it never hands out an unchecked step. From rest the search retries every
+step (down to the slowest scale); after stall_steps steps at rest without resuming it
+reports STALLED.
 """
 
 from __future__ import annotations
@@ -168,6 +171,8 @@ class Governor:
                         f'{pattern.source}: target {i}: {AXES[ax]}={p[ax]} m is outside the '
                         f'governor reach +-{reach[ax]:.6g} m (coarse stroke - delta_pos)')
         v_ref, a_ref = ref_limits(plant)
+        if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
+            v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
         self.route = Route.build(pattern.targets_m, pattern.dwell_s, v_ref, a_ref)
         self.taps = fir_taps(self.n_fir)
         self._soft_stop_s = cfg.soft_stop_factor * self.n_fir * self.tf_s
@@ -175,6 +180,19 @@ class Governor:
         self._t_new = np.arange(1, self.nf + 1) * self.tf_s
         self._t_tail = np.arange(1, self.n_brake + 1) * self.tf_s
         self._init_state()
+
+    def cruise_cap_mps(self, factor: float = 1.0) -> np.ndarray:
+        """
+        Return factor x the fastest ref speed per axis that eq. 19 admits in a steady cruise [m/s].
+
+        A ref moving at v for a whole window has ref_max(m) - ref_min(m) = v Ts, and ys_bar
+        (a symmetric FIR passes a ramp unchanged) equals ref at the samples, so eq. 19,
+        |ref_max(m) - ys_bar(m-1)| + delta_pos <= d, needs v Ts <= d - delta_pos. A faster
+        cruise can pass only while ys_bar leads ref; planned as a speed limit it only lets
+        the greedy speed search commit speeds that the stopping tails must then shed.
+        """
+        return np.array([factor * (m.stroke_bound_m - self.cfg.delta_pos_m) / self.ts_s
+                         for m in self.models])
 
     # ----------------------------------------------------------------------------- setup
 
@@ -329,9 +347,10 @@ class Governor:
 
     def _candidate(self, ctx: dict, scale: float) -> _Candidate:
         self.evaluations += 1
-        plan, end, arrivals = plan_reference(self._cursor, self.route, scale,
-                                             self.nf * self.tf_s,
-                                             self.cfg.speed_search == 'bisect')
+        bisect = self.cfg.speed_search == 'bisect'
+        plan, end, arrivals = plan_reference(
+            self._cursor, self.route, scale, self.nf * self.tf_s, bisect,
+            self.tf_s if bisect and self.cfg.align_arrivals else 0.0)
         return self._evaluate(ctx, plan, end, arrivals, scale)
 
     def _search(self, ctx: dict) -> tuple[Optional[_Candidate], Optional[_Candidate], int]:

@@ -28,6 +28,9 @@ class GovernorNode(Node):
     them by tick), then the step's events. One period ahead, the MPC and the fine node never
     wait for the governor in realtime mode; the governor needs no measurement, so the order
     of its steps, and therefore every output, is the same as in the offline loop.
+
+    A state flagged with a fault (the sim's safe stop) halts it: it commits nothing more and
+    publishes one HALTED event.
     """
 
     def __init__(self, **kwargs) -> None:
@@ -44,6 +47,7 @@ class GovernorNode(Node):
         self.tf_ns = round(plant.timing.tf_s * 1e9)
         self.next_k = 0
         self.ignored = 0
+        self.halted = False
         self.ref_pub = self.create_publisher(FineReference, topics.REF, qos_for(topics.REF))
         self.coarse_ref_pub = self.create_publisher(
             CoarseReference, topics.COARSE_REF, qos_for(topics.COARSE_REF))
@@ -56,6 +60,9 @@ class GovernorNode(Node):
     def on_state(self, msg: StageState) -> None:
         """Commit and publish every coarse step up to the one this tick starts."""
         i = int(msg.step)
+        if msg.fault != StageState.FAULT_NONE:
+            self.halt(msg)
+            return
         if i % self.nf != 0:
             return
         k = i // self.nf + 1
@@ -73,6 +80,21 @@ class GovernorNode(Node):
             if cs.status == GovernorStatus.STALLED:
                 self.get_logger().error(f'governor stalled at step {cs.k}')
             self.next_k += 1
+
+    def halt(self, msg: StageState) -> None:
+        """Stop committing once the sim reports a safe stop; say so once."""
+        if self.halted:
+            return
+        self.halted = True
+        event = GovernorEvent()
+        event.header.stamp = msg.header.stamp
+        event.step = int(msg.step) // self.nf
+        event.kind = GovernorEvent.KIND_HALTED
+        event.target_index = -1
+        event.speed_scale = 0.0
+        event.cause = f'state {int(msg.step)} reports fault {int(msg.fault)}: no more commits'
+        self.events_pub.publish(event)
+        self.get_logger().warning(event.cause)
 
 
 def main(args: Sequence[str] | None = None) -> int:

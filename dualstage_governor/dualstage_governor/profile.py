@@ -97,6 +97,71 @@ def move_phases(s0_m: float, v0_mps: float, goal_m: float, v_lim_mps: float,
     return phases
 
 
+def _tick_aligned_phases(s0_m: float, v0_mps: float, goal_m: float, v_lim_mps: float,
+                         a_acc_mps2: float, a_dec_max_mps2: float, t_start_s: float,
+                         tick_s: float, phases: list[tuple[float, float]],
+                         ) -> list[tuple[float, float]]:
+    """
+    Return phases like `phases` (from move_phases) whose last two switches fall on ticks.
+
+    The deceleration onto the goal starts at a tick and the arrival is a tick (times counted
+    from the plan's origin, itself a tick; t_start_s is when this move starts). The shape is
+    kept: a first phase from v0 to a cruise velocity v_c (at a_acc up, or at a_dec_max down),
+    a cruise, a constant deceleration to rest on the goal. For an arrival tick K and a
+    deceleration of n ticks starting at t_s, the distance covered is
+    -(v_c - v0)^2 / (2 a1) + v_c (t_s + n tick / 2) (a1 the signed first-phase acceleration),
+    solved for v_c on its increasing branch; a solution is used if it keeps every limit of
+    move_phases (|a1| as above, v_c <= v_lim, deceleration <= a_dec_max, the first phase
+    within t_s). K is tried from the first tick at or after the time-optimal arrival, a few
+    ticks on; otherwise (or for a start moving away or too fast to stop) `phases` is returned.
+    Why: the fine stage's tick-mean feedforward cannot follow an acceleration step inside a
+    tick; at a zero-dwell target that step is the whole deceleration plus the next move's
+    acceleration, and an arrival between ticks shows it as beam error at the arrival tick.
+    """
+    rem = goal_m - s0_m
+    if rem == 0.0 or not phases or not tick_s > 0.0:
+        return phases
+    sgn = 1.0 if rem > 0.0 else -1.0
+    dist, w0 = abs(rem), v0_mps * sgn
+    if w0 < 0.0 or w0 * w0 > 2.0 * a_dec_max_mps2 * dist:
+        return phases
+    t_opt = sum(d for d, _ in phases)
+    t3_opt = phases[-1][0]
+    k0 = int(math.ceil((t_start_s + t_opt) / tick_s - 1e-9))
+    n3_base = max(1, int(math.ceil(t3_opt / tick_s - 1e-9)))
+    tol = 1.0 + 1e-12
+    for k_arr in range(k0, k0 + 4):
+        for n3 in (n3_base, n3_base + 1, n3_base - 1, n3_base + 2):
+            if n3 < 1:
+                continue
+            t3 = n3 * tick_s
+            t_s = k_arr * tick_s - t3 - t_start_s
+            if t_s < 0.0:
+                continue
+            c = t_s + 0.5 * t3
+            if dist >= w0 * c:            # speed up (or keep w0): a1 = +a_acc
+                a1 = a_acc_mps2
+                disc = c * c - 2.0 * (dist - w0 * c) / a1
+                if disc < 0.0:
+                    continue
+                x = a1 * (c - math.sqrt(disc))
+                v_c = w0 + x
+            else:                          # slow down first: a1 = -a_dec_max
+                a1 = -a_dec_max_mps2
+                disc = c * c - 2.0 * (w0 * c - dist) / a_dec_max_mps2
+                if disc < 0.0:
+                    continue
+                x = -a_dec_max_mps2 * (c - math.sqrt(disc))
+                v_c = w0 + x
+            t1 = x / a1 if x != 0.0 else 0.0
+            if not (v_c > 0.0 and 0.0 <= t1 <= t_s and v_c <= v_lim_mps * tol
+                    and v_c / t3 <= a_dec_max_mps2 * tol):
+                continue
+            out = [(t1, sgn * a1), (t_s - t1, 0.0), (t3, -sgn * v_c / t3)]
+            return [p for p in out if p[0] > 0.0]
+    return phases
+
+
 def ref_limits(plant: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
     """Return the ref limits per axis (v [m/s] (2,), a [m/s^2] (2,)) of PlantConfig."""
     v = np.array([plant.ref_v_max_mps(a) for a in AXES])
@@ -277,8 +342,8 @@ def _hold_row(t0: float, kind: PieceKind, target: int, point: np.ndarray,
 
 
 def plan_reference(cursor: RefCursor, route: Route, scale: float, duration_s: float,
-                   shed_at_full: bool = False) -> tuple[PiecewiseReference, RefCursor,
-                                                        list[tuple[float, int]]]:
+                   shed_at_full: bool = False, tick_s: float = 0.0) -> tuple[
+                       PiecewiseReference, RefCursor, list[tuple[float, int]]]:
     """
     Plan ref from cursor at speed scale `scale` over at least [0, duration_s].
 
@@ -287,7 +352,9 @@ def plan_reference(cursor: RefCursor, route: Route, scale: float, duration_s: fl
     dwell; the last target is held forever. A start above the scaled speed limit slows to it
     at the scaled deceleration, or at the full a_path if shed_at_full. Return the plan, the
     cursor at duration_s and the arrivals (time [s], target index) at or before duration_s.
-    duration_s may be math.inf (the whole route).
+    duration_s may be math.inf (the whole route). tick_s > 0 (the plan's origin being a tick):
+    each move's deceleration and arrival fall on ticks (_tick_aligned_phases) and dwells are
+    held to the next tick, so that departures stay on ticks too.
     """
     if not 0.0 < scale <= 1.0:
         raise ValueError(f'scale must be in (0, 1], got {scale}')
@@ -312,6 +379,9 @@ def plan_reference(cursor: RefCursor, route: Route, scale: float, duration_s: fl
         vp, ap = route.v_path_mps[j], route.a_path_mps2[j]
         phases = move_phases(c.s_m, c.v_mps, route.distance_m[j], scale * vp, scale * ap, ap,
                              ap if shed_at_full else 0.0) if route.distance_m[j] > 0.0 else []
+        if tick_s > 0.0:
+            phases = _tick_aligned_phases(c.s_m, c.v_mps, route.distance_m[j], scale * vp,
+                                          scale * ap, ap, t, tick_s, phases)
         s, v = c.s_m, c.v_mps
         o, u = targets[j - 1], route.direction[j]
         for dur, acc in phases:
@@ -319,11 +389,14 @@ def plan_reference(cursor: RefCursor, route: Route, scale: float, duration_s: fl
             s += dur * (v + 0.5 * acc * dur)
             v += acc * dur
             t += dur
+        dwell = float(route.dwell_s[j])
+        if tick_s > 0.0 and dwell > 0.0:     # held to the next tick: departures stay on ticks
+            dwell = math.ceil(dwell / tick_s - 1e-9) * tick_s
         if t > duration_s:
-            rows.append(_hold_row(t, PieceKind.DWELL, j, targets[j], float(route.dwell_s[j])))
+            rows.append(_hold_row(t, PieceKind.DWELL, j, targets[j], dwell))
             break
         arrivals.append((t, j))
-        c = RefCursor(j, 0.0, 0.0, True, float(route.dwell_s[j]))
+        c = RefCursor(j, 0.0, 0.0, True, dwell)
     plan = PiecewiseReference(rows, route)
     end = plan.cursor_at(duration_s) if math.isfinite(duration_s) else c
     return plan, end, arrivals

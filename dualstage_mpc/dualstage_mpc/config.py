@@ -69,6 +69,9 @@ class MpcConfig(ParamGroup):
     pqp_check_every: int = param_field(
         10, 'PQP: largest number of iterations between two termination checks (checks at '
         'iterations 0, 1, 2, 4, 8, ... up to that spacing)', lb=1, ub=1000)
+    ref_timeout_s: float = param_field(
+        0.5, 'node: wall time to wait for a step\'s horizon after its state before the step '
+        'is taken as lost (safe action, NO_REFERENCE) [s]', lb=0.0, lb_open=True, ub=3600.0)
 
     def __post_init__(self) -> None:
         validate_fields(self)

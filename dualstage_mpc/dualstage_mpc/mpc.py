@@ -40,7 +40,7 @@ class MpcStatus(enum.IntEnum):
     INFEASIBLE = 2      # QP infeasible (empty interval row or solver certificate); safe action
     SAFE_ACTION = 3     # solver reported success but the plan failed the row check; safe action
     ERROR = 4           # solver error or non-finite data; safe action applied
-    NO_REFERENCE = 5    # no coarse reference for this step yet (set by the node; zero torque)
+    NO_REFERENCE = 5    # the step's coarse reference was lost: safe action (hold_plan)
 
 
 class SafeAction(enum.IntEnum):
@@ -141,6 +141,18 @@ class CoarseMpc:
                          time.perf_counter() - t0, plan_u, plan_x, cost, violation,
                          SafeAction.NONE)
 
+    def without_reference(self, x0: np.ndarray) -> MpcResult:
+        """
+        Return the step when its horizon was lost: the safe action, status NO_REFERENCE.
+
+        The previous plan shifted by one step keeps the state on a trajectory that met every
+        row of the last QP solved, whose ref bounds the governor had already committed: a
+        lost horizon changes nothing the plan relied on. Consecutive losses keep shifting
+        (each shift appends a braking input), so a governor gone for good ends in braking.
+        """
+        return self._fallback(np.asarray(x0, dtype=float).reshape(2), None,
+                              MpcStatus.NO_REFERENCE, 0, time.perf_counter())
+
     # ---- safe action -------------------------------------------------------------------------
 
     def brake_input(self, x: np.ndarray) -> float:
@@ -210,6 +222,11 @@ class DualAxisMpc:
         """Solve both axes; x0[0], x0[1] are the (position [m], velocity [m/s]) of X and Y."""
         return AxisPair(self.axes.x.solve(x0[0], horizon.x),
                         self.axes.y.solve(x0[1], horizon.y))
+
+    def without_reference(self, x0: Sequence[np.ndarray] | np.ndarray) -> AxisPair[MpcResult]:
+        """Both axes' safe action for a step whose horizon was lost (NO_REFERENCE)."""
+        return AxisPair(self.axes.x.without_reference(x0[0]),
+                        self.axes.y.without_reference(x0[1]))
 
 
 def applied_torques_nm(results: Sequence[MpcResult],

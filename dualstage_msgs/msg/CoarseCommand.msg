@@ -5,7 +5,7 @@ uint8 STATUS_MAX_ITER=1         # iteration limit reached; safe action applied
 uint8 STATUS_INFEASIBLE=2       # QP reported infeasible; safe action applied
 uint8 STATUS_SAFE_ACTION=3      # shifted previous plan applied (no fresh solution used)
 uint8 STATUS_ERROR=4            # solver error or non-finite data; safe action applied
-uint8 STATUS_NO_REFERENCE=5     # no coarse reference for this step yet; zero torque
+uint8 STATUS_NO_REFERENCE=5     # this step's coarse_ref never came: previous plan shifted
 
 std_msgs/Header header          # stamp: that of the StageState the command was computed from
 uint64 step                     # coarse step k

@@ -5,6 +5,8 @@ uint8 KIND_FALLBACK=1           # the governor follows its verified stopping tai
 uint8 KIND_TARGET_REACHED=2     # the reference arrived at target target_index
 uint8 KIND_FINISHED=3           # every target reached and held: the run is over
 uint8 KIND_STALLED=4            # could not resume within the step budget: the run stops
+uint8 KIND_HALTED=5             # the governor stopped committing: the state reports a fault
+uint8 KIND_ABORTED=6            # published by the sim: the run ended after a safe stop (cause)
 
 std_msgs/Header header          # stamp: sim time of coarse step `step`
 uint64 step                     # coarse step k at which it was decided

@@ -1,4 +1,8 @@
 # Measured state of both stages at fine tick i (topic /dualstage/state, published by the plant).
+uint8 FAULT_NONE=0              # normal operation
+uint8 FAULT_COARSE_CMD=1        # safe stop: no coarse_cmd within the watchdog (mpc silent)
+uint8 FAULT_FINE_CMD=2          # safe stop: no fine_cmd within the watchdog (fine silent)
+uint8 FAULT_GOVERNOR=3          # safe stop: no coarse_ref within the watchdog (governor silent)
 
 std_msgs/Header header          # stamp: sim time of the sample, t = step * Tf
 uint64 step                     # fine tick index i
@@ -21,3 +25,4 @@ float64 applied_torque_x_nm     # coarse torque the plant held over the previous
 float64 applied_torque_y_nm     # coarse torque held over the previous tick, y [N m]
 float64 applied_fine_u_x_m      # fine input held over the previous tick, x [m]
 float64 applied_fine_u_y_m      # fine input held over the previous tick, y [m]
+uint8 fault                     # FAULT_*: from the tick the sim took over (safe stop) on

@@ -41,6 +41,7 @@ EXIT_REPORT_FAILED = 3   # the run completed and was recorded, but the report fa
 EXIT_INTERRUPTED = 130   # Ctrl-C / SIGTERM: everything was stopped
 
 READY_RE = re.compile(r'^recorder: ready\b')
+SIM_END_RE = re.compile(r'\[sim\]: run (.*) at tick (\d+)')
 MATCHED_RE = re.compile(r'^recorder: matched (\S+) \((\d+) publishers?\)')
 TAIL_LINES = 15
 NODES_GONE_GRACE_S = 5.0  # every node exited 0 and the recorder still waits: give up after
@@ -91,6 +92,8 @@ class RunOutcome:
     failed_child: Optional[str] = None
     failed_tail: List[str] = field(default_factory=list)
     interrupted: bool = False
+    safe_stop: bool = False          # the sim ended the run in a safe stop (a node was gone)
+    died: List[str] = field(default_factory=list)   # controllers that died during the run
 
 
 def find_executable(package: str, executable: str) -> Path:
@@ -153,6 +156,8 @@ class Supervisor:
         self._matched: Dict[str, int] = {}
         self._ready = False
         self._follower: Optional[LogFollower] = None
+        self._died: List[str] = []
+        self._sim_outcome: Optional[RunOutcome] = None
 
     # -- helpers ----------------------------------------------------------------------------
     def _start(self, command: ChildCommand) -> None:
@@ -173,12 +178,29 @@ class Supervisor:
 
         Before the sim is started any exit is a failure. While the run goes on, the recorder
         ending with 0 is the normal end (the caller's condition) and a node ending with 0 is
-        accepted (e.g. a sim that stops after the end of the run); non-zero is a failure.
+        accepted (e.g. a sim that stops after the end of the run). A controller (governor,
+        mpc, fine) killed by a signal is the sim's to handle: its watchdog stops the plants
+        safely and ends the run (README, "What happens when"), so supervision goes on. A
+        node that exits with an error status said why: that ends the run, as does the sim
+        or the recorder ending non-zero.
         """
         recorder = self.plan.recorder.name
         for child in self.group.exited():
             if running_phase and child.returncode == 0:
                 continue
+            if running_phase and child.name not in (recorder, self.plan.last.name) and \
+                    child.returncode is not None and child.returncode < 0:
+                if child.name not in self._died:
+                    self._died.append(child.name)
+                    self.say(f'{child.name} died ({child.describe_exit()}); the sim\'s '
+                             'watchdog takes over')
+                continue
+            if running_phase and child.name == self.plan.last.name:
+                if self._sim_outcome is None:
+                    self._sim_outcome = self._sim_ended(child)
+                if self._sim_outcome.safe_stop:
+                    continue        # the recorder ends by itself on the sim's ABORTED event
+                return self._sim_outcome
             what = 'exited early' if child.name != recorder or not running_phase else 'failed'
             return RunOutcome(False, f'{child.name} {what} ({child.describe_exit()})',
                               failed_child=child.name, failed_tail=child.tail(TAIL_LINES))
@@ -192,6 +214,22 @@ class Supervisor:
                         'event', failed_child=recorder, failed_tail=self.group.child(
                             recorder).tail(TAIL_LINES))
         return None
+
+    def _sim_ended(self, sim) -> RunOutcome:
+        """Return the outcome of a sim that exited non-zero: a safe stop, or a failure."""
+        status = None
+        for line in reversed(sim.tail(TAIL_LINES)):
+            match = SIM_END_RE.search(line)
+            if match:
+                status = match.group(1)
+                break
+        if status is not None and status.startswith('safe stop'):
+            return RunOutcome(False, f'the run ended in a {status}', failed_child=sim.name,
+                              failed_tail=sim.tail(TAIL_LINES), safe_stop=True,
+                              died=list(self._died))
+        what = f'the run ended {status}' if status else f'sim failed ({sim.describe_exit()})'
+        return RunOutcome(False, what, failed_child=sim.name, failed_tail=sim.tail(TAIL_LINES),
+                          died=list(self._died))
 
     def _wait_until(self, condition: Callable[[], bool], timeout_s: float,
                     *, running_phase: bool) -> Optional[RunOutcome]:
@@ -268,7 +306,9 @@ class Supervisor:
         if recorder.returncode != 0:
             return RunOutcome(False, f'recorder failed ({recorder.describe_exit()})',
                               failed_child=recorder.name, failed_tail=recorder.tail(TAIL_LINES))
-        return RunOutcome(True, 'the run finished', finished=True)
+        if self._sim_outcome is not None:
+            return self._sim_outcome
+        return RunOutcome(True, 'the run finished', finished=True, died=list(self._died))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -422,10 +462,10 @@ def _finish(outcome: RunOutcome, bag: Path, out: Path, options: argparse.Namespa
               + (f' ({counts.get("written_total", "?")} messages)' if counts else ''))
     if outcome.interrupted:
         return EXIT_INTERRUPTED
-    if not outcome.ok:
+    if not outcome.ok and not (outcome.safe_stop and mcap.is_file()):
         return EXIT_RUN_FAILED
     if options.no_report:
-        return EXIT_OK
+        return EXIT_RUN_FAILED if outcome.safe_stop else EXIT_OK
     status = run_report(bag, out, Path(options.params).resolve(),
                         Path(options.pattern).resolve())
     if status != 0:
@@ -433,7 +473,8 @@ def _finish(outcome: RunOutcome, bag: Path, out: Path, options: argparse.Namespa
               file=sys.stderr)
         return EXIT_REPORT_FAILED
     print(f'bringup: metrics {out / "metrics.json"}; plots {out}/*.png')
-    return EXIT_OK
+    # a safe stop is recorded and reported, but it is not a finished run
+    return EXIT_RUN_FAILED if outcome.safe_stop else EXIT_OK
 
 
 if __name__ == '__main__':

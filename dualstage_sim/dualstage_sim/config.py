@@ -27,9 +27,27 @@ class SimConfig(ParamGroup):
                                        'FINISHED [s]', lb=0.0)
     target_tol_m: float = param_field(1e-5, 'beam tolerance |ref - (y_s + y_f)| for a target '
                                       'to count as reached [m]', lb=0.0, lb_open=True)
-    lockstep_timeout_s: float = param_field(5.0, 'lockstep: wall time the sim waits for the '
-                                            'commands of a tick before aborting [s]', lb=0.0,
-                                            lb_open=True)
+    lockstep_timeout_s: float = param_field(2.0, 'lockstep: wall time the sim waits for the '
+                                            'commands of a tick before it declares the '
+                                            'missing stream silent and stops safely [s]',
+                                            lb=0.0, lb_open=True)
+    resend_after_s: float = param_field(0.2, 'lockstep: wall time after which the sim publishes '
+                                        'the state it waits on again (a lost state is '
+                                        're-delivered; receivers ignore and count duplicates, '
+                                        'and answer them with their command again) [s]',
+                                        lb=0.0, lb_open=True)
+    watchdog_s: float = param_field(0.5, 'realtime: wall time without any coarse_cmd or '
+                                    'fine_cmd after which that stream is declared silent and '
+                                    'the sim stops safely; counted from the first fine_cmd [s]',
+                                    lb=0.0, lb_open=True)
+    governor_watchdog_s: float = param_field(1.0, 'realtime: wall time without any coarse_ref '
+                                             'after which the governor is declared silent '
+                                             '(a late horizon is already covered by the '
+                                             'MPC\'s shifted plan and the fine hold) [s]',
+                                             lb=0.0, lb_open=True)
+    safe_stop_time_s: float = param_field(1.0, 'simulated time a safe stop runs at most before '
+                                          'the run ends (it ends earlier once both stages '
+                                          'rest) [s]', lb=0.0, lb_open=True)
     start_subscribers: int = param_field(3, 'subscribers of /dualstage/state (governor, mpc, '
                                          'fine) the sim node waits for before tick 0', lb=0,
                                          ub=100)

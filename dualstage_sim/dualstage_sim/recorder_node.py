@@ -52,6 +52,8 @@ ATTACHMENT_MEDIA_TYPES = {'.yaml': 'application/yaml', '.csv': 'text/csv'}
 # GovernorEvent kinds that end a run (dualstage_common.horizon.EventKind).
 KIND_FINISHED = 3
 KIND_STALLED = 4
+KIND_ABORTED = 6          # published by the sim after a safe stop
+END_KIND_NAMES = {KIND_FINISHED: 'FINISHED', KIND_STALLED: 'STALLED', KIND_ABORTED: 'ABORTED'}
 
 # CDR layout of the start of every dualstage message (its first field is std_msgs/Header):
 #   bytes 0-1  encapsulation id (big endian): 0x0000 CDR_BE, 0x0001 CDR_LE (XCDR1, what
@@ -206,10 +208,10 @@ class RecorderNode(Node):
         except Exception as exc:  # noqa: BLE001 - a bad event must not stop the recording
             self.get_logger().warning(f'cannot decode a GovernorEvent: {exc}')
             return
-        if event.kind in (KIND_FINISHED, KIND_STALLED):
+        if event.kind in END_KIND_NAMES:
             self.finished_kind = int(event.kind)
             self._finished_at = time.monotonic()
-            name = 'FINISHED' if event.kind == KIND_FINISHED else 'STALLED'
+            name = END_KIND_NAMES[event.kind]
             if self.announce:
                 print(f'recorder: run {name} at sim time '
                       f'{event.header.stamp.sec + event.header.stamp.nanosec * 1e-9:.6f} s',
@@ -245,8 +247,7 @@ class RecorderNode(Node):
             'bag': str(self.out),
             'mcap': str(self.writer.mcap_path),
             'complete': True,
-            'finished': {KIND_FINISHED: 'FINISHED', KIND_STALLED: 'STALLED'}.get(
-                self.finished_kind, None),
+            'finished': END_KIND_NAMES.get(self.finished_kind),
             'wall_time_s': round(time.monotonic() - self._started, 3),
             'received_total': sum(self.received.values()),
             'written_total': sum(written.values()),
@@ -282,8 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='recording to write: a bag directory DIR (DIR/DIR_0.mcap and '
                         'metadata.yaml), or FILE.mcap (default: parameter output, out/run)')
     parser.add_argument('--stop-on-finished', action='store_true',
-                        help='exit once a GovernorEvent FINISHED or STALLED is recorded and '
-                        'the grace period has passed')
+                        help='exit once a GovernorEvent FINISHED, STALLED or ABORTED is '
+                        'recorded and the grace period has passed')
     parser.add_argument('--grace', type=float, default=DEFAULT_GRACE_S, metavar='S',
                         help='wall seconds to keep recording after the end event '
                         '(default: %(default)s)')

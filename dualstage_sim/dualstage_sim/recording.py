@@ -131,3 +131,37 @@ def deadline_misses(messages: Iterable[tuple[str, Any]]) -> int:
     if last is None:
         return 0
     return int(last.deadline_misses_fine) + int(last.deadline_misses_coarse)
+
+
+def state_limit_ratios(plant, messages: Iterable[tuple[str, Any]]) -> dict[str, float]:
+    """
+    Return the largest |quantity| / limit over every StageState of a run, safe stop included.
+
+    Needs nothing but the states (which carry the inputs held over the tick before them), so
+    it covers what `trajectory_from_messages` cannot: the ticks after the governor stopped.
+    Keys: coarse_torque, coarse_speed, coarse_stroke (|y_s|), fine_stroke (|y_f|), fine_speed,
+    fine_accel (eq. 6 with the held command, at the tick instants); a value above 1 is a
+    violated limit.
+    """
+    worst = dict.fromkeys(('coarse_torque', 'coarse_speed', 'coarse_stroke', 'fine_stroke',
+                           'fine_speed', 'fine_accel'), 0.0)
+    for topic, s in messages:
+        if topic != topics.STATE:
+            continue
+        for axis, c, f in ((0, 'x', 'x'), (1, 'y', 'y')):
+            ca, fa = plant.coarse[axis], plant.fine[axis]
+            torque = getattr(s, f'applied_torque_{c}_nm')
+            vel_c = getattr(s, f'coarse_vel_{c}_mps')
+            pos_c = getattr(s, f'coarse_pos_{c}_m')
+            pos_f = getattr(s, f'fine_pos_{f}_m')
+            vel_f = getattr(s, f'fine_vel_{f}_mps')
+            u_f = getattr(s, f'applied_fine_u_{f}_m')
+            acc_f = fine_model.acceleration_mps2(fa, pos_f, vel_f, u_f)
+            for key, value in (('coarse_torque', abs(torque) / ca.u_max_nm),
+                               ('coarse_speed', abs(vel_c) / ca.v_max_mps),
+                               ('coarse_stroke', abs(pos_c) / ca.stroke_m),
+                               ('fine_stroke', abs(pos_f) / fa.stroke_m),
+                               ('fine_speed', abs(vel_f) / fa.v_max_mps),
+                               ('fine_accel', abs(acc_f) / fa.a_max_mps2)):
+                worst[key] = max(worst[key], value)
+    return worst

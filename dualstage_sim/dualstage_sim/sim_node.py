@@ -14,9 +14,12 @@ from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, qos_for, run_until_done
-from dualstage_msgs.msg import CoarseCommand, FineCommand, GovernorEvent, StageState
+from dualstage_msgs.msg import CoarseCommand, CoarseReference, FineCommand, GovernorEvent
+from dualstage_msgs.msg import StageState
 from dualstage_sim.config import SimConfig
 from dualstage_sim.plants import DualStagePlant
+from dualstage_sim.safe_stop import AT_REST_M, AT_REST_MPS, CoarseBrake, Fault, fine_action_for
+from dualstage_sim.safe_stop import FineAction, NeutralRamp
 
 STEADY = ClockType.STEADY_TIME
 
@@ -26,10 +29,19 @@ class SimNode(Node):
     ROS adapter of the plants (dualstage_sim.plants): one fine tick per step.
 
     Lockstep: state(i) is published, the tick advances once fine_cmd(i) and, at a coarse step,
-    coarse_cmd(k) have arrived. Each state also carries the inputs the plants held over the
+    coarse_cmd(k) and the governor's coarse_ref(k) (its liveness) have arrived. Each state also carries the inputs the plants held over the
     tick before it, so a recording says what was applied in either mode; the state of the
     last tick is published too. Realtime: a steady wall-clock timer at Tf applies the latest
     commands (zero-order hold) and counts commands that missed their tick.
+
+    Safety layer (dualstage_sim.safe_stop, README "What happens when"): a command stream or
+    the governor silent beyond its watchdog (lockstep: a tick's command missing for
+    sim.lockstep_timeout_s, or the period's coarse_ref not published; realtime: nothing on
+    the stream for sim.watchdog_s) starts a safe stop: the sim brakes the coarse stage and
+    holds, neutralises or keeps tracking the fine stage, flags every state with the fault,
+    and ends the run once both stages rest (at most sim.safe_stop_time_s), publishing an
+    ABORTED event with the cause; the node then exits 1. Lockstep re-publishes the state it
+    waits on every sim.resend_after_s (a lost state is re-delivered).
     """
 
     def __init__(self, **kwargs) -> None:
@@ -55,6 +67,20 @@ class SimNode(Node):
         self.applied_k = -1
         self.applied_i = -1
         self.ignored = 0
+        self.resent = 0
+        self.last_ref_step = -1
+        self.ticks_silent = {'coarse_cmd': 0, 'fine_cmd': 0, 'coarse_ref': 0}
+        self.armed = False          # realtime watchdogs count from the first fine command
+        self.fine_heard = False
+        self.coarse_stale = False   # realtime: a coarse period passed without its command
+        self.start_s = 0.0
+        self.fault = Fault.NONE
+        self.fault_cause = ''
+        self.fault_tick = -1
+        self.fine_action = FineAction.TRACK
+        self.brakes = tuple(CoarseBrake(c, timing.tf_s) for c in self.plant_cfg.coarse)
+        self.ramps: tuple[NeutralRamp, ...] = ()
+        self.last_resend_s = 0.0
         self.started = False
         self.last_advance_s = 0.0
         self.done = False
@@ -68,6 +94,10 @@ class SimNode(Node):
                                  qos_for(topics.FINE_CMD))
         self.create_subscription(GovernorEvent, topics.EVENTS, self.on_event,
                                  qos_for(topics.EVENTS))
+        self.create_subscription(CoarseReference, topics.COARSE_REF, self.on_coarse_ref,
+                                 qos_for(topics.COARSE_REF))
+        self.events_pub = self.create_publisher(GovernorEvent, topics.EVENTS,
+                                                qos_for(topics.EVENTS))
         self.steady = Clock(clock_type=STEADY)
         self.start_timer = self.create_timer(0.02, self.try_start, clock=self.steady)
         self.overruns = 0
@@ -79,13 +109,13 @@ class SimNode(Node):
             return
         self.start_timer.cancel()
         self.started = True
-        self.last_advance_s = time.perf_counter()
+        self.last_advance_s = self.last_resend_s = self.start_s = time.perf_counter()
         self.get_logger().info(f'starting in {self.cfg.mode} mode')
         self.publish_state()
 
     def on_event(self, msg: GovernorEvent) -> None:
         """End the run sim.settle_time_s after FINISHED, after the current step on STALLED."""
-        if self.end_tick is not None:
+        if self.end_tick is not None or self.fault != Fault.NONE:
             return
         ts = self.plant_cfg.timing.ts_s
         if msg.kind == GovernorEvent.KIND_FINISHED:
@@ -106,7 +136,7 @@ class SimNode(Node):
                 self.get_logger().info(
                     f'run {self.status} at tick {self.plants.tick}; deadline misses fine '
                     f'{self.misses_fine}, coarse {self.misses_coarse}; overruns '
-                    f'{self.overruns}; ignored {self.ignored}')
+                    f'{self.overruns}; ignored {self.ignored}; resent {self.resent}')
             return True
         return False
 
@@ -114,6 +144,7 @@ class SimNode(Node):
     def on_coarse_cmd(self, msg: CoarseCommand) -> None:
         """Store the torque of coarse step msg.step; duplicate or stale steps are ignored."""
         k = int(msg.step)
+        self.ticks_silent['coarse_cmd'] = 0
         stale = k <= self.applied_k if self.cfg.mode == 'realtime' \
             else k * self.nf < self.plants.tick
         if stale or k in self.coarse_cmds:
@@ -125,6 +156,8 @@ class SimNode(Node):
     def on_fine_cmd(self, msg: FineCommand) -> None:
         """Store the fine input of tick msg.step; duplicate or stale ticks are ignored."""
         i = int(msg.step)
+        self.ticks_silent['fine_cmd'] = 0
+        self.fine_heard = True
         stale = i <= self.applied_i if self.cfg.mode == 'realtime' else i < self.plants.tick
         if stale or i in self.fine_cmds:
             self.ignored += 1
@@ -132,19 +165,31 @@ class SimNode(Node):
         self.fine_cmds[i] = (msg.u_x_m, msg.u_y_m)
         self.try_advance()
 
+    def on_coarse_ref(self, msg: CoarseReference) -> None:
+        """Note the governor's progress: the newest coarse step it published."""
+        self.ticks_silent['coarse_ref'] = 0
+        self.last_ref_step = max(self.last_ref_step, int(msg.step))
+
     # -- stepping ----------------------------------------------------------------------------
     def try_advance(self) -> None:
         """Lockstep: advance while the commands of the current tick are there."""
-        if self.cfg.mode != 'lockstep' or not self.started:
+        if self.cfg.mode != 'lockstep' or not self.started or self.paced:
             return
         while not self.done:
             i = self.plants.tick
+            k, j = divmod(i, self.nf)
+            if j == 0 and k >= 1 and self.fault == Fault.NONE and self.last_ref_step < k:
+                return      # the governor's step k is not out yet (it is one period ahead)
             if i not in self.fine_cmds:
                 return
-            if i % self.nf == 0:
-                if i // self.nf not in self.coarse_cmds:
+            if self.fault != Fault.NONE:
+                self.fine_cmd_m = self.fine_cmds.pop(i)
+                self.advance_safe_stop()
+                continue
+            if j == 0:
+                if k not in self.coarse_cmds:
                     return
-                self.torque_nm = self.coarse_cmds.pop(i // self.nf)
+                self.torque_nm = self.coarse_cmds.pop(k)
             self.fine_cmd_m = self.fine_cmds.pop(i)
             self.plants.advance(self.torque_nm, self.fine_cmd_m)
             self.last_advance_s = time.perf_counter()
@@ -158,9 +203,16 @@ class SimNode(Node):
 
         The fine command of state i is due at the next tick (one Tf); the coarse command of
         step k by the end of its period (Ts). A late command still replaces an older one when
-        it arrives (it is the latest); the tick it missed is counted.
+        it arrives (it is the latest); the tick it missed is counted. A coarse period that
+        ends without its command is followed by braking (dualstage_sim.safe_stop.CoarseBrake)
+        until a newer command comes: a torque is never held for more than two periods.
         """
         if self.done:
+            return
+        if self.fault != Fault.NONE:
+            self.advance_safe_stop()
+            return
+        if self.check_watchdog():
             return
         i = self.plants.tick
         k, j = divmod(i, self.nf)
@@ -169,8 +221,15 @@ class SimNode(Node):
             self.torque_nm = self.coarse_cmds[newest]
             self.applied_k = newest
             self.coarse_cmds.clear()
+            self.coarse_stale = False
         if j == 0 and k > 0 and self.applied_k < k - 1:
+            # the torque of step k-1 never came: the one held is two periods old; brake
+            # until a newer command comes (a stale torque is held for at most one period)
             self.misses_coarse += 1
+            self.coarse_stale = True
+        if self.coarse_stale:
+            self.torque_nm = tuple(b.torque_nm(c.pos_m, c.vel_mps)
+                                   for b, c in zip(self.brakes, self.plants.coarse))
         if i not in self.fine_cmds:
             self.misses_fine += 1
         if self.fine_cmds:
@@ -182,46 +241,159 @@ class SimNode(Node):
         self.publish_state()
         self.check_end()
 
+    def check_watchdog(self) -> bool:
+        """
+        Realtime: start a safe stop if a stream was silent for sim.watchdog_s; say if so.
+
+        Silence is counted in ticks run since the stream's last message, not in wall time,
+        so that a sim that was itself descheduled does not blame the others.
+        """
+        if not self.armed:
+            # the loop is closed once the first fine command came (it needs the governor's
+            # refs); before that only the start itself is watched
+            if self.fine_heard:
+                self.armed = True
+                self.ticks_silent = dict.fromkeys(self.ticks_silent, 0)
+            elif time.perf_counter() - self.start_s > self.cfg.lockstep_timeout_s:
+                self.enter_safe_stop(Fault.FINE_CMD, 'no fine_cmd within sim.lockstep_timeout_s '
+                                     f'= {self.cfg.lockstep_timeout_s} s of the start')
+                return True
+            else:
+                return False
+        tf = self.plant_cfg.timing.tf_s
+        for stream, fault, who, limit_s, key in (
+                ('coarse_cmd', Fault.COARSE_CMD, 'mpc', self.cfg.watchdog_s, 'watchdog_s'),
+                ('fine_cmd', Fault.FINE_CMD, 'fine', self.cfg.watchdog_s, 'watchdog_s'),
+                ('coarse_ref', Fault.GOVERNOR, 'governor', self.cfg.governor_watchdog_s,
+                 'governor_watchdog_s')):
+            self.ticks_silent[stream] += 1
+            if self.ticks_silent[stream] > limit_s / tf:
+                self.enter_safe_stop(fault, f'no {stream} for {self.ticks_silent[stream]} ticks '
+                                     f'(> sim.{key} = {limit_s} s; {who} silent)')
+                return True
+        return False
+
     def check_lockstep_timeout(self) -> None:
         """
-        Lockstep: end the run if a tick's commands are missing for sim.lockstep_timeout_s.
+        Lockstep: re-publish the awaited state, or stop safely once an input is overdue.
 
-        Simulated time stands still while the sim waits, so the plants do not move; the run
-        ends with a status naming what is missing, and the node exits non-zero.
+        Simulated time stands still while the sim waits. Every sim.resend_after_s the state
+        of the tick is published again (a lost state is re-delivered; the nodes answer a
+        duplicate with their command again). After sim.lockstep_timeout_s the missing stream
+        is declared silent: at a period start the governor's coarse_ref, then the coarse
+        command (the fine node waits for it there), else the fine command.
         """
-        if not self.started or self.done or self.cfg.mode != 'lockstep':
+        if not self.started or self.done or self.cfg.mode != 'lockstep' or self.paced:
             return
-        if time.perf_counter() - self.last_advance_s < self.cfg.lockstep_timeout_s:
-            return
+        now = time.perf_counter()
+        waited_s = now - self.last_advance_s
         i = self.plants.tick
-        missing = []
-        if i not in self.fine_cmds:
-            missing.append(f'fine_cmd {i}')
-        if i % self.nf == 0 and i // self.nf not in self.coarse_cmds:
-            missing.append(f'coarse_cmd {i // self.nf}')
-        self.status = (f'aborted: no {" and ".join(missing)} within '
-                       f'{self.cfg.lockstep_timeout_s} s')
-        self.done = True
-        self.get_logger().error(f'run {self.status} at tick {i}')
+        if waited_s >= self.cfg.lockstep_timeout_s:
+            k, j = divmod(i, self.nf)
+            if j == 0 and k >= 1 and self.last_ref_step < k and self.fault == Fault.NONE:
+                self.enter_safe_stop(Fault.GOVERNOR, f'no coarse_ref for step {k} within '
+                                     f'{self.cfg.lockstep_timeout_s} s (governor silent)')
+                self.try_advance()
+            elif j == 0 and k not in self.coarse_cmds and self.fault == Fault.NONE:
+                self.enter_safe_stop(Fault.COARSE_CMD, f'no coarse_cmd for step {k} within '
+                                     f'{self.cfg.lockstep_timeout_s} s (mpc silent)')
+            elif i not in self.fine_cmds:
+                self.enter_safe_stop(Fault.FINE_CMD, f'no fine_cmd for tick {i} within '
+                                     f'{self.cfg.lockstep_timeout_s} s (fine silent)')
+            return
+        if now - self.last_resend_s >= self.cfg.resend_after_s and \
+                waited_s >= self.cfg.resend_after_s:
+            self.last_resend_s = now
+            self.resent += 1
+            self.publish_state()
+
+    # -- safe stop ---------------------------------------------------------------------------
+    @property
+    def paced(self) -> bool:
+        """Return True if ticks follow the wall clock (realtime, or a safe stop without fine)."""
+        return self.cfg.mode == 'realtime' or (
+            self.fault != Fault.NONE and self.fine_action != FineAction.TRACK)
+
+    def enter_safe_stop(self, fault: Fault, cause: str) -> None:
+        """
+        Take over the plants (dualstage_sim.safe_stop) for the fault, or escalate.
+
+        A second fault during a safe stop only matters if the fine stage was still tracking
+        (the governor was silent and then the fine node too): the fine stage goes neutral.
+        """
+        if self.fault != Fault.NONE:
+            if fault == Fault.FINE_CMD and self.fine_action == FineAction.TRACK:
+                self.fault_cause += f'; then {cause}'
+                self._start_fine_action(FineAction.NEUTRAL)
+            return
+        self.fault, self.fault_cause, self.fault_tick = fault, cause, self.plants.tick
+        self.last_advance_s = time.perf_counter()    # the watchdog starts again
+        self._start_fine_action(fine_action_for(fault))
+        self.coarse_cmds.clear()
+        self.get_logger().error(
+            f'fault at t = {self.plants.time_s:.3f} s (tick {self.plants.tick}): {cause}; '
+            f'safe stop: coarse braking, fine {self.fine_action.value}')
+
+    def _start_fine_action(self, action: FineAction) -> None:
+        self.fine_action = action
+        if action == FineAction.NEUTRAL:
+            self.ramps = tuple(NeutralRamp(f, self.plant_cfg.timing.tf_s, u)
+                               for f, u in zip(self.plant_cfg.fine, self.fine_cmd_m))
+
+    def advance_safe_stop(self) -> None:
+        """Advance one tick under the safe-stop inputs; end the run once both stages rest."""
+        p = self.plants
+        self.torque_nm = tuple(b.torque_nm(c.pos_m, c.vel_mps)
+                               for b, c in zip(self.brakes, p.coarse))
+        if self.fine_action == FineAction.NEUTRAL:
+            self.fine_cmd_m = tuple(r.next_m() for r in self.ramps)
+        elif self.fine_action == FineAction.TRACK and self.cfg.mode == 'realtime' and \
+                self.fine_cmds:
+            self.fine_cmd_m = self.fine_cmds[max(self.fine_cmds)]
+        self.fine_cmds.clear()
+        self.coarse_cmds.clear()
+        p.advance(self.torque_nm, self.fine_cmd_m)
+        self.last_advance_s = time.perf_counter()
+        self.publish_state()
+        resting = all(abs(c.vel_mps) <= AT_REST_MPS for c in p.coarse) and all(
+            abs(f.vel_mps) <= AT_REST_MPS and abs(f.pos_m - u) <= AT_REST_M
+            for f, u in zip(p.fine, self.fine_cmd_m)) and all(r.done for r in self.ramps)
+        elapsed_s = (p.tick - self.fault_tick) * p.tf_s
+        if resting or elapsed_s >= self.cfg.safe_stop_time_s:
+            how = (f'both stages at rest after {elapsed_s:.3f} s' if resting else
+                   f'not at rest after sim.safe_stop_time_s = {self.cfg.safe_stop_time_s} s')
+            self.status = (f'safe stop: {self.fault_cause}; coarse braked, fine '
+                           f'{self.fine_action.value}; {how}')
+            self.end_tick = p.tick
+            event = GovernorEvent()
+            event.header.stamp = stamp_of(p.tick * self.tf_ns)
+            event.step = p.tick // self.nf
+            event.kind = GovernorEvent.KIND_ABORTED
+            event.target_index = -1
+            event.speed_scale = 0.0
+            event.cause = self.status
+            self.events_pub.publish(event)
+            self.check_end()
 
     @property
     def exit_code(self) -> int:
-        """Return 0 for a finished run, 1 otherwise (stalled, timed out, aborted)."""
+        """Return 0 for a finished run, 1 otherwise (stalled, timed out, safe stop)."""
         return 0 if self.status == 'finished' else 1
 
     def spin(self, executor, should_stop=lambda: False) -> None:
         """
         Run the node in executor until the run ends.
 
-        Realtime ticks are paced here, not by an rclpy timer: an overdue timer is served
-        before subscriptions, so a loop that falls behind would starve the very commands it
-        waits for. Between two ticks every ready callback runs; a tick that starts more than
-        one period late is counted as an overrun and the schedule restarts from now.
+        Realtime ticks (and safe-stop ticks that need no command) are paced here, not by an
+        rclpy timer: an overdue timer is served before subscriptions, so a loop that falls
+        behind would starve the very commands it waits for. Between two ticks every ready
+        callback runs; a tick that starts more than one period late is counted as an overrun
+        and the schedule restarts from now.
         """
         tf_s = self.plant_cfg.timing.tf_s
         next_s = None
         while not self.done and not should_stop():
-            if self.cfg.mode != 'realtime' or not self.started:
+            if not self.paced or not self.started:
                 executor.spin_once(timeout_sec=0.05)
                 self.check_lockstep_timeout()
                 continue
@@ -257,6 +429,7 @@ class SimNode(Node):
         msg.applied_fine_u_x_m, msg.applied_fine_u_y_m = self.fine_cmd_m
         msg.deadline_misses_fine = self.misses_fine
         msg.deadline_misses_coarse = self.misses_coarse
+        msg.fault = int(self.fault)
         self.state_pub.publish(msg)
 
 

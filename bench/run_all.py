@@ -1,0 +1,274 @@
+#!/usr/bin/env python3
+"""
+Run every bench section in one run and write bench/results.json and bench/results.md.
+
+Sections, in order: throughput, realtime, lockstep_speed, mpc, governor, table1; each is
+bench/<name>.py's bench_section(quick) (bench/report_format.py describes the dict). A module
+that does not exist is reported as missing, a section that raises or returns a malformed
+dict as an error; the others still run. Each section's tables are printed (markdown) as soon
+as it is done, with a progress line (its wall time) on stderr; at the end a goals summary.
+Both result files are written atomically (temp file + rename, SIGINT/SIGTERM held off during
+the renames): an interrupted run leaves the previous results as they were. With --only, the
+other sections of an existing results.json in --out are kept (marked with their own date).
+
+Exit status: 0 when every section that exists ran (goals not met are measurements, not
+failures), 1 when a section failed, 2 on bad arguments, 130 when interrupted.
+
+Usage: python3 bench/run_all.py [--quick] [--only NAME ...] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime
+import importlib.util
+import json
+import os
+from pathlib import Path
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from typing import Any, Iterator
+
+BENCH = Path(__file__).resolve().parent
+ROOT = BENCH.parent
+if str(BENCH) not in sys.path:
+    sys.path.insert(0, str(BENCH))
+
+from report_format import check_section, goal_rows, markdown_table  # noqa: E402
+from report_format import section_markdown  # noqa: E402
+
+SECTIONS = ('throughput', 'realtime', 'lockstep_speed', 'mpc', 'governor', 'table1')
+RESULTS_JSON = 'results.json'
+RESULTS_MD = 'results.md'
+SCHEMA = 1
+
+
+def say(text: str) -> None:
+    """Print a progress line on stderr."""
+    print(f'run_all: {text}', file=sys.stderr, flush=True)
+
+
+def now_iso() -> str:
+    """Return the current UTC time, ISO 8601, to the second."""
+    return datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
+
+
+def git_commit() -> dict:
+    """Return the checkout's commit and whether the tree has uncommitted changes."""
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(['git', *args], cwd=ROOT, capture_output=True, text=True,
+                                 timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+    status = git('status', '--porcelain', '--untracked-files=no')
+    return {'commit': git('rev-parse', 'HEAD'), 'dirty': bool(status) if status is not None
+            else None}
+
+
+def machine_info() -> dict:
+    """Return what the numbers depend on: cores, load, Python, platform, commit, date."""
+    return {'cpu_count': os.cpu_count(), 'load_avg_start': list(os.getloadavg()),
+            'python': platform.python_version(), 'implementation':
+            platform.python_implementation(), 'platform': platform.platform(),
+            'machine': platform.machine(), **git_commit(), 'date': now_iso()}
+
+
+def load_module(name: str, bench_dir: Path | None = None) -> Any | None:
+    """Import bench_dir/<name>.py (default BENCH) as module `name`; None if it is missing."""
+    path = (bench_dir or BENCH) / f'{name}.py'
+    if not path.is_file():
+        return None
+    if name in sys.modules and getattr(sys.modules[name], '__file__', None) == str(path):
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module   # by name, so multiprocessing can pickle its functions
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    return module
+
+
+def run_section(name: str, quick: bool, bench_dir: Path | None = None) -> dict:
+    """Run one section; return its record (status ok / missing / error, wall time)."""
+    record: dict[str, Any] = {'name': name, 'status': 'ok', 'date': now_iso(), 'quick': quick}
+    t0 = time.perf_counter()
+    try:
+        module = load_module(name, bench_dir)
+        if module is None:
+            record.update(status='missing', error=f'bench/{name}.py does not exist yet')
+        elif not callable(getattr(module, 'bench_section', None)):
+            record.update(status='error', error=f'bench/{name}.py has no bench_section()')
+        else:
+            sec = module.bench_section(quick=quick)
+            check_section(sec)
+            if sec['name'] != name:
+                raise ValueError(f'section name {sec["name"]!r} is not {name!r}')
+            record.update(sec)
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # SystemExit too: one section must not end the run
+        record.update(status='error', error=f'{type(exc).__name__}: {exc}',
+                      traceback=traceback.format_exc())
+    record['wall_s'] = round(time.perf_counter() - t0, 3)
+    return record
+
+
+def record_markdown(record: dict) -> str:
+    """Return a section record as markdown (the section, or what went wrong)."""
+    if record['status'] == 'ok':
+        return section_markdown(record)
+    return f'## {record["name"]}: {record["status"].upper()}\n\n{record["error"]}'
+
+
+def summary_rows(records: list[dict]) -> list[list]:
+    """Return the goals summary rows: section, goal, measured, met, why."""
+    rows = []
+    for r in records:
+        if r['status'] == 'ok':
+            rows += goal_rows(r['goals'], r['name'])
+        else:
+            rows.append([r['name'], 'section runs', r['status'], 'NO', r['error'][:120]])
+    return rows
+
+
+def summary_markdown(records: list[dict]) -> str:
+    """Return the goals summary table and the wall time per section."""
+    goals = markdown_table(('section', 'goal', 'measured', 'met', 'why'), summary_rows(records))
+    walls = markdown_table(('section', 'status', 'wall s', 'date', 'quick'),
+                           [[r['name'], r['status'], round(r.get('wall_s', 0.0), 1),
+                             r.get('date'), 'yes' if r.get('quick') else 'no']
+                            for r in records])
+    return f'## Goals\n\n{goals}\n\n## Sections\n\n{walls}'
+
+
+def results_markdown(results: dict) -> str:
+    """Return results.md: machine line, every section, the goals summary."""
+    m = results['machine']
+    commit = (m.get('commit') or 'unknown')[:12] + (' (uncommitted changes)' if m.get('dirty')
+                                                    else '')
+    head = ['# Bench results', '',
+            f'`python bench/run_all.py{" --quick" if results["quick"] else ""}'
+            f'{" --only " + " ".join(results["only"]) if results.get("only") else ""}` on '
+            f'{m["date"]}, commit {commit}: {m["cpu_count"]} cores, load average (1 min) '
+            f'{m["load_avg_start"][0]:.2f} at start, {m["load_avg_end"][0]:.2f} at end; '
+            f'Python {m["python"]}, {m["platform"]}; {results["total_wall_s"]:.0f} s wall.',
+            '', 'Generated by bench/run_all.py; the README quotes these numbers.']
+    body = [record_markdown(r) for r in results['sections']]
+    return '\n\n'.join(['\n'.join(head), *body, summary_markdown(results['sections'])]) + '\n'
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM off (delivered on exit): the renames are not cut in two."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def write_atomically(files: dict[Path, str]) -> None:
+    """Write every file to a temp file in its folder, then rename them all into place."""
+    temps = []
+    umask = os.umask(0)
+    os.umask(umask)
+    try:
+        for path, text in files.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
+            temps.append((Path(tmp), path))
+            os.fchmod(fd, 0o666 & ~umask)   # mkstemp makes 0600; results are shared files
+            with os.fdopen(fd, 'w') as stream:
+                stream.write(text)
+                stream.flush()
+                os.fsync(stream.fileno())
+        with signals_held():
+            for tmp, path in temps:
+                os.replace(tmp, path)
+    finally:
+        for tmp, _ in temps:
+            if tmp.exists():
+                tmp.unlink()
+
+
+def kept_sections(out: Path, names: list[str]) -> list[dict]:
+    """Return the earlier records in out/results.json for the sections not run now."""
+    try:
+        old = json.loads((out / RESULTS_JSON).read_text())
+        records = {r['name']: r for r in old.get('sections', []) if isinstance(r, dict)}
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [dict(records[n], kept_from_earlier_run=True) for n in SECTIONS
+            if n not in names and n in records]
+
+
+def order(records: list[dict]) -> list[dict]:
+    """Return the records in SECTIONS order."""
+    return sorted(records, key=lambda r: SECTIONS.index(r['name'])
+                  if r['name'] in SECTIONS else len(SECTIONS))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line."""
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
+    p.add_argument('--quick', action='store_true', help="each section's quick variant")
+    p.add_argument('--only', nargs='+', choices=SECTIONS, metavar='NAME',
+                   help=f'run only these sections ({", ".join(SECTIONS)})')
+    p.add_argument('--out', type=Path, default=BENCH, help='folder of results.json and '
+                   'results.md (default: bench/)')
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the sections, print them, write the results; return the exit status."""
+    args = build_parser().parse_args(argv)
+    names = [n for n in SECTIONS if args.only is None or n in args.only]
+    machine = machine_info()
+    say(f'{len(names)} sections{" (quick)" if args.quick else ""}: {", ".join(names)}; '
+        f'{machine["cpu_count"]} cores, load average {machine["load_avg_start"][0]:.2f}')
+    t0 = time.perf_counter()
+    records = []
+    try:
+        for i, name in enumerate(names, 1):
+            say(f'[{i}/{len(names)}] {name} ...')
+            record = run_section(name, args.quick)
+            records.append(record)
+            print(record_markdown(record) + '\n', flush=True)
+            say(f'[{i}/{len(names)}] {name}: {record["status"]} in {record["wall_s"]:.1f} s'
+                + (f' ({record["error"]})' if record['status'] != 'ok' else ''))
+    except KeyboardInterrupt:
+        say('interrupted: results not written (the previous ones are unchanged)')
+        return 130
+    total = time.perf_counter() - t0
+    machine['load_avg_end'] = list(os.getloadavg())
+    run_records = records
+    if args.only is not None:
+        records = order(records + kept_sections(args.out, names))
+    results = {'schema': SCHEMA, 'machine': machine, 'quick': args.quick,
+               'only': args.only, 'total_wall_s': round(total, 3), 'sections': records}
+    print(summary_markdown(run_records), flush=True)
+    write_atomically({args.out / RESULTS_JSON: json.dumps(results, indent=1) + '\n',
+                      args.out / RESULTS_MD: results_markdown(results)})
+    failed = [r['name'] for r in run_records if r['status'] == 'error']
+    missing = [r['name'] for r in run_records if r['status'] == 'missing']
+    say(f'{len(run_records)} sections in {total:.0f} s wall; results in '
+        f'{args.out / RESULTS_JSON} and {args.out / RESULTS_MD}'
+        + (f'; missing: {", ".join(missing)}' if missing else '')
+        + (f'; FAILED: {", ".join(failed)}' if failed else ''))
+    return 1 if failed else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,236 @@
+#!/usr/bin/env python3
+"""
+Throughput (issue 8): inspection time of our governor against the paper's and two bounds.
+
+For each pattern (config/patterns/grid.csv, the default, and the three made by
+tools/make_patterns.py: random.csv, dense_grid.csv, sparse_jumps.csv) the offline closed loop
+(governor + MPC + fine PID, dualstage_sim.closed_loop.run) runs with
+- ours: the governor of config/default.yaml (speed_search bisect with its defaults);
+- before: the same with the bisect settings this issue started from (scale_growth 1.4,
+  scale_rel_tol 0.1, no cruise cap, no tick-aligned arrivals), for the before/after numbers;
+- paper: Algorithm 1 as printed (speed_search paper: sigma = 0.9 from full speed each step);
+and the analytic baselines of dualstage_sim.baselines: the fine-only lower bound (ref at the
+fine limits, stroke ignored) and the coarse-only machine (bang-bang at the coarse limits).
+Each row gives the inspection time, the targets reached (beam within sim.target_tol_m at the
+arrival tick) and every limit ratio (metrics.RATIO_KEYS, a ratio above 1 is a violated limit);
+a second table the ratios of ours to the others. Goals: ours at least 15 % shorter than paper
+and within 1.5x of the fine-only bound on the default pattern; on every pattern, every ratio
+<= 1 and every target reached, for ours and for paper.
+
+bench_section(quick) (bench/run_all.py): every pattern, 2 workers; quick: the default
+pattern, ours and paper only. Usage: python3 bench/throughput.py [--quick] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from multiprocessing import Pool
+from pathlib import Path
+import sys
+import time
+
+ROOT = Path(__file__).resolve().parent.parent
+for _pkg in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
+             'dualstage_sim', 'bench'):
+    if str(ROOT / _pkg) not in sys.path:
+        sys.path.insert(0, str(ROOT / _pkg))
+
+from dualstage_sim.baselines import coarse_only_bound, fine_only_bound  # noqa: E402
+from dualstage_sim.closed_loop import run  # noqa: E402
+from dualstage_sim.metrics import RATIO_KEYS  # noqa: E402
+from dualstage_sim.scenario import Scenario  # noqa: E402
+from report_format import all_goals_met, goal, print_section, section, table  # noqa: E402
+
+DEFAULT_PARAMS = ROOT / 'config' / 'default.yaml'
+PATTERN_DIR = ROOT / 'config' / 'patterns'
+PATTERNS = ('grid', 'random', 'dense_grid', 'sparse_jumps')   # grid: the default pattern
+DEFAULT_PATTERN = 'grid'
+DEFAULT_WORKERS = 2
+# Governor overrides of each governed machine (on top of the params YAML).
+MACHINES = {
+    'ours': {},
+    'before': {'scale_growth': 1.4, 'scale_rel_tol': 0.1, 'cruise_cap_factor': 0.0,
+               'align_arrivals': False},
+    'paper': {'speed_search': 'paper'},
+}
+GOAL_SHORTER = 0.15           # ours at least 15 % shorter than paper (default pattern)
+GOAL_FINE_ONLY_FACTOR = 1.5   # ours within 1.5x of the fine-only bound (default pattern)
+
+
+def limits_met(metrics: dict) -> bool:
+    """Return True if every ratio is <= 1, every target was reached and the time is known."""
+    return (all(metrics[k] is not None and metrics[k] <= 1.0 for k in RATIO_KEYS)
+            and metrics['points_reached'] == metrics['points_total']
+            and metrics['inspection_time_s'] is not None)
+
+
+def _run(job: tuple[str, str, str]) -> dict:
+    """Run one governed machine on one pattern; return what the tables need."""
+    params, pattern_name, machine = job
+    base = Scenario.from_yaml(params)
+    scenario = dataclasses.replace(base, governor=dataclasses.replace(
+        base.governor, **MACHINES[machine]))
+    pattern = scenario.load_pattern(PATTERN_DIR / f'{pattern_name}.csv')
+    t0 = time.perf_counter()
+    result = run(scenario, pattern, progress=False)
+    wall = time.perf_counter() - t0
+    m = result.metrics
+    end = 'finished' if result.finished else ('STALLED' if result.stalled else 'time cap')
+    print(f'throughput: {pattern_name} / {machine}: {m["inspection_time_s"]} s, '
+          f'{m["points_reached"]}/{m["points_total"]} targets, {end}, {wall:.1f} s wall',
+          file=sys.stderr, flush=True)
+    return {'pattern': pattern_name, 'machine': machine, 'metrics': m, 'end': end,
+            'ok': result.finished and limits_met(m), 'wall_s': wall}
+
+
+def _bounds(params: str, pattern_name: str) -> dict:
+    scenario = Scenario.from_yaml(params)
+    pattern = scenario.load_pattern(PATTERN_DIR / f'{pattern_name}.csv')
+    a = fine_only_bound(scenario.plant, pattern)
+    b = coarse_only_bound(scenario.plant, pattern)
+    return {'fine_only': {'inspection_time_s': a.inspection_time_s,
+                          'max_fine_stroke_ratio': a.max_fine_stroke_ratio,
+                          'points_total': len(pattern)},
+            'coarse_only': {'inspection_time_s': b.inspection_time_s,
+                            'max_fine_stroke_ratio': b.max_fine_stroke_ratio,
+                            'points_total': len(pattern)}}
+
+
+def measure(params: str, patterns: tuple[str, ...], machines: tuple[str, ...],
+            workers: int) -> tuple[dict, dict, float]:
+    """Return (runs {(pattern, machine): run dict}, bounds {pattern: ...}, wall [s])."""
+    t0 = time.perf_counter()
+    jobs = [(params, p, m) for p in patterns for m in machines]
+    if workers > 1:
+        with Pool(workers) as pool:
+            results = pool.map(_run, jobs, chunksize=1)
+    else:
+        results = [_run(j) for j in jobs]
+    runs = {(r['pattern'], r['machine']): r for r in results}
+    bounds = {p: _bounds(params, p) for p in patterns}
+    return runs, bounds, time.perf_counter() - t0
+
+
+def _r3(value: float | None) -> float | None:
+    return None if value is None else round(float(value), 3)
+
+
+def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
+                 machines: tuple[str, ...], wall_s: float, workers: int) -> dict:
+    """Build the bench section from the measurements."""
+    cols = (['pattern', 'machine', 'inspection [s]', 'points', 'limits met']
+            + [k.replace('max_', '').replace('_ratio', '') for k in RATIO_KEYS])
+    rows, ratio_rows = [], []
+    for p in patterns:
+        for mach in machines:
+            r = runs[(p, mach)]
+            m = r['metrics']
+            rows.append([p, mach, _r3(m['inspection_time_s']),
+                         f'{m["points_reached"]}/{m["points_total"]}',
+                         'yes' if r['ok'] else f'NO ({r["end"]})'] +
+                        [_r3(m[k]) for k in RATIO_KEYS])
+        for name in ('fine_only', 'coarse_only'):
+            b = bounds[p][name]
+            rows.append([p, name.replace('_', '-') + ' bound', _r3(b['inspection_time_s']),
+                         f'-/{b["points_total"]}', '-']
+                        + [_r3(b['max_fine_stroke_ratio']) if k == 'max_fine_stroke_ratio'
+                           else None for k in RATIO_KEYS])
+        ours = runs[(p, 'ours')]['metrics']['inspection_time_s']
+        line = [p, _r3(ours)]
+        for mach in ('paper', 'before'):
+            other = runs[(p, mach)]['metrics']['inspection_time_s'] \
+                if (p, mach) in runs else None
+            line.append(_r3(ours / other) if ours and other else None)
+        for name in ('fine_only', 'coarse_only'):
+            line.append(_r3(ours / bounds[p][name]['inspection_time_s']) if ours else None)
+        ratio_rows.append(line)
+    notes = [f'{len(runs)} closed-loop runs in {wall_s:.1f} s wall on {workers} worker(s).',
+             'points: targets whose beam error at the arrival tick is within '
+             'sim.target_tol_m; limits met: finished, every ratio <= 1, every target reached.',
+             'ours: config/default.yaml; before: the bisect settings issue 8 started from '
+             '(scale_growth 1.4, scale_rel_tol 0.1, no cruise cap, no tick-aligned arrivals); '
+             'paper: speed_search paper (Algorithm 1, sigma 0.9 from full speed each step).',
+             'The bounds are analytic (dualstage_sim.baselines): only their stroke ratio is '
+             'defined (fine-only ignores the stroke: its ratio is the pattern extent over '
+             'd_max,f).']
+    tables = [table('Inspection time and limit ratios per pattern', cols, rows, notes),
+              table('Ratios of inspection times (ours / other)',
+                    ['pattern', 'ours [s]', 'ours/paper', 'ours/before', 'ours/fine-only',
+                     'ours/coarse-only'], ratio_rows)]
+    goals = []
+    d = DEFAULT_PATTERN
+    if (d, 'ours') in runs and (d, 'paper') in runs:
+        t_o = runs[(d, 'ours')]['metrics']['inspection_time_s']
+        t_p = runs[(d, 'paper')]['metrics']['inspection_time_s']
+        if t_o is not None and t_p is not None:
+            gain = 1.0 - t_o / t_p
+            goals.append(goal(f'ours >= {GOAL_SHORTER:.0%} shorter than paper ({d})',
+                              f'{gain:.1%} shorter ({t_o:.3f} s vs {t_p:.3f} s)',
+                              gain >= GOAL_SHORTER,
+                              '' if gain >= GOAL_SHORTER else
+                              f'only {gain:.1%} shorter on this run'))
+        t_f = bounds[d]['fine_only']['inspection_time_s']
+        if t_o is not None:
+            met = t_o <= GOAL_FINE_ONLY_FACTOR * t_f
+            goals.append(goal(
+                f'ours <= {GOAL_FINE_ONLY_FACTOR}x the fine-only bound ({d})',
+                f'{t_o / t_f:.2f}x ({t_o:.3f} s vs {t_f:.3f} s)', met,
+                '' if met else 'the bound moves ref at the fine limits (3 m/s) and ignores '
+                'the 10 mm fine stroke; with the stroke, eq. 19 (rows 25f-25i hold both '
+                'samples of a period against its whole ref range) admits a steady ref speed '
+                'of at most (d - delta_pos) / Ts = 0.22 m/s per axis, so 1.5x the bound is '
+                'out of reach with these rows'))
+    for mach in ('ours', 'paper'):
+        bad = [p for p in patterns if (p, mach) in runs and not runs[(p, mach)]['ok']]
+        done = [p for p in patterns if (p, mach) in runs]
+        if not done:
+            continue
+        why = ''
+        if bad:
+            why = '; '.join(
+                f'{p}: {runs[(p, mach)]["metrics"]["points_reached"]}/'
+                f'{runs[(p, mach)]["metrics"]["points_total"]} targets'
+                + ('' if runs[(p, mach)]['end'] == 'finished' else f', {runs[(p, mach)]["end"]}')
+                for p in bad)
+            if mach == 'paper':
+                why += (' (beam error above sim.target_tol_m at the arrival tick of zero-dwell '
+                        'targets: the acceleration steps inside a tick, which the fine '
+                        'stage\'s tick-mean feedforward cannot follow; every ratio <= 1)')
+        goals.append(goal(f'{mach}: no limit exceeded on any pattern (ratios <= 1, all '
+                          f'targets reached)', f'{len(done) - len(bad)}/{len(done)} patterns',
+                          not bad, why))
+    data = {'runs': [{'pattern': p, 'machine': m, 'metrics': r['metrics'], 'end': r['end'],
+                      'limits_met': r['ok'], 'wall_s': r['wall_s']}
+                     for (p, m), r in runs.items()],
+            'bounds': bounds, 'machines': MACHINES, 'wall_s': wall_s, 'workers': workers}
+    return section('throughput', 'Throughput: ours against the paper and the bounds (issue 8)',
+                   tables, goals, data)
+
+
+def bench_section(quick: bool = False) -> dict:
+    """Measure every pattern and machine (quick: the default pattern, ours and paper)."""
+    patterns = (DEFAULT_PATTERN,) if quick else PATTERNS
+    machines = ('ours', 'paper') if quick else tuple(MACHINES)
+    runs, bounds, wall = measure(str(DEFAULT_PARAMS), patterns, machines, DEFAULT_WORKERS)
+    return make_section(runs, bounds, patterns, machines, wall, DEFAULT_WORKERS)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the measurements and print the tables; return 1 if a goal was not met."""
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--params', default=str(DEFAULT_PARAMS))
+    p.add_argument('--quick', action='store_true', help='default pattern, ours and paper')
+    p.add_argument('--workers', type=int, default=DEFAULT_WORKERS,
+                   help='processes (2 cores here)')
+    args = p.parse_args(argv)
+    patterns = (DEFAULT_PATTERN,) if args.quick else PATTERNS
+    machines = ('ours', 'paper') if args.quick else tuple(MACHINES)
+    runs, bounds, wall = measure(args.params, patterns, machines, args.workers)
+    sec = make_section(runs, bounds, patterns, machines, wall, args.workers)
+    print_section(sec)
+    return 0 if all_goals_met(sec) else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,230 @@
+"""
+Faults in the node graph (one executor, lockstep): a node gone mid-run, a lossy transport,
+duplicated and out-of-order messages. Each ends in the documented safe state (README, "What
+happens when") with every limit of both stages respected.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+from dualstage_common import topics
+from graph_harness import DEFAULT_PARAMS, IRREGULAR, run_graph_in_process
+
+pytestmark = pytest.mark.ros
+
+KILL_TICK = 1510            # 1.51 s into the irregular pattern: both stages are moving
+WATCHDOG_S = 0.4            # sim.lockstep_timeout_s used here (wall)
+REF_TIMEOUT_S = 0.2         # mpc. and fine_pid.ref_timeout_s: shorter than the sim's, as
+                            # in config/default.yaml
+
+
+@pytest.fixture
+def rclpy_context():
+    import rclpy
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.fixture(scope='module')
+def plant():
+    from dualstage_sim.scenario import Scenario
+    return Scenario.from_yaml(DEFAULT_PARAMS).plant
+
+
+def killer(name: str, at_tick: int, log: dict):
+    """Return a hook that removes node `name` from the executor at tick at_tick (a crash)."""
+    def hook(sim, nodes, executor):
+        node = nodes[name]
+        if not getattr(node, 'killed', False) and sim.plants.tick >= at_tick:
+            executor.remove_node(node)
+            node.destroy_node()
+            node.killed = True
+            log['tick'] = sim.plants.tick
+            log['wall'] = time.perf_counter()
+    return hook
+
+
+def states_of(received):
+    return [m for t, m in received if t == topics.STATE]
+
+
+def assert_within_limits(plant, received, fault_tick):
+    """
+    Every limit over the whole run, and the fine plant's own acceleration over the safe stop.
+
+    Before the fault the fine acceleration limit is checked on the fine target, as the metrics
+    do (the ZOH position command makes the plant's own acceleration at a tick instant exceed
+    the target's: README, known limitations); the safe stop's inputs are the sim's, so there
+    the plant's own acceleration must stay within a_max,f.
+    """
+    from dualstage_sim.recording import state_limit_ratios
+    ratios = state_limit_ratios(plant, received)
+    during = state_limit_ratios(plant, [(t, m) for t, m in received
+                                        if t == topics.STATE and m.step > fault_tick])
+    ratios['fine_accel'] = during['fine_accel']
+    assert all(0.0 <= v <= 1.0 for v in ratios.values()), repr(ratios)
+    return ratios
+
+
+def assert_at_rest(states):
+    last = max(states, key=lambda m: m.step)
+    assert abs(last.coarse_vel_x_mps) <= 1e-6 and abs(last.coarse_vel_y_mps) <= 1e-6
+    return last
+
+
+def events_of(received, kind):
+    return [m for t, m in received if t == topics.EVENTS and m.kind == kind]
+
+
+def run_with_kill(name, nodes_out, **extra):
+    log: dict = {}
+    sim, received, _ = run_graph_in_process(
+        DEFAULT_PARAMS, IRREGULAR, timeout_s=120, hook=killer(name, KILL_TICK, log),
+        nodes_out=nodes_out, **{'sim.lockstep_timeout_s': WATCHDOG_S,
+                                'mpc.ref_timeout_s': REF_TIMEOUT_S,
+                                'fine_pid.ref_timeout_s': REF_TIMEOUT_S}, **extra)
+    return sim, received, log
+
+
+def test_mpc_killed_sim_brakes_coarse_holds_fine_governor_halts(rclpy_context, plant):
+    from dualstage_msgs.msg import GovernorEvent, StageState
+    from dualstage_sim.safe_stop import Fault, FineAction
+    nodes: dict = {}
+    sim, received, log = run_with_kill('mpc', nodes)
+    nf = plant.timing.nf
+    # detected at the first period start without its torque, after the lockstep watchdog
+    assert sim.fault == Fault.COARSE_CMD and sim.fine_action == FineAction.HOLD
+    assert log['tick'] <= sim.fault_tick <= (log['tick'] // nf + 1) * nf
+    assert sim.fault_tick % nf == 0
+    assert 'mpc silent' in sim.status and sim.status.startswith('safe stop')
+    assert 'both stages at rest' in sim.status and sim.exit_code == 1
+    states = states_of(received)
+    after = [s for s in states if s.step > sim.fault_tick]
+    assert after and all(s.fault == StageState.FAULT_COARSE_CMD for s in after)
+    # the fine command is held from the fault on; the coarse stage brakes to rest
+    held = {(s.applied_fine_u_x_m, s.applied_fine_u_y_m) for s in after}
+    assert len(held) == 1
+    assert_at_rest(states)
+    assert_within_limits(plant, received, sim.fault_tick)
+    # the governor halted: one HALTED event, nothing committed beyond what it had published
+    assert len(events_of(received, GovernorEvent.KIND_HALTED)) == 1
+    last_ref_step = max(m.step for t, m in received if t == topics.COARSE_REF)
+    assert last_ref_step <= sim.fault_tick // nf + 1
+    aborted = events_of(received, GovernorEvent.KIND_ABORTED)
+    assert len(aborted) == 1 and 'mpc silent' in aborted[0].cause
+
+
+def test_governor_killed_fine_holds_reference_coarse_brakes(rclpy_context, plant):
+    from dualstage_msgs.msg import StageState
+    from dualstage_sim.safe_stop import Fault, FineAction
+    nodes: dict = {}
+    sim, received, log = run_with_kill('governor', nodes)
+    nf = plant.timing.nf
+    assert sim.fault == Fault.GOVERNOR and sim.fine_action == FineAction.TRACK
+    # the governor publishes one period ahead: it is missed two period starts later at most
+    assert log['tick'] < sim.fault_tick <= (log['tick'] // nf + 2) * nf
+    assert 'governor silent' in sim.status and sim.exit_code == 1
+    fine = nodes['fine']
+    assert fine.hold is not None and fine.hold.at_rest
+    states = states_of(received)
+    last = assert_at_rest(states)
+    assert all(s.fault == StageState.FAULT_GOVERNOR for s in states if s.step > sim.fault_tick)
+    # the beam rests on the held reference (the fine loop kept tracking it)
+    held = fine.hold.pos_m
+    assert abs(last.beam_x_m - held[0]) < 1e-4 and abs(last.beam_y_m - held[1]) < 1e-4
+    assert_within_limits(plant, received, sim.fault_tick)
+
+
+def test_fine_killed_fine_goes_to_neutral_coarse_brakes(rclpy_context, plant):
+    from dualstage_sim.safe_stop import Fault, FineAction
+    nodes: dict = {}
+    sim, received, log = run_with_kill('fine', nodes)
+    assert sim.fault == Fault.FINE_CMD and sim.fine_action == FineAction.NEUTRAL
+    assert sim.fault_tick == log['tick']          # the very tick it stopped answering
+    assert 'fine silent' in sim.status and 'both stages at rest' in sim.status
+    states = states_of(received)
+    last = assert_at_rest(states)
+    before = [s for s in states if s.step == sim.fault_tick][0]
+    assert abs(before.applied_fine_u_x_m) + abs(before.applied_fine_u_y_m) > 1e-5
+    assert last.applied_fine_u_x_m == 0.0 and last.applied_fine_u_y_m == 0.0
+    assert abs(last.fine_pos_x_m) < 1e-6 and abs(last.fine_pos_y_m) < 1e-6
+    assert_within_limits(plant, received, sim.fault_tick)
+
+
+def test_lossy_coarse_ref_and_state_to_mpc(rclpy_context, plant):
+    # 10 % of the MPC's coarse_ref and state messages are lost (not the first horizon,
+    # without which no MPC can start): lost horizons get the shifted plan, lost states are
+    # re-delivered by the sim; the run still finishes within every limit.
+    from dualstage_msgs.msg import CoarseCommand
+    from fault_relays import Relay, remap_args
+    wanted = [topics.COARSE_REF, topics.STATE]
+    relay: list = []
+
+    def make():
+        relay.append(Relay('mpc', wanted, drop_share=0.10, seed=7,
+                           keep=lambda t, m: t == topics.COARSE_REF and m.step == 0))
+        return relay
+
+    nodes: dict = {}
+    sim, received, _ = run_graph_in_process(
+        DEFAULT_PARAMS, IRREGULAR, timeout_s=300, node_args={'mpc': remap_args('mpc', wanted)},
+        make_extra_nodes=make, nodes_out=nodes,
+        **{'sim.resend_after_s': 0.05, 'mpc.ref_timeout_s': 0.05,
+           'sim.start_subscribers': 4})  # governor, fine, relay, probe
+    r = relay[0]
+    nf = plant.timing.nf
+    dropped_refs = r.counts[topics.COARSE_REF]['dropped']
+    dropped_period_states = [i for i in r.dropped_steps[topics.STATE] if i % nf == 0]
+    assert dropped_refs >= 5 and dropped_period_states, r.counts
+    assert sim.status == 'finished'
+    mpc = nodes['mpc']
+    # every lost horizon was answered by the safe action, and nothing else was
+    # (by step: a command is published again when the sim re-sends the state it answers)
+    no_ref = {m.step for t, m in received if t == topics.COARSE_CMD
+              and m.status_x == CoarseCommand.STATUS_NO_REFERENCE}
+    assert mpc.lost_refs == dropped_refs == len(no_ref)
+    assert sim.resent >= 1
+    from dualstage_sim.recording import trajectory_from_messages
+    from dualstage_sim.metrics import compute_metrics, RATIO_KEYS
+    from dualstage_sim.scenario import Scenario
+    scenario = Scenario.from_yaml(DEFAULT_PARAMS)
+    pattern = scenario.load_pattern(IRREGULAR)
+    metrics = compute_metrics(trajectory_from_messages(scenario, pattern, received))
+    assert metrics['points_reached'] == metrics['points_total']
+    assert all(metrics[k] <= 1.0 for k in RATIO_KEYS), metrics
+
+
+def test_duplicated_and_out_of_order_messages_are_ignored_and_counted(rclpy_context):
+    # Every 7th message to the MPC and the fine node is sent twice, every 11th is followed by
+    # a stale one (30 messages old). The run must be the clean run, number for number, and
+    # each node must have ignored exactly the copies it was sent.
+    from fault_relays import Relay, remap_args
+    from test_graph_lockstep import compare
+    from dualstage_sim.closed_loop import run
+    from dualstage_sim.scenario import Scenario
+    mpc_in = [topics.COARSE_REF, topics.STATE]
+    fine_in = [topics.REF, topics.STATE]
+    relays: dict = {}
+
+    def make():
+        relays['mpc'] = Relay('mpc', mpc_in, duplicate_every=7, replay_every=11)
+        relays['fine'] = Relay('fine', fine_in, duplicate_every=7, replay_every=11)
+        return list(relays.values())
+
+    nodes: dict = {}
+    sim, received, _ = run_graph_in_process(
+        DEFAULT_PARAMS, IRREGULAR, timeout_s=300, make_extra_nodes=make, nodes_out=nodes,
+        node_args={'mpc': remap_args('mpc', mpc_in), 'fine': remap_args('fine', fine_in)},
+        **{'sim.start_subscribers': 4})   # governor, the two relays, the probe
+    scenario = Scenario.from_yaml(DEFAULT_PARAMS)
+    pattern = scenario.load_pattern(IRREGULAR)
+    compare(scenario, pattern, run(scenario, pattern, progress=False), sim, received)
+    for name in ('mpc', 'fine'):
+        counts = relays[name].counts
+        copies = sum(c['injected'] + c['upstream_repeats'] for c in counts.values())
+        assert sum(c['injected'] for c in counts.values()) > 100
+        assert nodes[name].ignored == copies, (name, counts)
+
