@@ -6,6 +6,14 @@ import argparse
 import sys
 from typing import Sequence
 
+# Environment of the node processes (read by dualstage_common.ros_support; bringup sets them):
+# the rclpy executor a node spins in, 'single' (SingleThreadedExecutor, the default) or
+# 'events' (rclpy.experimental.EventsExecutor) ...
+EXECUTOR_ENV = 'DUALSTAGE_EXECUTOR'
+# ... and a folder: if set, each node runs its spin loop under cProfile and writes
+# <folder>/<node name>.prof at exit (a profiling aid).
+PROFILE_ENV = 'DUALSTAGE_PROFILE_DIR'
+
 ROS_ARGS_EPILOG = (
     'ROS arguments go after --ros-args, e.g. '
     '--ros-args --params-file config/default.yaml -p use_sim_time:=true -r __node:=my_name')

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+from pathlib import Path
 import sys
 from typing import Any, Callable, Sequence
 
@@ -14,6 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dualstage_common import topics
+from dualstage_common.cli import EXECUTOR_ENV, PROFILE_ENV
 from dualstage_common.plant_config import AXES, CoarseAxisConfig, FineAxisConfig, PlantConfig
 from dualstage_common.plant_config import TimingConfig
 
@@ -36,7 +39,19 @@ def spin_node(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
     A configuration error while building the node (ValueError) is one line on stderr and
     exit code 2: no node publishes with an invalid configuration.
     """
-    return _run_node(make_node, ros_argv, lambda node, executor: executor.spin())
+    return _run_node(make_node, ros_argv, lambda node, executor: spin_until_shutdown(executor))
+
+
+def spin_until_shutdown(executor, period_s: float = 0.1) -> None:
+    """
+    Serve callbacks until rclpy shuts down (Ctrl-C, SIGTERM, rclpy.shutdown()).
+
+    spin_once with a timeout rather than spin(): rclpy 7.1's EventsExecutor.spin() polls at
+    100 % CPU even with nothing to do (measured: 2.0 s CPU in 2 s idle), which on a 2-core
+    machine starves the rest of the graph; its spin_once(timeout) sleeps until work arrives.
+    """
+    while rclpy.ok(context=executor.context):
+        executor.spin_once(timeout_sec=period_s)
 
 
 def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
@@ -59,9 +74,13 @@ def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
         except ValueError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
+        executor = make_executor(os.environ.get(EXECUTOR_ENV, 'single'))
         executor.add_node(node)
-        body(node, executor)
+        profile_dir = os.environ.get(PROFILE_ENV)
+        if profile_dir:
+            _profiled(body, node, executor, Path(profile_dir) / f'{node.get_name()}.prof')
+        else:
+            body(node, executor)
         return int(getattr(node, 'exit_code', 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
@@ -69,6 +88,30 @@ def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def make_executor(kind: str = 'single', context=None):
+    """Return rclpy's SingleThreadedExecutor ('single') or its EventsExecutor ('events')."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind != 'single':
+        raise ValueError(f'unknown executor {kind!r} (single or events)')
+    return SingleThreadedExecutor(context=context)
+
+
+def _profiled(body: Callable[[Node, SingleThreadedExecutor], None], node: Node,
+              executor: SingleThreadedExecutor, out: Path) -> None:
+    """Run body under cProfile and dump the statistics to out (also on Ctrl-C)."""
+    import cProfile
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        body(node, executor)
+    finally:
+        profiler.disable()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        profiler.dump_stats(str(out))
 
 
 def declare_config(node: Node, cls: type, prefix: str) -> dict[str, Any]:
