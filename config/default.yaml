@@ -110,3 +110,6 @@
       start_subscribers: 3 # [-] lockstep/realtime start once governor, mpc and fine listen.
       deadline_s: 0.0      # [s] realtime: command lateness counted as a miss; 0 = one
                            #     period of that command (Tf fine, Ts coarse).
+      clock_period_ticks: 1  # [-] /clock every tick (1/Tf); a larger value saves each
+                             #     use_sim_time node one message per tick (bringup
+                             #     --clock-period-ticks).

@@ -26,6 +26,7 @@ setup(
             'replay = dualstage_sim.replay_node:main',
             'bringup = dualstage_sim.bringup_cli:main',
             'simulate = dualstage_sim.simulate_cli:main',
+            'graph = dualstage_sim.graph_cli:main',
             'report = dualstage_sim.report_cli:main',
         ],
     },

@@ -19,6 +19,7 @@ EXECUTABLES = [
     ('dualstage_sim', 'bringup'),
     ('dualstage_sim', 'simulate'),
     ('dualstage_sim', 'report'),
+    ('dualstage_sim', 'graph'),
 ]
 PACKAGES = sorted(p.parent.name for p in ROOT.glob('*/package.xml'))
 

@@ -15,7 +15,7 @@ import time
 from typing import Callable, Dict, List, Optional, Sequence
 
 from dualstage_common import topics
-from dualstage_common.cli import make_parser, parse_args
+from dualstage_common.cli import EXECUTOR_ENV, make_parser, parse_args
 from dualstage_sim.process_group import LogFollower, ProcessGroup
 
 # (package, executable) started by bringup, in start order: the recorder first so that it
@@ -27,6 +27,9 @@ GRAPH = (
     ('dualstage_fine', 'fine'),
     ('dualstage_sim', 'sim'),
 )
+# --composed: nodes sharing a process (dualstage_sim graph), the recorder on its own.
+COMPOSED_GRAPH = (('dualstage_sim', 'recorder'), ('dualstage_sim', 'graph'))
+COMPOSITIONS = ('none', 'all', 'split')
 # Topics whose publishers (governor, mpc, fine) the recorder must have matched before the sim
 # starts the run; /dualstage/state comes from the sim itself.
 PRE_SIM_TOPICS = (topics.REF, topics.COARSE_REF, topics.EVENTS, topics.COARSE_CMD,
@@ -34,12 +37,16 @@ PRE_SIM_TOPICS = (topics.REF, topics.COARSE_REF, topics.EVENTS, topics.COARSE_CM
 
 STATE_SUBSCRIBERS = 4  # governor, mpc, fine, recorder
 
+EXECUTORS = ('events', 'single')
+
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1      # a node failed, the run timed out or did not finish
 EXIT_USAGE = 2           # bad arguments, parameters, pattern or missing executables
 EXIT_REPORT_FAILED = 3   # the run completed and was recorded, but the report failed
 EXIT_INTERRUPTED = 130   # Ctrl-C / SIGTERM: everything was stopped
 
+TICKS_SUFFIX = '.ticks.json'  # the sim's realtime timing report, next to the bag
+CPU_SUFFIX = '.cpu.json'      # CPU time per process, next to the bag
 READY_RE = re.compile(r'^recorder: ready\b')
 MATCHED_RE = re.compile(r'^recorder: matched (\S+) \((\d+) publishers?\)')
 TAIL_LINES = 15
@@ -56,6 +63,7 @@ class ChildCommand:
 
     name: str
     argv: List[str]
+    nice: int = 0  # scheduling niceness of the process (bringup --nice)
 
 
 @dataclass
@@ -91,6 +99,8 @@ class RunOutcome:
     failed_child: Optional[str] = None
     failed_tail: List[str] = field(default_factory=list)
     interrupted: bool = False
+    cpu: Dict[str, Dict[str, Optional[float]]] = field(default_factory=dict)
+    run_wall_s: Optional[float] = None  # sim started -> recorder done
 
 
 def find_executable(package: str, executable: str) -> Path:
@@ -108,23 +118,54 @@ def find_executable(package: str, executable: str) -> Path:
 
 
 def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
-               grace_s: float = 1.0,
+               grace_s: float = 1.0, tick_log: Optional[Path] = None, composed: str = 'none',
+               nice: int = 0, clock_period_ticks: Optional[int] = None,
                find: Callable[[str, str], Path] = find_executable) -> GraphPlan:
-    """Return the command lines of the five processes (see the README, bringup)."""
+    """
+    Return the command lines of the five processes (see the README, bringup).
+
+    tick_log: where the sim writes its realtime timing report (dualstage_sim.tick_stats).
+    composed: 'none' (a process per node), 'all' (governor, mpc, fine and sim in one
+    process, dualstage_sim graph) or 'split' (governor + mpc, then fine + sim).
+    nice: niceness of the processes on the 1 kHz loop (sim and fine, or the composed graph).
+    clock_period_ticks: overrides sim.clock_period_ticks (/clock every that many ticks).
+    """
     # sim.mode goes to every node: the fine node computes only the newest state in realtime
     common = ['--ros-args', '--params-file', str(params), '-p', 'use_sim_time:=true',
               '-p', f'sim.mode:={mode}']
-    exe = {name: str(find(pkg, name)) for pkg, name in GRAPH}
+    tick_arg = ['-p', f'tick_log_file:={tick_log}'] if tick_log else []
+    if clock_period_ticks is not None:
+        tick_arg += ['-p', f'sim.clock_period_ticks:={clock_period_ticks}']
+    if composed not in COMPOSITIONS:
+        raise ValueError(f'composed: one of {COMPOSITIONS}, got {composed!r}')
+    exe = {name: str(find(pkg, name))
+           for pkg, name in (GRAPH if composed == 'none' else COMPOSED_GRAPH)}
+    recorder = ChildCommand('recorder', [
+        # no use_sim_time: stamps come from the headers; no /clock subscription needed
+        exe['recorder'], '--out', str(bag), '--stop-on-finished', '--grace', str(grace_s),
+        '--params', str(params), '--pattern', str(pattern)])
+    if composed == 'all':
+        # one process; graph_cli gives the sim use_sim_time false and waits for the
+        # recorder's subscriptions itself, so the supervisor matches nothing first
+        return GraphPlan(recorder=recorder, nodes=[], match_topics=(), last=ChildCommand(
+            'graph', [exe['graph'], *common, '-p', f'pattern_file:={pattern}', *tick_arg],
+            nice=nice))
+    if composed == 'split':
+        slow = ChildCommand('governor_mpc', [exe['graph'], '--nodes', 'governor,mpc', *common,
+                                             '-p', f'pattern_file:={pattern}'])
+        fast = ChildCommand('fine_sim', [exe['graph'], '--nodes', 'fine,sim', *common,
+                                         '-p', f'pattern_file:={pattern}', *tick_arg],
+                            nice=nice)
+        return GraphPlan(recorder=recorder, nodes=[slow], last=fast,
+                         match_topics=(topics.REF, topics.COARSE_REF, topics.EVENTS,
+                                       topics.COARSE_CMD))
     return GraphPlan(
-        recorder=ChildCommand('recorder', [
-            # no use_sim_time: stamps come from the headers; no /clock subscription needed
-            exe['recorder'], '--out', str(bag), '--stop-on-finished', '--grace', str(grace_s),
-            '--params', str(params), '--pattern', str(pattern)]),
+        recorder=recorder,
         nodes=[
             ChildCommand('governor', [exe['governor'], *common,
                                       '-p', f'pattern_file:={pattern}']),
             ChildCommand('mpc', [exe['mpc'], *common]),
-            ChildCommand('fine', [exe['fine'], *common]),
+            ChildCommand('fine', [exe['fine'], *common], nice=nice),
         ],
         # the sim owns /clock: it runs on its own (steady/wall) time, not on /clock. It starts
         # tick 0 once every /dualstage/state subscriber of this graph is matched: governor,
@@ -132,7 +173,8 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         last=ChildCommand('sim', [exe['sim'], '--ros-args', '--params-file', str(params),
                                   '-p', 'use_sim_time:=false', '-p', f'sim.mode:={mode}',
                                   '-p', f'pattern_file:={pattern}',
-                                  '-p', f'sim.start_subscribers:={STATE_SUBSCRIBERS}']),
+                                  '-p', f'sim.start_subscribers:={STATE_SUBSCRIBERS}',
+                                  *tick_arg], nice=nice),
     )
 
 
@@ -153,10 +195,13 @@ class Supervisor:
         self._matched: Dict[str, int] = {}
         self._ready = False
         self._follower: Optional[LogFollower] = None
+        self._cpu_at_start: Dict[str, Optional[float]] = {}
+        self.run_started_at: Optional[float] = None
+        self.run_ended_at: Optional[float] = None
 
     # -- helpers ----------------------------------------------------------------------------
     def _start(self, command: ChildCommand) -> None:
-        child = self.group.start(command.name, command.argv, env=self.env)
+        child = self.group.start(command.name, command.argv, env=self.env, nice=command.nice)
         self.say(f'started {command.name} (pid {child.pid}), log {child.log_path}')
 
     def _read_recorder(self) -> None:
@@ -193,10 +238,31 @@ class Supervisor:
                             recorder).tail(TAIL_LINES))
         return None
 
+    def sample_cpu(self) -> None:
+        """Read every running child's CPU time (kept per child after its exit)."""
+        for child in self.group.children:
+            if child.exited_at is None:
+                child.read_cpu_s()
+
+    def cpu_report(self) -> Dict[str, Dict[str, Optional[float]]]:
+        """
+        Return per child: CPU time in total and during the run (since the sim started) [s].
+
+        Sampled every 50 ms: the CPU a child spends after its last sample is not counted.
+        """
+        report = {}
+        for child in self.group.children:
+            base = self._cpu_at_start.get(child.name)
+            total = child.cpu_s
+            run = None if total is None or base is None else total - base
+            report[child.name] = {'pid': child.pid, 'cpu_s': total, 'cpu_run_s': run}
+        return report
+
     def _wait_until(self, condition: Callable[[], bool], timeout_s: float,
                     *, running_phase: bool) -> Optional[RunOutcome]:
         deadline = time.monotonic() + timeout_s
         while not condition():
+            self.sample_cpu()
             failure = self._failure(running_phase=running_phase)
             if failure is not None:
                 return failure
@@ -227,6 +293,9 @@ class Supervisor:
                             term_timeout_s=self.timeouts.term_s,
                             hurry=lambda: self.hurry)
         outcome.exits = {c.name: c.returncode for c in self.group.children}
+        outcome.cpu = self.cpu_report()
+        if self.run_started_at is not None and self.run_ended_at is not None:
+            outcome.run_wall_s = self.run_ended_at - self.run_started_at
         outcome.wall_s = time.monotonic() - start
         for child in self.group.children:
             if child.stopped_by in ('SIGTERM', 'SIGKILL'):
@@ -257,10 +326,15 @@ class Supervisor:
             missing = [t for t in wanted if self._matched.get(t, 0) == 0]
             self.say(f'warning: recorder has no publisher on {", ".join(missing)} after '
                      f'{self.timeouts.match_s} s; starting {plan.last.name} anyway')
+        self.sample_cpu()
+        self._cpu_at_start = {c.name: c.cpu_s for c in self.group.children}
+        self.run_started_at = time.monotonic()
         self._start(plan.last)
+        self._cpu_at_start[plan.last.name] = None  # its run-time CPU: its own tick report
         recorder = self.group.child(plan.recorder.name)
         failure = self._wait_until(lambda: not recorder.running, self.timeouts.run_s,
                                    running_phase=True)
+        self.run_ended_at = time.monotonic()
         if failure is not None and failure.message == 'timeout':
             return RunOutcome(False, f'the run did not finish within {self.timeouts.run_s} s')
         if failure is not None:
@@ -291,6 +365,23 @@ def build_parser() -> argparse.ArgumentParser:
                         '(default: %(default)s)')
     parser.add_argument('--no-report', action='store_true',
                         help='record only; do not run the report')
+    parser.add_argument('--executor', choices=EXECUTORS, default='events',
+                        help='rclpy executor of the nodes: events (rclpy.experimental '
+                        'EventsExecutor, about 3x less CPU per message) or single '
+                        '(SingleThreadedExecutor) (default: %(default)s)')
+    parser.add_argument('--nice', type=int, default=0, metavar='N',
+                        help='scheduling niceness of the processes on the 1 kHz loop (sim and '
+                        'fine, or the --composed graph); negative needs CAP_SYS_NICE '
+                        '(default: %(default)s)')
+    parser.add_argument('--clock-period-ticks', type=int, default=None, metavar='N',
+                        help='publish /clock every N fine ticks (overrides '
+                        'sim.clock_period_ticks of --params)')
+    parser.add_argument('--composed', choices=COMPOSITIONS, default='none',
+                        help='nodes sharing a process and executor (dualstage_sim graph, like '
+                        'ROS 2 composition): none (a process per node), all (governor, mpc, '
+                        'fine, sim in one), split (governor + mpc, and fine + sim: the 1 kHz '
+                        'loop alone); the recorder always runs on its own (default: '
+                        '%(default)s)')
     return parser
 
 
@@ -363,6 +454,23 @@ def supervise(plan: GraphPlan, log_dir: Path, *, timeouts: Timeouts = Timeouts()
             signal.signal(sig, handler)
 
 
+def write_cpu_report(path: Path, outcome: RunOutcome, mode: str) -> None:
+    """Print and write (JSON) the CPU time of every process of the run."""
+    report = {'mode': mode, 'run_wall_s': outcome.run_wall_s, 'processes': outcome.cpu,
+              'loadavg': list(os.getloadavg()) if hasattr(os, 'getloadavg') else None}
+    cells = []
+    for name, row in outcome.cpu.items():
+        total, run = row.get('cpu_s'), row.get('cpu_run_s')
+        cells.append(f'{name} {total:.1f}' if total is not None else f'{name} ?')
+        if run is not None:
+            cells[-1] += f' ({run:.1f} in the run)'
+    print(f'bringup: CPU s per process: {", ".join(cells)}', flush=True)
+    try:
+        path.write_text(json.dumps(report, indent=1) + '\n', encoding='utf-8')
+    except OSError as exc:
+        print(f'bringup: cannot write {path}: {exc}', file=sys.stderr)
+
+
 def print_counts(counts_file: Path) -> Optional[dict]:
     """Print the recorder's per-topic counts; return them (None if missing)."""
     try:
@@ -395,15 +503,19 @@ def main(args: Sequence[str] | None = None) -> int:
         print(f'bringup: error: {bag} exists; pass another --bag', file=sys.stderr)
         return EXIT_USAGE
     try:
-        plan = graph_plan(params, pattern, bag, options.mode)
+        plan = graph_plan(params, pattern, bag, options.mode, composed=options.composed,
+                          tick_log=bag.with_name(bag.name + TICKS_SUFFIX),
+                          nice=options.nice, clock_period_ticks=options.clock_period_ticks)
     except FileNotFoundError as exc:
         print(f'bringup: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    env[EXECUTOR_ENV] = options.executor
     print(f'bringup: {options.mode} run of {pattern.name} with {params.name}; recording {bag}',
           flush=True)
     outcome = supervise(plan, out / 'logs', timeouts=Timeouts(run_s=options.timeout), env=env)
+    write_cpu_report(bag.with_name(bag.name + CPU_SUFFIX), outcome, options.mode)
     exits = ', '.join(f'{n}: {c}' for n, c in outcome.exits.items())
     print(f'bringup: {outcome.message} after {outcome.wall_s:.1f} s wall ({exits})', flush=True)
     if outcome.failed_child:

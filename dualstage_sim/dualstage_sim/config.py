@@ -36,6 +36,9 @@ class SimConfig(ParamGroup):
     deadline_s: float = param_field(0.0, 'realtime: a command arriving later than this after '
                                     'its tick is a deadline miss; 0 means one period (Tf for '
                                     'fine, Ts for coarse commands) [s]', lb=0.0)
+    clock_period_ticks: int = param_field(1, 'publish /clock every this many fine ticks (1: '
+                                          'at 1/Tf); the nodes compute from header stamps, '
+                                          'ROS time serves only their logs', lb=1, ub=1000)
 
     def __post_init__(self) -> None:
         validate_fields(self)

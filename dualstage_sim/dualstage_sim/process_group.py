@@ -25,14 +25,15 @@ DEFAULT_INT_TIMEOUT_S = 5.0
 DEFAULT_TERM_TIMEOUT_S = 3.0
 DEFAULT_KILL_TIMEOUT_S = 2.0
 _POLL_S = 0.02
+_CLK_TCK = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
 _PR_SET_PDEATHSIG = 1
 # Signals held back while a child is being started, so that a Ctrl-C cannot land between
 # fork and the bookkeeping (which would leave an untracked child); the child unblocks them.
 _DEFERRED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def _child_preexec(parent_pid: int, sig: Optional[int]) -> Callable[[], None]:
-    """Return the preexec_fn: unblock the deferred signals, PDEATHSIG `sig` (Linux)."""
+def _child_preexec(parent_pid: int, sig: Optional[int], nice: int = 0) -> Callable[[], None]:
+    """Return the preexec_fn: unblock the deferred signals, PDEATHSIG `sig` (Linux), nice."""
     prctl = None
     if sig is not None:
         import ctypes
@@ -40,6 +41,11 @@ def _child_preexec(parent_pid: int, sig: Optional[int]) -> Callable[[], None]:
 
     def preexec() -> None:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _DEFERRED)
+        if nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, nice)
+            except OSError:  # not permitted (negative nice without CAP_SYS_NICE): keep 0
+                pass
         if prctl is not None:
             prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
             if os.getppid() != parent_pid:  # the parent died before prctl took effect
@@ -60,6 +66,7 @@ class Child:
     started_at: float = field(default_factory=time.monotonic)
     signals_sent: List[str] = field(default_factory=list)
     exited_at: Optional[float] = None  # time.monotonic() when the exit was first seen
+    cpu_s: Optional[float] = None  # last user + system CPU time read (read_cpu_s) [s]
 
     @property
     def pid(self) -> int:
@@ -76,6 +83,22 @@ class Child:
     def returncode(self) -> Optional[int]:
         """Return the exit status (negative: killed by that signal), None while running."""
         return self._poll()
+
+    def read_cpu_s(self) -> Optional[float]:
+        """
+        Return the child's user + system CPU time so far [s] from /proc (Linux), else None.
+
+        The last value read is kept in `cpu_s`, so it survives the child's exit (sample it
+        periodically: the CPU spent after the last sample is not seen).
+        """
+        try:
+            with open(f'/proc/{self.pid}/stat', 'rb') as stream:
+                fields = stream.read().rsplit(b')', 1)[1].split()
+        except (OSError, IndexError):
+            return None
+        # fields[11], fields[12]: utime, stime (stat fields 14, 15) in clock ticks
+        self.cpu_s = (int(fields[11]) + int(fields[12])) / _CLK_TCK
+        return self.cpu_s
 
     @property
     def running(self) -> bool:
@@ -150,13 +173,18 @@ class ProcessGroup:
 
     # -- start ------------------------------------------------------------------------------
     def start(self, name: str, argv: Sequence[str], *, env: Optional[Mapping[str, str]] = None,
-              cwd: Optional[os.PathLike | str] = None) -> Child:
-        """Start `argv` as child `name`, stdout and stderr to <log_dir>/<name>.log."""
+              cwd: Optional[os.PathLike | str] = None, nice: int = 0) -> Child:
+        """
+        Start `argv` as child `name`, stdout and stderr to <log_dir>/<name>.log.
+
+        nice: the child's scheduling niceness (setpriority before exec; its threads inherit
+        it); negative values need CAP_SYS_NICE and are silently dropped without it.
+        """
         if any(c.name == name for c in self.children):
             raise ValueError(f'a child named {name!r} was already started')
         log_path = self.log_dir / f'{name}.log' if self.log_dir is not None else None
         out = open(log_path, 'wb') if log_path is not None else subprocess.DEVNULL
-        preexec = _child_preexec(os.getpid(), self.death_signal)
+        preexec = _child_preexec(os.getpid(), self.death_signal, nice)
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _DEFERRED)
         try:
             popen = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from array import array
 import time
 from typing import Sequence
 
@@ -17,6 +18,7 @@ from dualstage_common.ros_support import declare_config, declare_plant, qos_for,
 from dualstage_msgs.msg import CoarseCommand, FineCommand, GovernorEvent, StageState
 from dualstage_sim.config import SimConfig
 from dualstage_sim.plants import DualStagePlant
+from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
 STEADY = ClockType.STEADY_TIME
 
@@ -71,6 +73,11 @@ class SimNode(Node):
         self.steady = Clock(clock_type=STEADY)
         self.start_timer = self.create_timer(0.02, self.try_start, clock=self.steady)
         self.overruns = 0
+        # realtime timing record: wall time of each tick, state-to-fine-command round trips
+        self.tick_log_file = self.declare_parameter('tick_log_file', '').value
+        self.tick_times_s = array('d')
+        self.fine_round_trip_s = array('d')
+        self.cpu_at_start_s = 0.0
 
     # -- start and end ---------------------------------------------------------------------
     def try_start(self) -> None:
@@ -79,6 +86,7 @@ class SimNode(Node):
             return
         self.start_timer.cancel()
         self.started = True
+        self.cpu_at_start_s = process_cpu_s()
         self.last_advance_s = time.perf_counter()
         self.get_logger().info(f'starting in {self.cfg.mode} mode')
         self.publish_state()
@@ -107,6 +115,7 @@ class SimNode(Node):
                     f'run {self.status} at tick {self.plants.tick}; deadline misses fine '
                     f'{self.misses_fine}, coarse {self.misses_coarse}; overruns '
                     f'{self.overruns}; ignored {self.ignored}')
+                self.write_tick_log()
             return True
         return False
 
@@ -130,6 +139,8 @@ class SimNode(Node):
             self.ignored += 1
             return
         self.fine_cmds[i] = (msg.u_x_m, msg.u_y_m)
+        if 0 < i <= len(self.tick_times_s):  # state i came from the tick taken at [i - 1]
+            self.fine_round_trip_s.append(time.perf_counter() - self.tick_times_s[i - 1])
         self.try_advance()
 
     # -- stepping ----------------------------------------------------------------------------
@@ -162,6 +173,7 @@ class SimNode(Node):
         """
         if self.done:
             return
+        self.tick_times_s.append(time.perf_counter())
         i = self.plants.tick
         k, j = divmod(i, self.nf)
         if self.coarse_cmds:
@@ -204,6 +216,18 @@ class SimNode(Node):
         self.done = True
         self.get_logger().error(f'run {self.status} at tick {i}')
 
+    def write_tick_log(self) -> None:
+        """Realtime: write the timing report (dualstage_sim.tick_stats) to tick_log_file."""
+        if not self.tick_log_file or self.cfg.mode != 'realtime':
+            return
+        report = tick_report(
+            self.tick_times_s, self.plant_cfg.timing.tf_s, self.nf,
+            misses_fine=self.misses_fine, misses_coarse=self.misses_coarse,
+            overruns=self.overruns, fine_round_trip_s=self.fine_round_trip_s,
+            extra={'status': self.status, 'ignored': self.ignored,
+                   'cpu_run_s': process_cpu_s() - self.cpu_at_start_s})
+        write_report(self.tick_log_file, report)
+
     @property
     def exit_code(self) -> int:
         """Return 0 for a finished run, 1 otherwise (stalled, timed out, aborted)."""
@@ -242,7 +266,8 @@ class SimNode(Node):
         p = self.plants
         i = p.tick
         stamp = stamp_of(i * self.tf_ns)
-        self.clock_pub.publish(ClockMsg(clock=stamp))
+        if i % self.cfg.clock_period_ticks == 0:
+            self.clock_pub.publish(ClockMsg(clock=stamp))
         cx, cy = p.coarse
         fx, fy = p.fine
         msg = StageState()
