@@ -44,8 +44,16 @@ CONFIGS: dict[str, tuple[list[str], str]] = {
     'all': (['--composed', 'all'], 'governor, mpc, fine, sim in one process'),
     'split_tuned': (['--composed', 'split', '--clock-period-ticks', '25', '--nice', '-10'],
                     'split, /clock every 25 ticks, fine+sim at nice -10'),
+    'split_rt': (['--composed', 'split', '--clock-period-ticks', '25', '--rt-priority', '20'],
+                 'split, /clock every 25 ticks, SCHED_FIFO (fine+sim 20, governor+mpc 10)'),
+    'all_rt': (['--composed', 'all', '--clock-period-ticks', '25', '--rt-priority', '20'],
+               'all in one process, /clock every 25 ticks, SCHED_FIFO 20'),
+    'procs_rt': (['--clock-period-ticks', '25', '--rt-priority', '20'],
+                 'a process per node, /clock every 25 ticks, SCHED_FIFO (fine, sim 20; '
+                 'governor, mpc 10)'),
 }
-DEFAULT_CONFIGS = ('baseline', 'events', 'split', 'split_tuned')
+DEFAULT_CONFIGS = ('baseline', 'events', 'all', 'split', 'split_tuned', 'all_rt', 'procs_rt',
+                   'split_rt')
 QUICK_CONFIGS = ('split_tuned',)
 GOAL_FINE_PCT = 0.1
 RATIO_KEYS = ('max_fine_stroke_ratio', 'max_coarse_torque_ratio', 'max_coarse_speed_ratio',

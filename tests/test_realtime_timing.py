@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 
+from dualstage_common import scheduling as sched
 from dualstage_sim import bringup_cli, graph_cli
 from dualstage_sim.process_group import ProcessGroup
 from dualstage_sim.tick_stats import interval_stats_ms, tick_report
@@ -36,7 +37,7 @@ def test_tick_report_counts_deadlines_of_every_tick_and_period():
     times = np.arange(101) * tf  # ticks 0..100
     times[50] += 0.4e-3         # one late tick: periods 1.4 ms and 0.6 ms around it
     r = tick_report(times, tf, nf, misses_fine=2, misses_coarse=1, overruns=0,
-                    fine_round_trip_s=[0.3e-3, 0.5e-3])
+                    fine_round_trip_s=[0.3e-3, 0.5e-3], fine_miss_ticks=[26, 51])
     assert r['ticks'] == 101 and r['fine_deadlines'] == 101
     assert r['coarse_deadlines'] == 4  # ticks 25, 50, 75, 100
     assert r['deadline_misses_fine_pct'] == pytest.approx(100 * 2 / 101)
@@ -46,6 +47,7 @@ def test_tick_report_counts_deadlines_of_every_tick_and_period():
     assert r['tick_period']['min_ms'] == pytest.approx(0.6)
     assert r['fine_round_trip']['max_ms'] == pytest.approx(0.5)
     assert r['wall_s'] == pytest.approx(0.1)
+    assert r['fine_misses_by_tick_in_period'] == [0, 2] + [0] * 23
     assert r['cpu_s'] > 0
     json.dumps(r)  # serialisable
 
@@ -106,6 +108,41 @@ def test_default_plan_puts_nice_only_on_fine_and_sim(tmp_path):
     nice = {c.name: c.nice for c in [plan.recorder, *plan.nodes, plan.last]}
     assert nice == {'recorder': 0, 'governor': 0, 'mpc': 0, 'fine': -2, 'sim': -2}
     assert not any('clock_period_ticks' in a for a in plan.last.argv)
+
+
+def test_rt_priority_goes_to_the_loop_processes_and_below_to_the_controllers(tmp_path):
+    plan = bringup_cli.graph_plan(Path('/p.yaml'), Path('/g.csv'), tmp_path / 'run',
+                                  'realtime', rt_priority=20, find=fake_find)
+    rt = {c.name: c.rt_priority for c in [plan.recorder, *plan.nodes, plan.last]}
+    assert rt == {'recorder': 0, 'governor': 10, 'mpc': 10, 'fine': 20, 'sim': 20}
+    plan = bringup_cli.graph_plan(Path('/p.yaml'), Path('/g.csv'), tmp_path / 'run',
+                                  'realtime', composed='split', rt_priority=5, find=fake_find)
+    assert [plan.nodes[0].rt_priority, plan.last.rt_priority] == [1, 5]
+
+
+def test_supervisor_passes_the_rt_priority_in_the_child_environment(tmp_path):
+    code = f'import os; print(os.environ.get({sched.RT_PRIORITY_ENV!r}, "none"))'
+
+    def cmd(name, rt):
+        return bringup_cli.ChildCommand(name, [sys.executable, '-c', code], rt_priority=rt)
+    plan = bringup_cli.GraphPlan(recorder=cmd('recorder', 0), nodes=[cmd('fine', 7)],
+                                 last=cmd('sim', 0), match_topics=())
+    sup = bringup_cli.Supervisor(plan, tmp_path)
+    for command in (plan.recorder, *plan.nodes, plan.last):
+        sup._start(command)
+    for child in sup.group.children:
+        child.popen.wait(20)
+    assert [c.tail(1) for c in sup.group.children] == [['none'], ['7'], ['none']]
+
+
+def test_rt_priority_from_env_is_clamped_and_tolerant():
+    env = sched.RT_PRIORITY_ENV
+    assert sched.rt_priority_from_env({}) == 0
+    assert sched.rt_priority_from_env({env: '20'}) == 20
+    assert sched.rt_priority_from_env({env: '500'}) == 99
+    assert sched.rt_priority_from_env({env: '-3'}) == 0
+    assert sched.rt_priority_from_env({env: 'fast'}) == 0
+    assert sched.set_fifo_priority(0) == []
 
 
 def test_unknown_composition_is_refused(tmp_path):

@@ -19,6 +19,7 @@ from dualstage_common import topics
 from dualstage_common.cli import EXECUTOR_ENV, PROFILE_ENV
 from dualstage_common.plant_config import AXES, CoarseAxisConfig, FineAxisConfig, PlantConfig
 from dualstage_common.plant_config import TimingConfig
+from dualstage_common.scheduling import rt_priority_from_env, set_fifo_priority
 
 
 def qos_for(topic: str) -> QoSProfile:
@@ -76,6 +77,9 @@ def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
             return 2
         executor = make_executor(os.environ.get(EXECUTOR_ENV, 'single'))
         executor.add_node(node)
+        problems = set_fifo_priority(rt_priority_from_env())
+        if problems:
+            node.get_logger().warning(f'SCHED_FIFO not set: {problems[0]}')
         profile_dir = os.environ.get(PROFILE_ENV)
         if profile_dir:
             _profiled(body, node, executor, Path(profile_dir) / f'{node.get_name()}.prof')

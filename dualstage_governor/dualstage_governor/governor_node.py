@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Sequence
 
 from rclpy.node import Node
@@ -44,6 +45,7 @@ class GovernorNode(Node):
         self.tf_ns = round(plant.timing.tf_s * 1e9)
         self.next_k = 0
         self.ignored = 0
+        self.pending_refs: deque[FineReference] = deque()
         self.ref_pub = self.create_publisher(FineReference, topics.REF, qos_for(topics.REF))
         self.coarse_ref_pub = self.create_publisher(
             CoarseReference, topics.COARSE_REF, qos_for(topics.COARSE_REF))
@@ -57,22 +59,31 @@ class GovernorNode(Node):
         """Commit and publish every coarse step up to the one this tick starts."""
         i = int(msg.step)
         if i % self.nf != 0:
+            self.publish_pending_refs()
             return
         k = i // self.nf + 1
         if k < self.next_k:
             self.ignored += 1
+            self.publish_pending_refs()
             return
         while self.next_k <= k:
             cs = self.governor.step()
             stamp = stamp_of(cs.k * self.nf * self.tf_ns)
             self.coarse_ref_pub.publish(coarse_reference_msg(cs, stamp))
-            for ref in fine_reference_msgs(cs, self.nf, self.tf_ns):
-                self.ref_pub.publish(ref)
+            self.pending_refs.extend(fine_reference_msgs(cs, self.nf, self.tf_ns))
+            if cs.k == 0:  # tick 0 needs the whole first period
+                self.publish_pending_refs(len(self.pending_refs))
             for ev in cs.events:
                 self.events_pub.publish(governor_event_msg(ev, stamp))
             if cs.status == GovernorStatus.STALLED:
                 self.get_logger().error(f'governor stalled at step {cs.k}')
             self.next_k += 1
+        self.publish_pending_refs()
+
+    def publish_pending_refs(self, count: int = 2) -> None:
+        """Publish up to count queued FineReference samples, oldest first."""
+        for _ in range(min(count, len(self.pending_refs))):
+            self.ref_pub.publish(self.pending_refs.popleft())
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -16,6 +16,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 from dualstage_common import topics
 from dualstage_common.cli import EXECUTOR_ENV, make_parser, parse_args
+from dualstage_common.scheduling import RT_PRIORITY_ENV
 from dualstage_sim.process_group import LogFollower, ProcessGroup
 
 # (package, executable) started by bringup, in start order: the recorder first so that it
@@ -64,6 +65,7 @@ class ChildCommand:
     name: str
     argv: List[str]
     nice: int = 0  # scheduling niceness of the process (bringup --nice)
+    rt_priority: int = 0  # > 0: SCHED_FIFO at this priority (bringup --rt-priority)
 
 
 @dataclass
@@ -119,7 +121,7 @@ def find_executable(package: str, executable: str) -> Path:
 
 def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
                grace_s: float = 1.0, tick_log: Optional[Path] = None, composed: str = 'none',
-               nice: int = 0, clock_period_ticks: Optional[int] = None,
+               nice: int = 0, rt_priority: int = 0, clock_period_ticks: Optional[int] = None,
                find: Callable[[str, str], Path] = find_executable) -> GraphPlan:
     """
     Return the command lines of the five processes (see the README, bringup).
@@ -128,6 +130,8 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
     composed: 'none' (a process per node), 'all' (governor, mpc, fine and sim in one
     process, dualstage_sim graph) or 'split' (governor + mpc, then fine + sim).
     nice: niceness of the processes on the 1 kHz loop (sim and fine, or the composed graph).
+    rt_priority: > 0 puts the same processes in SCHED_FIFO at that priority (once set up),
+    the governor and mpc at rt_priority - 10 (at least 1).
     clock_period_ticks: overrides sim.clock_period_ticks (/clock every that many ticks).
     """
     # sim.mode goes to every node: the fine node computes only the newest state in realtime
@@ -149,13 +153,18 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         # recorder's subscriptions itself, so the supervisor matches nothing first
         return GraphPlan(recorder=recorder, nodes=[], match_topics=(), last=ChildCommand(
             'graph', [exe['graph'], *common, '-p', f'pattern_file:={pattern}', *tick_arg],
-            nice=nice))
+            nice=nice, rt_priority=rt_priority))
+    # the 40 Hz controllers below the 1 kHz loop but above the normal class: their commands
+    # and the fine reference are due within a period, and under load a solve or a governor
+    # step must not wait behind other work for that long
+    slow_rt = max(rt_priority - 10, 1) if rt_priority > 0 else 0
     if composed == 'split':
         slow = ChildCommand('governor_mpc', [exe['graph'], '--nodes', 'governor,mpc', *common,
-                                             '-p', f'pattern_file:={pattern}'])
+                                             '-p', f'pattern_file:={pattern}'],
+                            rt_priority=slow_rt)
         fast = ChildCommand('fine_sim', [exe['graph'], '--nodes', 'fine,sim', *common,
                                          '-p', f'pattern_file:={pattern}', *tick_arg],
-                            nice=nice)
+                            nice=nice, rt_priority=rt_priority)
         return GraphPlan(recorder=recorder, nodes=[slow], last=fast,
                          match_topics=(topics.REF, topics.COARSE_REF, topics.EVENTS,
                                        topics.COARSE_CMD))
@@ -163,9 +172,9 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         recorder=recorder,
         nodes=[
             ChildCommand('governor', [exe['governor'], *common,
-                                      '-p', f'pattern_file:={pattern}']),
-            ChildCommand('mpc', [exe['mpc'], *common]),
-            ChildCommand('fine', [exe['fine'], *common], nice=nice),
+                                      '-p', f'pattern_file:={pattern}'], rt_priority=slow_rt),
+            ChildCommand('mpc', [exe['mpc'], *common], rt_priority=slow_rt),
+            ChildCommand('fine', [exe['fine'], *common], nice=nice, rt_priority=rt_priority),
         ],
         # the sim owns /clock: it runs on its own (steady/wall) time, not on /clock. It starts
         # tick 0 once every /dualstage/state subscriber of this graph is matched: governor,
@@ -174,7 +183,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
                                   '-p', 'use_sim_time:=false', '-p', f'sim.mode:={mode}',
                                   '-p', f'pattern_file:={pattern}',
                                   '-p', f'sim.start_subscribers:={STATE_SUBSCRIBERS}',
-                                  *tick_arg], nice=nice),
+                                  *tick_arg], nice=nice, rt_priority=rt_priority),
     )
 
 
@@ -201,7 +210,11 @@ class Supervisor:
 
     # -- helpers ----------------------------------------------------------------------------
     def _start(self, command: ChildCommand) -> None:
-        child = self.group.start(command.name, command.argv, env=self.env, nice=command.nice)
+        env = self.env
+        if command.rt_priority > 0:  # the node process switches itself once it is set up
+            env = dict(os.environ if env is None else env)
+            env[RT_PRIORITY_ENV] = str(command.rt_priority)
+        child = self.group.start(command.name, command.argv, env=env, nice=command.nice)
         self.say(f'started {command.name} (pid {child.pid}), log {child.log_path}')
 
     def _read_recorder(self) -> None:
@@ -373,6 +386,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help='scheduling niceness of the processes on the 1 kHz loop (sim and '
                         'fine, or the --composed graph); negative needs CAP_SYS_NICE '
                         '(default: %(default)s)')
+    parser.add_argument('--rt-priority', type=int, default=0, metavar='P',
+                        help='> 0: the same processes as --nice switch every thread to '
+                        'SCHED_FIFO at priority P once set up (1-99; Linux, needs '
+                        'CAP_SYS_NICE; they sleep between ticks, and the kernel keeps 5 %% of '
+                        'each core for the rest) (default: off)')
     parser.add_argument('--clock-period-ticks', type=int, default=None, metavar='N',
                         help='publish /clock every N fine ticks (overrides '
                         'sim.clock_period_ticks of --params)')
@@ -505,7 +523,8 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         plan = graph_plan(params, pattern, bag, options.mode, composed=options.composed,
                           tick_log=bag.with_name(bag.name + TICKS_SUFFIX),
-                          nice=options.nice, clock_period_ticks=options.clock_period_ticks)
+                          nice=options.nice, rt_priority=options.rt_priority,
+                          clock_period_ticks=options.clock_period_ticks)
     except FileNotFoundError as exc:
         print(f'bringup: error: {exc}', file=sys.stderr)
         return EXIT_USAGE

@@ -14,6 +14,7 @@ never blocked by a governor step or an MPC solve); the recorder stays a process 
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import time
@@ -21,6 +22,7 @@ from typing import Sequence
 
 from dualstage_common import topics
 from dualstage_common.cli import EXECUTOR_ENV, make_parser, parse_args, PROFILE_ENV
+from dualstage_common.scheduling import rt_priority_from_env, set_fifo_priority
 
 # Subscribers per topic once the recorder has matched it too (governor, mpc, fine and sim in
 # this process; the recorder subscribes to every /dualstage topic).
@@ -112,6 +114,13 @@ def main(args: Sequence[str] | None = None) -> int:
         executor = make_executor(options.executor)
         for node in nodes:
             executor.add_node(node)
+        # what exists now (modules, nodes, configs) lives for the whole run: keep it out of
+        # the cyclic collector's full passes, which would otherwise pause the loop
+        gc.collect()
+        gc.freeze()
+        problems = set_fifo_priority(rt_priority_from_env())
+        if problems:
+            nodes[0].get_logger().warning(f'SCHED_FIFO not set: {problems[0]}')
         nodes[0].get_logger().info(f'graph: {", ".join(names)} in one {options.executor} '
                                    'executor')
         if sim is None:

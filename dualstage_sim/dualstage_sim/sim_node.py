@@ -77,6 +77,7 @@ class SimNode(Node):
         self.tick_log_file = self.declare_parameter('tick_log_file', '').value
         self.tick_times_s = array('d')
         self.fine_round_trip_s = array('d')
+        self.fine_miss_ticks = array('q')
         self.cpu_at_start_s = 0.0
 
     # -- start and end ---------------------------------------------------------------------
@@ -185,6 +186,7 @@ class SimNode(Node):
             self.misses_coarse += 1
         if i not in self.fine_cmds:
             self.misses_fine += 1
+            self.fine_miss_ticks.append(i)
         if self.fine_cmds:
             newest = max(self.fine_cmds)
             self.fine_cmd_m = self.fine_cmds[newest]
@@ -224,6 +226,7 @@ class SimNode(Node):
             self.tick_times_s, self.plant_cfg.timing.tf_s, self.nf,
             misses_fine=self.misses_fine, misses_coarse=self.misses_coarse,
             overruns=self.overruns, fine_round_trip_s=self.fine_round_trip_s,
+            fine_miss_ticks=self.fine_miss_ticks,
             extra={'status': self.status, 'ignored': self.ignored,
                    'cpu_run_s': process_cpu_s() - self.cpu_at_start_s})
         write_report(self.tick_log_file, report)

@@ -28,6 +28,7 @@ def interval_stats_ms(values_s: Sequence[float]) -> dict[str, Any]:
 def tick_report(tick_times_s: Sequence[float], tf_s: float, nf: int, *,
                 misses_fine: int, misses_coarse: int, overruns: int,
                 fine_round_trip_s: Sequence[float] = (),
+                fine_miss_ticks: Sequence[int] = (),
                 extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """
     Return the timing report of a realtime run.
@@ -38,6 +39,9 @@ def tick_report(tick_times_s: Sequence[float], tf_s: float, nf: int, *,
     k > 0 a coarse one (the command of step k-1 by the end of its period).
     fine_round_trip_s: per fine command, wall time from the start of the tick that produced
     its state to its arrival at the sim (the deadline is one Tf after that start).
+    fine_miss_ticks: the ticks whose fine command was missing; reported as a histogram over
+    the tick's place j in its coarse period (misses piling up at one j point to a periodic
+    load, e.g. the governor's or the MPC's work at the period start).
     """
     times = np.asarray(tick_times_s, dtype=float)
     ticks = int(times.size)
@@ -55,6 +59,8 @@ def tick_report(tick_times_s: Sequence[float], tf_s: float, nf: int, *,
         'coarse_deadlines': coarse_deadlines,
         'deadline_misses_coarse': int(misses_coarse),
         'deadline_misses_coarse_pct': _pct(misses_coarse, coarse_deadlines),
+        'fine_misses_by_tick_in_period': np.bincount(
+            np.asarray(fine_miss_ticks, dtype=np.int64) % nf, minlength=nf).tolist(),
         'overruns': int(overruns),
         'cpu_s': process_cpu_s(),
         'loadavg': load_average(),
