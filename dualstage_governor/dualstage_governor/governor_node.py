@@ -25,11 +25,17 @@ class GovernorNode(Node):
 
     At the start of coarse period k (the StageState of tick k Nf) it commits step k+1 (and
     step k at the very start) and publishes, per step m: the CoarseReference of m, the Nf
-    FineReference samples of the period [m Ts, (m+1) Ts] at once (the fine node buffers
-    them by tick), then the step's events. One period ahead, the MPC and the fine node never
-    wait for the governor in realtime mode; the governor needs no measurement, so the order
-    of its steps, and therefore every output, is the same as in the offline loop.
+    FineReference samples of the period [m Ts, (m+1) Ts] (the fine node buffers them by
+    tick), then the step's events. One period ahead, the MPC and the fine node never wait
+    for the governor in realtime mode; the governor needs no measurement, so the order of its
+    steps, and therefore every output, is the same as in the offline loop. The samples of the
+    first period go out at once, later ones REFS_PER_TICK per state received (more when one
+    is due within a period), so that the fine node gets them spread over the first half of
+    the period before theirs rather than as a burst of Nf messages (in realtime, a burst
+    held the 1 kHz loop for about 2 ms at every period start).
     """
+
+    REFS_PER_TICK = 2
 
     def __init__(self, **kwargs) -> None:
         super().__init__('governor', **kwargs)
@@ -59,12 +65,12 @@ class GovernorNode(Node):
         """Commit and publish every coarse step up to the one this tick starts."""
         i = int(msg.step)
         if i % self.nf != 0:
-            self.publish_pending_refs()
+            self.publish_pending_refs(i)
             return
         k = i // self.nf + 1
         if k < self.next_k:
             self.ignored += 1
-            self.publish_pending_refs()
+            self.publish_pending_refs(i)
             return
         while self.next_k <= k:
             cs = self.governor.step()
@@ -72,18 +78,24 @@ class GovernorNode(Node):
             self.coarse_ref_pub.publish(coarse_reference_msg(cs, stamp))
             self.pending_refs.extend(fine_reference_msgs(cs, self.nf, self.tf_ns))
             if cs.k == 0:  # tick 0 needs the whole first period
-                self.publish_pending_refs(len(self.pending_refs))
+                self.publish_pending_refs(i + self.nf)
             for ev in cs.events:
                 self.events_pub.publish(governor_event_msg(ev, stamp))
             if cs.status == GovernorStatus.STALLED:
                 self.get_logger().error(f'governor stalled at step {cs.k}')
             self.next_k += 1
-        self.publish_pending_refs()
+        self.publish_pending_refs(i)
 
-    def publish_pending_refs(self, count: int = 2) -> None:
-        """Publish up to count queued FineReference samples, oldest first."""
-        for _ in range(min(count, len(self.pending_refs))):
-            self.ref_pub.publish(self.pending_refs.popleft())
+    def publish_pending_refs(self, i: int) -> None:
+        """
+        On the state of tick i, publish REFS_PER_TICK queued samples (oldest first) and any
+        other due within one period (ticks <= i + Nf): a governor that fell behind catches up.
+        """
+        pending = self.pending_refs
+        sent = 0
+        while pending and (sent < self.REFS_PER_TICK or int(pending[0].step) <= i + self.nf):
+            self.ref_pub.publish(pending.popleft())
+            sent += 1
 
 
 def main(args: Sequence[str] | None = None) -> int:

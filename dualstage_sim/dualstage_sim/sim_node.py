@@ -21,6 +21,8 @@ from dualstage_sim.plants import DualStagePlant
 from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
 STEADY = ClockType.STEADY_TIME
+# Realtime: least wall time between two ticks, in periods Tf, when catching up a late tick.
+MIN_TICK_GAP = 0.75
 
 
 class SimNode(Node):
@@ -243,7 +245,11 @@ class SimNode(Node):
         Realtime ticks are paced here, not by an rclpy timer: an overdue timer is served
         before subscriptions, so a loop that falls behind would starve the very commands it
         waits for. Between two ticks every ready callback runs; a tick that starts more than
-        one period late is counted as an overrun and the schedule restarts from now.
+        one period late is counted as an overrun and the schedule restarts from now. The
+        first tick waits until the commands of state 0 are there (at most
+        sim.lockstep_timeout_s): the run starts with the loop closed, not with the controllers'
+        first-call warm-up. A late tick is caught up, but the next one comes no sooner than
+        MIN_TICK_GAP periods after it, so that the fine node keeps most of its period.
         """
         tf_s = self.plant_cfg.timing.tf_s
         next_s = None
@@ -254,6 +260,9 @@ class SimNode(Node):
                 continue
             now = time.perf_counter()
             if next_s is None:
+                if not self._first_commands_in(now):
+                    executor.spin_once(timeout_sec=0.01)
+                    continue
                 next_s = now + tf_s
             if now < next_s:
                 executor.spin_once(timeout_sec=next_s - now)
@@ -263,6 +272,12 @@ class SimNode(Node):
             if now - next_s > tf_s:
                 self.overruns += 1
                 next_s = now + tf_s
+            next_s = max(next_s, now + MIN_TICK_GAP * tf_s)
+
+    def _first_commands_in(self, now_s: float) -> bool:
+        """Realtime start: True once fine and coarse commands of state 0 are there (or late)."""
+        return (0 in self.fine_cmds and 0 in self.coarse_cmds) or \
+            now_s - self.last_advance_s >= self.cfg.lockstep_timeout_s
 
     def publish_state(self) -> None:
         """Publish /clock and the measured state of the current tick."""
