@@ -122,9 +122,9 @@ def bench_section(quick: bool = False, configs: tuple[str, ...] | None = None,
     pattern = pattern or (IRREGULAR if quick else GRID)
     rows = []
     with tempfile.TemporaryDirectory(prefix='bench_realtime_') as tmp:
-        for name in configs:
+        for index, name in enumerate(configs):
             print(f'realtime: {name} ({pattern.name}) ...', file=sys.stderr, flush=True)
-            rows.append(run_config(name, pattern, Path(tmp) / name))
+            rows.append(run_config(name, pattern, Path(tmp) / f'{index}_{name}'))
     goals = []
     good = [r for r in rows if 'error' not in r]
     if good:
