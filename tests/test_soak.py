@@ -2,19 +2,47 @@
 Soak (issue 7): back-to-back runs of the default scenario in one process.
 
 Every run must give the same metrics and trajectory (wall-clock timings excluded), and memory
-must not leak. Memory is the anonymous resident memory after gc and malloc_trim(0) (RssAnon;
-file-backed code pages come and go with the machine's memory pressure), in a child process
-with glibc's mmap threshold fixed (MALLOC_MMAP_THRESHOLD_=128 KiB: a dynamic threshold keeps
-freed large arrays resident), plus sys.getallocatedblocks() (the Python heap).
+must grow less than 10 % from run 2 to run 10 (issue 7's criterion). Memory is the anonymous
+resident memory (RssAnon; file-backed code pages come and go with the machine's memory
+pressure) after gc and malloc_trim(0), in a child process with Python's small-object allocator
+off (PYTHONMALLOC=malloc) and glibc's mmap threshold fixed (MALLOC_MMAP_THRESHOLD_=128 KiB: a
+dynamic threshold keeps freed large arrays resident).
 
-Issue 7 asks for growth under 10 % from run 2 to run 10. Measured, that does NOT hold
-reliably: RssAnon grows by 0 to 27 % over runs 2..6 depending on the machine's load (e.g.
-65.7 -> 73.2 MB), then stays flat to 0.1 %, while the Python heap stays flat (tracemalloc at
-1.9 MB after every run; 8x slower, so not used here). The cause of the warm-up growth is not
-identified (native allocations of numpy/scipy/osqp or allocator fragmentation). So the test
-asserts what a leak would break: the Python heap grows < 1 % from run 2 to the last run and
-RssAnon grows < 2 % over the second half (runs 6..10), where a per-run leak shows linearly;
-the run 2 -> 10 growth is printed.
+Why PYTHONMALLOC=malloc (measured on the default scenario, grid.csv, probe outside this module,
+13 processes, some run 2-4 at a time to load the 2 cores): with the default allocator
+(pymalloc), RssAnon after run 2 ranged from 42.7 to 59.6 MB between processes and ended at
+59.3-60.1 MB in every process, reached by run 7 at the latest (run 2 -> last: +40 %, +25 %, +11
+%, +9 % in 4 processes, <= 1.7 % in the other 9), while the bytes in allocated Python blocks
+stayed at 19.47-19.48 MB from run 2 on. All of the growth is pymalloc's 1 MiB arenas (smaps:
+anonymous mappings outside [heap]; glibc's heap, the thread count (3: main + one OpenBLAS
+worker each for numpy and scipy) and the gc.get_objects() counts by type stay the same): a
+run's transient tick lists need 42 arenas (the arena high-water mark is 42 after run 1 and
+stays 42 through run 10), and after the run pymalloc keeps every arena in which any block
+survives (22-42 after run 1, depending on where long-lived objects landed); it returns an arena
+only when all its pools are empty, never releases the free pools of a partly used arena, and
+malloc_trim cannot reach them. Later runs refill the freed arenas to the same 42 and pin them,
+so RssAnon climbs from a process-dependent level to pymalloc's per-run peak, ~42 MiB of arenas
+for ~19.5 MB of live objects. That is retention bounded by one run's peak, not a leak.
+tracemalloc (runs 2..7) finds ~8 KB of live Python memory added per run, in osqp's interface
+(enum __members__ look-ups, importlib) and free-list churn, nothing of ours.
+
+With PYTHONMALLOC=malloc every Python object is a glibc malloc chunk, and malloc_trim(0) gives
+back the free pages anywhere in glibc's arenas (not only the top). RssAnon then counts the
+pages holding live allocations of every kind (Python objects, numpy buffers, OSQP workspaces,
+OpenBLAS buffers) plus page-granular fragmentation; what it leaves out is only memory an
+allocator keeps free for reuse, so a leak still shows. Measured in this test's child (3
+processes, 2 of them side by side): RssAnon +2.0 to +2.3 % from run 2 to run 10 (e.g. 49.65 ->
+50.75 MB), +0.3 to +0.6 % over runs 6..10, the step shrinking run by run (glibc's heap
+settling); over 30 runs flat at 50.85-50.95 MB from run 20 on (+-50 KB). glibc's bytes in use
+(mallinfo2 uordblks + hblkhd) +0.10 to +0.11 % from run 2 to run 10, < 1 KB per run by run 20.
+Keeping 1/20 of each run's trajectory alive (a deliberate leak, ~160 KB per run) gives +6.4 %
+from run 2 to 10, +2.6 % over runs 6..10 and +3.0 % in use: the last two bounds fail on it.
+(The loop used to keep every run's metrics dict; with that, RssAnon still crept ~35 KB per run
+at runs 20..30; it now keeps run 1's results and only later mismatches.) The test asserts the
+issue's criterion (RssAnon run 2 -> 10 < 10 %), that RssAnon grows < 2 % over the second half
+(runs 6..10, where a per-run leak shows linearly) and that glibc's bytes in use grow < 1 % from
+run 2 to run 10 (sys.getallocatedblocks() counts pymalloc blocks only; it must be 0 in the
+child, which checks that the allocator setting took effect).
 """
 
 import ctypes
@@ -62,49 +90,86 @@ def release_free_memory() -> None:
         trim(0)
 
 
+class _MallInfo2(ctypes.Structure):
+    """glibc's struct mallinfo2 (glibc >= 2.33)."""
+
+    _fields_ = [(name, ctypes.c_size_t) for name in (
+        'arena', 'ordblks', 'smblks', 'hblks', 'hblkhd', 'usmblks', 'fsmblks', 'uordblks',
+        'fordblks', 'keepcost')]
+
+
+def malloc_in_use_bytes() -> int:
+    """Return glibc's bytes in allocated chunks (mallinfo2: uordblks + mmapped hblkhd)."""
+    lib = ctypes.CDLL(ctypes.util.find_library('c'))
+    lib.mallinfo2.restype = _MallInfo2
+    info = lib.mallinfo2()
+    return info.uordblks + info.hblkhd
+
+
+def _has_glibc_mallinfo2() -> bool:
+    name = ctypes.util.find_library('c')
+    return bool(name) and hasattr(ctypes.CDLL(name), 'mallinfo2')
+
+
 def soak_offline(runs: int) -> dict:
-    """Run the default scenario on grid.csv runs times; return metrics, RSS, blocks."""
+    """Run the default scenario on grid.csv runs times; return metrics, RSS, heap use."""
     from dualstage_sim.closed_loop import run
     scenario = Scenario.from_yaml(ROOT / 'config' / 'default.yaml')
     pattern = scenario.load_pattern(ROOT / 'config' / 'patterns' / 'grid.csv')
-    metrics, rss, blocks, differs = [], [], [], []
-    first = None
-    for i in range(runs):
+    # Only run 1's results are kept (later runs keep nothing but mismatches and the memory
+    # numbers), so the soak loop itself adds no per-run objects worth measuring.
+    rss, in_use, blocks = [], [], []
+    first_metrics, first_traj = None, None
+    metrics_differ, traj_differs = {}, []
+    for i in range(1, runs + 1):
         result = run(scenario, pattern, progress=False)
         assert result.finished and not result.stalled
-        metrics.append({k: v for k, v in result.metrics.items() if k not in TIMING_KEYS})
+        metrics = {k: v for k, v in result.metrics.items() if k not in TIMING_KEYS}
         traj = {k: v for k, v in result.trajectory.items() if k not in WALL_CLOCK_CHANNELS}
-        if first is None:
-            first = traj
-        elif traj.keys() != first.keys() or any(
-                not np.array_equal(traj[k], first[k]) for k in first):
-            differs.append(i + 1)
-        del result, traj
+        if first_metrics is None:
+            first_metrics, first_traj = metrics, traj
+        else:
+            if metrics != first_metrics:
+                metrics_differ[i] = {k: v for k, v in metrics.items()
+                                     if first_metrics.get(k) != v}
+            if traj.keys() != first_traj.keys() or any(
+                    not np.array_equal(traj[k], first_traj[k]) for k in first_traj):
+                traj_differs.append(i)
+        del result, traj, metrics
         release_free_memory()
         rss.append(current_rss_bytes())
+        in_use.append(malloc_in_use_bytes())
         blocks.append(sys.getallocatedblocks())
-    return {'metrics': metrics, 'rss': rss, 'blocks': blocks, 'trajectory_differs': differs}
+    return {'metrics': first_metrics, 'metrics_differ': metrics_differ,
+            'trajectory_differs': traj_differs, 'rss': rss, 'in_use': in_use,
+            'blocks': blocks}
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path('/proc/self/status').exists(), reason='needs Linux /proc')
+@pytest.mark.skipif(not _has_glibc_mallinfo2(), reason='needs glibc >= 2.33 (mallinfo2)')
 def test_back_to_back_offline_runs_are_identical_and_do_not_leak():
-    env = dict(os.environ, MALLOC_MMAP_THRESHOLD_=str(128 * 1024), PYTHONPATH=os.pathsep.join(
-        [str(ROOT / p) for p in PACKAGES] + [os.environ.get('PYTHONPATH', '')]))
+    path = os.pathsep.join([str(ROOT / p) for p in PACKAGES] + [os.environ.get('PYTHONPATH', '')])
+    env = dict(os.environ, PYTHONMALLOC='malloc', MALLOC_MMAP_THRESHOLD_=str(128 * 1024),
+               PYTHONPATH=path)
     proc = subprocess.run([sys.executable, __file__, str(RUNS)], capture_output=True,
                           text=True, env=env, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
-    metrics, rss, blocks = out['metrics'], out['rss'], out['blocks']
+    metrics, rss, in_use = out['metrics'], out['rss'], out['in_use']
+    assert out['blocks'] == [0] * RUNS, 'pymalloc still on in the child (PYTHONMALLOC=malloc)'
     assert out['trajectory_differs'] == [], 'runs whose trajectory differs from run 1'
-    for i, m in enumerate(metrics[1:], start=2):
-        assert m == metrics[0], f'run {i} differs from run 1'
-    assert metrics[0]['points_reached'] == metrics[0]['points_total']
-    print(f'RssAnon growth run 2 -> {RUNS}: {(rss[-1] - rss[1]) / rss[1]:.1%}; {rss}')
+    assert out['metrics_differ'] == {}, \
+        f"run: metrics that differ from run 1's: {out['metrics_differ']}"
+    assert metrics['points_reached'] == metrics['points_total']
+    print(f'RssAnon growth run 2 -> {RUNS}: {(rss[-1] - rss[1]) / rss[1]:.1%}; {rss}; '
+          f'malloc in use: {(in_use[-1] - in_use[1]) / in_use[1]:.2%}; {in_use}')
+    assert (rss[-1] - rss[1]) / rss[1] < 0.10, f'RssAnon after runs 1..{RUNS} [bytes]: {rss}'
     half = RUNS // 2
     assert (rss[-1] - rss[half]) / rss[half] < 0.02, \
         f'RssAnon after runs 1..{RUNS} [bytes]: {rss}'
-    assert (blocks[-1] - blocks[1]) / blocks[1] < 0.01, f'Python heap blocks: {blocks}'
+    assert (in_use[-1] - in_use[1]) / in_use[1] < 0.01, \
+        f'glibc bytes in use after runs 1..{RUNS}: {in_use}'
 
 
 GRAPH_RUNS = 3

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from array import array
 import time
 from typing import Sequence
 
@@ -20,8 +21,11 @@ from dualstage_sim.config import SimConfig
 from dualstage_sim.plants import DualStagePlant
 from dualstage_sim.safe_stop import AT_REST_M, AT_REST_MPS, CoarseBrake, Fault, fine_action_for
 from dualstage_sim.safe_stop import FineAction, NeutralRamp
+from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
 STEADY = ClockType.STEADY_TIME
+# Realtime: least wall time between two ticks, in periods Tf, when catching up a late tick.
+MIN_TICK_GAP = 0.75
 
 
 class SimNode(Node):
@@ -101,6 +105,12 @@ class SimNode(Node):
         self.steady = Clock(clock_type=STEADY)
         self.start_timer = self.create_timer(0.02, self.try_start, clock=self.steady)
         self.overruns = 0
+        # realtime timing record: wall time of each tick, state-to-fine-command round trips
+        self.tick_log_file = self.declare_parameter('tick_log_file', '').value
+        self.tick_times_s = array('d')
+        self.fine_round_trip_s = array('d')
+        self.fine_miss_ticks = array('q')
+        self.cpu_at_start_s = 0.0
 
     # -- start and end ---------------------------------------------------------------------
     def try_start(self) -> None:
@@ -109,6 +119,7 @@ class SimNode(Node):
             return
         self.start_timer.cancel()
         self.started = True
+        self.cpu_at_start_s = process_cpu_s()
         self.last_advance_s = self.last_resend_s = self.start_s = time.perf_counter()
         self.get_logger().info(f'starting in {self.cfg.mode} mode')
         self.publish_state()
@@ -137,6 +148,7 @@ class SimNode(Node):
                     f'run {self.status} at tick {self.plants.tick}; deadline misses fine '
                     f'{self.misses_fine}, coarse {self.misses_coarse}; overruns '
                     f'{self.overruns}; ignored {self.ignored}; resent {self.resent}')
+                self.write_tick_log()
             return True
         return False
 
@@ -163,6 +175,8 @@ class SimNode(Node):
             self.ignored += 1
             return
         self.fine_cmds[i] = (msg.u_x_m, msg.u_y_m)
+        if 0 < i <= len(self.tick_times_s):  # state i came from the tick taken at [i - 1]
+            self.fine_round_trip_s.append(time.perf_counter() - self.tick_times_s[i - 1])
         self.try_advance()
 
     def on_coarse_ref(self, msg: CoarseReference) -> None:
@@ -209,6 +223,7 @@ class SimNode(Node):
         """
         if self.done:
             return
+        self.tick_times_s.append(time.perf_counter())
         if self.fault != Fault.NONE:
             self.advance_safe_stop()
             return
@@ -232,6 +247,7 @@ class SimNode(Node):
                                    for b, c in zip(self.brakes, self.plants.coarse))
         if i not in self.fine_cmds:
             self.misses_fine += 1
+            self.fine_miss_ticks.append(i)
         if self.fine_cmds:
             newest = max(self.fine_cmds)
             self.fine_cmd_m = self.fine_cmds[newest]
@@ -375,6 +391,19 @@ class SimNode(Node):
             self.events_pub.publish(event)
             self.check_end()
 
+    def write_tick_log(self) -> None:
+        """Realtime: write the timing report (dualstage_sim.tick_stats) to tick_log_file."""
+        if not self.tick_log_file or self.cfg.mode != 'realtime':
+            return
+        report = tick_report(
+            self.tick_times_s, self.plant_cfg.timing.tf_s, self.nf,
+            misses_fine=self.misses_fine, misses_coarse=self.misses_coarse,
+            overruns=self.overruns, fine_round_trip_s=self.fine_round_trip_s,
+            fine_miss_ticks=self.fine_miss_ticks,
+            extra={'status': self.status, 'ignored': self.ignored,
+                   'cpu_run_s': process_cpu_s() - self.cpu_at_start_s})
+        write_report(self.tick_log_file, report)
+
     @property
     def exit_code(self) -> int:
         """Return 0 for a finished run, 1 otherwise (stalled, timed out, safe stop)."""
@@ -388,7 +417,11 @@ class SimNode(Node):
         rclpy timer: an overdue timer is served before subscriptions, so a loop that falls
         behind would starve the very commands it waits for. Between two ticks every ready
         callback runs; a tick that starts more than one period late is counted as an overrun
-        and the schedule restarts from now.
+        and the schedule restarts from now. The first realtime tick waits until the commands
+        of state 0 are there (at most sim.lockstep_timeout_s): the run starts with the loop
+        closed, not with the controllers' first-call warm-up. A late tick is caught up, but
+        the next one comes no sooner than MIN_TICK_GAP periods after it, so that the fine
+        node keeps most of its period.
         """
         tf_s = self.plant_cfg.timing.tf_s
         next_s = None
@@ -399,6 +432,10 @@ class SimNode(Node):
                 continue
             now = time.perf_counter()
             if next_s is None:
+                if self.cfg.mode == 'realtime' and self.plants.tick == 0 and \
+                        not self._first_commands_in(now):
+                    executor.spin_once(timeout_sec=0.01)
+                    continue
                 next_s = now + tf_s
             if now < next_s:
                 executor.spin_once(timeout_sec=next_s - now)
@@ -408,13 +445,20 @@ class SimNode(Node):
             if now - next_s > tf_s:
                 self.overruns += 1
                 next_s = now + tf_s
+            next_s = max(next_s, now + MIN_TICK_GAP * tf_s)
+
+    def _first_commands_in(self, now_s: float) -> bool:
+        """Realtime start: True once fine and coarse commands of state 0 are there (or late)."""
+        return (0 in self.fine_cmds and 0 in self.coarse_cmds) or \
+            now_s - self.last_advance_s >= self.cfg.lockstep_timeout_s
 
     def publish_state(self) -> None:
         """Publish /clock and the measured state of the current tick."""
         p = self.plants
         i = p.tick
         stamp = stamp_of(i * self.tf_ns)
-        self.clock_pub.publish(ClockMsg(clock=stamp))
+        if i % self.cfg.clock_period_ticks == 0:
+            self.clock_pub.publish(ClockMsg(clock=stamp))
         cx, cy = p.coarse
         fx, fy = p.fine
         msg = StageState()
