@@ -142,6 +142,8 @@
       safe_stop_time_s: 1.0       # [s] a safe stop ends the run after at most 1 s
                                   #     simulated (braking from v_max,s takes 0.09 s).
       start_subscribers: 3 # [-] lockstep/realtime start once governor, mpc and fine listen.
+      start_timeout_s: 60.0       # [s] no start after 60 s (a node missing or dead before the
+                                  #     start): the run ends unstarted, exit 1.
       deadline_s: 0.0      # [s] realtime: command lateness counted as a miss; 0 = one
                            #     period of that command (Tf fine, Ts coarse).
       clock_period_ticks: 1  # [-] /clock every tick (1/Tf); a larger value saves each

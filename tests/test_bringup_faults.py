@@ -53,6 +53,15 @@ class Bringup:
             time.sleep(0.05)
         return self.pids[name]
 
+    def wait_sim_running(self, out: Path, timeout_s: float = 60.0) -> None:
+        """Wait until the sim logged its start (all its listeners matched)."""
+        sim_log = out / 'logs' / 'sim.log'
+        deadline = time.monotonic() + timeout_s
+        while 'starting in' not in (sim_log.read_text() if sim_log.is_file() else ''):
+            assert time.monotonic() < deadline and self.proc.poll() is None, \
+                '\n'.join(self.lines)
+            time.sleep(0.05)
+
     def finish(self, timeout_s: float = 120.0) -> int:
         try:
             code = self.proc.wait(timeout=timeout_s)
@@ -115,7 +124,8 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     run = Bringup(out)
     mpc_pid = run.wait_started('mpc')
     run.wait_started('sim')
-    time.sleep(4.0)                        # well into the run (about 1.5 s simulated)
+    run.wait_sim_running(out)
+    time.sleep(3.0)                        # well into the run (about 1 s simulated)
     assert run.proc.poll() is None, '\n'.join(run.lines)
     os.kill(mpc_pid, signal.SIGKILL)
     code = run.finish()
@@ -150,13 +160,9 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     run = Bringup(out)
     recorder_pid = run.wait_started('recorder')
     run.wait_started('sim')
-    sim_log = out / 'logs' / 'sim.log'
-    deadline = time.monotonic() + 60
     # the probe joins once the run is on: the sim starts when the graph's own subscribers
     # (recorder included) listen, and must not count the probe as one of them
-    while 'starting in' not in (sim_log.read_text() if sim_log.is_file() else ''):
-        assert time.monotonic() < deadline and run.proc.poll() is None, '\n'.join(run.lines)
-        time.sleep(0.05)
+    run.wait_sim_running(out)
     probe = StateProbe()
     try:
         time.sleep(4.0)

@@ -228,3 +228,23 @@ def test_duplicated_and_out_of_order_messages_are_ignored_and_counted(rclpy_cont
         assert sum(c['injected'] for c in counts.values()) > 100
         assert nodes[name].ignored == copies, (name, counts)
 
+
+
+def test_a_node_missing_at_the_start_ends_the_run_unstarted(rclpy_context):
+    # The mpc died before the start: the sim never gets its listeners, and says so in time.
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from dualstage_sim.sim_node import SimNode
+    from graph_harness import overrides
+    ov = overrides(DEFAULT_PARAMS, IRREGULAR)
+    sim = SimNode(parameter_overrides=ov + [Parameter('sim.start_subscribers', value=3),
+                                            Parameter('sim.start_timeout_s', value=0.3)])
+    executor = SingleThreadedExecutor()
+    executor.add_node(sim)
+    t0 = time.perf_counter()
+    sim.spin(executor, lambda: time.perf_counter() - t0 > 10)
+    assert sim.done and not sim.started and sim.plants.tick == 0
+    assert sim.status.startswith('aborted: 0 of 3 subscribers') and sim.exit_code == 1
+    assert time.perf_counter() - t0 < 5
+    executor.shutdown()
+    sim.destroy_node()

@@ -51,6 +51,9 @@ class SimConfig(ParamGroup):
     start_subscribers: int = param_field(3, 'subscribers of /dualstage/state (governor, mpc, '
                                          'fine) the sim node waits for before tick 0', lb=0,
                                          ub=100)
+    start_timeout_s: float = param_field(60.0, 'wall time the sim waits for its '
+                                         'start_subscribers before it ends the run unstarted '
+                                         '[s]', lb=0.0, lb_open=True)
     deadline_s: float = param_field(0.0, 'realtime: a command arriving later than this after '
                                     'its tick is a deadline miss; 0 means one period (Tf for '
                                     'fine, Ts for coarse commands) [s]', lb=0.0)

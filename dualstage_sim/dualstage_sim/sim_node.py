@@ -103,6 +103,7 @@ class SimNode(Node):
         self.events_pub = self.create_publisher(GovernorEvent, topics.EVENTS,
                                                 qos_for(topics.EVENTS))
         self.steady = Clock(clock_type=STEADY)
+        self.created_s: float | None = None
         self.start_timer = self.create_timer(0.02, self.try_start, clock=self.steady)
         self.overruns = 0
         # realtime timing record: wall time of each tick, state-to-fine-command round trips
@@ -114,8 +115,23 @@ class SimNode(Node):
 
     # -- start and end ---------------------------------------------------------------------
     def try_start(self) -> None:
-        """Publish tick 0 once the governor, MPC and fine node listen to the state."""
-        if self.state_pub.get_subscription_count() < self.cfg.start_subscribers:
+        """
+        Publish tick 0 once the governor, MPC and fine node listen to the state.
+
+        A node that never comes (or died before the start) ends the run after
+        sim.start_timeout_s, naming how many listeners there are: nothing has moved.
+        """
+        count = self.state_pub.get_subscription_count()
+        if count < self.cfg.start_subscribers:
+            if self.created_s is None:
+                self.created_s = time.perf_counter()
+            elif time.perf_counter() - self.created_s > self.cfg.start_timeout_s:
+                self.start_timer.cancel()
+                self.status = (f'aborted: {count} of {self.cfg.start_subscribers} subscribers '
+                               f'on {topics.STATE} after sim.start_timeout_s = '
+                               f'{self.cfg.start_timeout_s} s; nothing moved')
+                self.done = True
+                self.get_logger().error(f'run {self.status} at tick 0')
             return
         self.start_timer.cancel()
         self.started = True
