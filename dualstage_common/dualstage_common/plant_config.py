@@ -121,14 +121,20 @@ class PlantConfig:
                 raise ParamError(
                     f'fine.{name}.v_max_mps ({f.v_max_mps}) must exceed coarse.{name}.v_max_mps'
                     f' ({c.v_max_mps}): the fine stage tracks ref - y_s')
+            # the coarse acceleration bound comes from five keys: name them all, since any
+            # of them may be the one that is off
+            bound_keys = ', '.join(f'coarse.{name}.{k}' for k in (
+                'gain_n_per_nm', 'u_max_nm', 'damping_nspm', 'v_max_mps', 'inertia_kg'))
             if f.a_max_mps2 <= c.accel_bound_mps2:
                 raise ParamError(
                     f'fine.{name}.a_max_mps2 ({f.a_max_mps2}) must exceed the coarse '
-                    f'acceleration bound ({c.accel_bound_mps2:.3g} m/s^2)')
+                    f'acceleration bound (L u_max + b v_max) / J = {c.accel_bound_mps2:.3g} '
+                    f'm/s^2 (from {bound_keys})')
             if self.intersample_margin_m(name) >= f.stroke_m:
                 raise ParamError(
-                    f'fine.{name}.stroke_m ({f.stroke_m}) is below the inter-sample margin of '
-                    f'the coarse stage at Ts={ts} s')
+                    f'fine.{name}.stroke_m ({f.stroke_m}) is below the inter-sample margin '
+                    f'a_bound Ts^2 / 8 = {self.intersample_margin_m(name):.3g} m of the coarse '
+                    f'stage (timing.ts_s = {ts} s; a_bound from {bound_keys})')
 
     def axis_index(self, name: str) -> int:
         """Return 0 for 'x', 1 for 'y'."""
