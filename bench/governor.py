@@ -13,14 +13,10 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
-from pathlib import Path
 import sys
 import time
 
-ROOT = Path(__file__).resolve().parent.parent
-for pkg in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'bench'):
-    if str(ROOT / pkg) not in sys.path:
-        sys.path.insert(0, str(ROOT / pkg))
+import bench_paths  # noqa: F401 - puts the sources on sys.path
 
 import numpy as np  # noqa: E402
 

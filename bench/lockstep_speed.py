@@ -35,16 +35,12 @@ import tempfile
 import time
 from typing import Any, Iterator
 
-ROOT = Path(__file__).resolve().parent.parent
-for _pkg in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
-             'dualstage_sim', 'tests', 'bench'):
-    if str(ROOT / _pkg) not in sys.path:
-        sys.path.insert(0, str(ROOT / _pkg))
+from bench_paths import ROOT  # puts the sources on sys.path
 
 from report_format import goal, print_section, section, table  # noqa: E402
 
-DEFAULT_PARAMS = ROOT / 'config' / 'default.yaml'
-DEFAULT_PATTERN = ROOT / 'config' / 'patterns' / 'grid.csv'
+from bench_paths import DEFAULT_PARAMS  # noqa: E402
+from bench_paths import DEFAULT_PATTERN  # noqa: E402
 QUICK_TARGETS_M = ((0.0, 0.0), (0.01, 0.004), (0.02, -0.003))   # the quick 3-target pattern
 GOAL_SIMULATE_X = 5.0
 GOAL_GRAPH_X = 1.0

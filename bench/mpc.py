@@ -29,10 +29,7 @@ import time
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-for _path in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'tests', 'bench'):
-    if str(ROOT / _path) not in sys.path:
-        sys.path.insert(0, str(ROOT / _path))
+import bench_paths  # noqa: F401 - puts the sources on sys.path
 
 from dualstage_common.horizon import CoarseHorizon  # noqa: E402
 from dualstage_common.params import load_params_yaml  # noqa: E402
@@ -49,8 +46,8 @@ PAPER_N = 40
 PAPER_MEAN_S = 0.0047      # Sec. 5: mean computation time per step, N = 40, one i7 core
 SOLVERS = ('osqp', 'pqp')
 DEFAULT_HORIZONS = (10, 20, 40, 80)
-DEFAULT_PARAMS = ROOT / 'config' / 'default.yaml'
-DEFAULT_PATTERN = ROOT / 'config' / 'patterns' / 'grid.csv'
+from bench_paths import DEFAULT_PARAMS  # noqa: E402
+from bench_paths import DEFAULT_PATTERN  # noqa: E402
 
 
 def governor_steps(plant: PlantConfig, gcfg: GovernorConfig, pattern_path: Path):

@@ -26,15 +26,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from multiprocessing import Pool
-from pathlib import Path
 import sys
 import time
 
-ROOT = Path(__file__).resolve().parent.parent
-for _pkg in ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
-             'dualstage_sim', 'bench'):
-    if str(ROOT / _pkg) not in sys.path:
-        sys.path.insert(0, str(ROOT / _pkg))
+import bench_paths  # noqa: F401 - puts the sources on sys.path
 
 from dualstage_sim.baselines import coarse_only_bound, fine_only_bound  # noqa: E402
 from dualstage_sim.closed_loop import run  # noqa: E402
@@ -42,8 +37,8 @@ from dualstage_sim.metrics import RATIO_KEYS  # noqa: E402
 from dualstage_sim.scenario import Scenario  # noqa: E402
 from report_format import all_goals_met, goal, print_section, section, table  # noqa: E402
 
-DEFAULT_PARAMS = ROOT / 'config' / 'default.yaml'
-PATTERN_DIR = ROOT / 'config' / 'patterns'
+from bench_paths import DEFAULT_PARAMS  # noqa: E402
+from bench_paths import PATTERN_DIR  # noqa: E402
 PATTERNS = ('grid', 'random', 'dense_grid', 'sparse_jumps')   # grid: the default pattern
 DEFAULT_PATTERN = 'grid'
 DEFAULT_WORKERS = 2
