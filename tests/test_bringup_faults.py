@@ -53,6 +53,15 @@ class Bringup:
             time.sleep(0.05)
         return self.pids[name]
 
+    @classmethod
+    def running(cls, out: Path) -> 'Bringup':
+        """Start a bringup and return once every child is up and the sim has started."""
+        run = cls(out)
+        for name in ('recorder', 'governor', 'mpc', 'fine', 'sim'):
+            run.wait_started(name)
+        run.wait_sim_running(out)
+        return run
+
     def wait_sim_running(self, out: Path, timeout_s: float = 60.0) -> None:
         """Wait until the sim logged its start (all its listeners matched)."""
         sim_log = out / 'logs' / 'sim.log'
@@ -121,13 +130,10 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     from dualstage_sim.recording import state_limit_ratios
     from dualstage_sim.scenario import Scenario
     out = tmp_path / 'out'
-    run = Bringup(out)
-    mpc_pid = run.wait_started('mpc')
-    run.wait_started('sim')
-    run.wait_sim_running(out)
+    run = Bringup.running(out)
     time.sleep(3.0)                        # well into the run (about 1 s simulated)
     assert run.proc.poll() is None, '\n'.join(run.lines)
-    os.kill(mpc_pid, signal.SIGKILL)
+    os.kill(run.pids['mpc'], signal.SIGKILL)
     code = run.finish()
     text = '\n'.join(run.lines)
     assert code == 1, text
@@ -157,17 +163,14 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     from dualstage_sim.recorder_node import FLUSH_PERIOD_S, TIMER_PERIOD_S
     from dualstage_common import topics
     out = tmp_path / 'out'
-    run = Bringup(out)
-    recorder_pid = run.wait_started('recorder')
-    run.wait_started('sim')
     # the probe joins once the run is on: the sim starts when the graph's own subscribers
     # (recorder included) listen, and must not count the probe as one of them
-    run.wait_sim_running(out)
+    run = Bringup.running(out)
     probe = StateProbe()
     try:
         time.sleep(4.0)
         assert run.proc.poll() is None, '\n'.join(run.lines)
-        os.kill(recorder_pid, signal.SIGKILL)
+        os.kill(run.pids['recorder'], signal.SIGKILL)
         killed_at = time.monotonic()
         code = run.finish()
     finally:

@@ -9,7 +9,7 @@ from rclpy.node import Node
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
-from dualstage_common.horizon import GovernorStatus
+from dualstage_common.horizon import EventKind, GovernorEvent as CoreEvent, GovernorStatus
 from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import coarse_reference_msg, fine_reference_msgs
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
@@ -109,15 +109,11 @@ class GovernorNode(Node):
         if self.halted:
             return
         self.halted = True
-        event = GovernorEvent()
-        event.header.stamp = msg.header.stamp
-        event.step = int(msg.step) // self.nf
-        event.kind = GovernorEvent.KIND_HALTED
-        event.target_index = -1
-        event.speed_scale = 0.0
-        event.cause = f'state {int(msg.step)} reports fault {int(msg.fault)}: no more commits'
-        self.events_pub.publish(event)
-        self.get_logger().warning(event.cause)
+        cause = f'state {int(msg.step)} reports fault {int(msg.fault)}: no more commits'
+        self.events_pub.publish(governor_event_msg(
+            CoreEvent(EventKind.HALTED, int(msg.step) // self.nf, speed_scale=0.0, cause=cause),
+            msg.header.stamp))
+        self.get_logger().warning(cause)
 
 
 def main(args: Sequence[str] | None = None) -> int:

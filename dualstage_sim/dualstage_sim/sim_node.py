@@ -12,8 +12,9 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
+from dualstage_common.horizon import EventKind, GovernorEvent as CoreEvent
 from dualstage_common.pattern import load_pattern_csv
-from dualstage_common.ros_convert import stamp_of
+from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, qos_for, run_until_done
 from dualstage_msgs.msg import CoarseCommand, CoarseReference, FineCommand, GovernorEvent
 from dualstage_msgs.msg import StageState
@@ -259,8 +260,7 @@ class SimNode(Node):
             self.misses_coarse += 1
             self.coarse_stale = True
         if self.coarse_stale:
-            self.torque_nm = tuple(b.torque_nm(c.pos_m, c.vel_mps)
-                                   for b, c in zip(self.brakes, self.plants.coarse))
+            self.torque_nm = self.brake_torques_nm()
         if i not in self.fine_cmds:
             self.misses_fine += 1
             self.fine_miss_ticks.append(i)
@@ -372,11 +372,15 @@ class SimNode(Node):
             self.ramps = tuple(NeutralRamp(f, self.plant_cfg.timing.tf_s, u)
                                for f, u in zip(self.plant_cfg.fine, self.fine_cmd_m))
 
+    def brake_torques_nm(self) -> tuple[float, float]:
+        """Return the braking torques (x, y) [N m] for the coarse state now (CoarseBrake)."""
+        return tuple(b.torque_nm(c.pos_m, c.vel_mps)
+                     for b, c in zip(self.brakes, self.plants.coarse))
+
     def advance_safe_stop(self) -> None:
         """Advance one tick under the safe-stop inputs; end the run once both stages rest."""
         p = self.plants
-        self.torque_nm = tuple(b.torque_nm(c.pos_m, c.vel_mps)
-                               for b, c in zip(self.brakes, p.coarse))
+        self.torque_nm = self.brake_torques_nm()
         if self.fine_action == FineAction.NEUTRAL:
             self.fine_cmd_m = tuple(r.next_m() for r in self.ramps)
         elif self.fine_action == FineAction.TRACK and self.cfg.mode == 'realtime' and \
@@ -397,14 +401,9 @@ class SimNode(Node):
             self.status = (f'safe stop: {self.fault_cause}; coarse braked, fine '
                            f'{self.fine_action.value}; {how}')
             self.end_tick = p.tick
-            event = GovernorEvent()
-            event.header.stamp = stamp_of(p.tick * self.tf_ns)
-            event.step = p.tick // self.nf
-            event.kind = GovernorEvent.KIND_ABORTED
-            event.target_index = -1
-            event.speed_scale = 0.0
-            event.cause = self.status
-            self.events_pub.publish(event)
+            self.events_pub.publish(governor_event_msg(
+                CoreEvent(EventKind.ABORTED, p.tick // self.nf, speed_scale=0.0,
+                          cause=self.status), stamp_of(p.tick * self.tf_ns)))
             self.check_end()
 
     def write_tick_log(self) -> None:
