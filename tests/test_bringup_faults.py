@@ -21,6 +21,9 @@ PARAMS = ROOT / 'config' / 'default.yaml'
 PATTERN = ROOT / 'config' / 'patterns' / 'irregular.csv'
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
+# Kill at the state of this tick: 1.5 s into the irregular pattern (3.85 s long), both stages
+# moving; by progress, not by wall time (the graph's speed depends on the machine's load).
+KILL_TICK = 1500
 STARTED_RE = re.compile(r'^bringup: started (\w+) \(pid (\d+)\)')
 
 
@@ -110,6 +113,14 @@ class StateProbe:
         while not self.stop:
             self.executor.spin_once(timeout_sec=0.05)
 
+    def wait_tick(self, tick: int, run: 'Bringup', timeout_s: float = 60.0) -> None:
+        """Wait until the state of `tick` arrived (the run's progress, whatever its speed)."""
+        deadline = time.monotonic() + timeout_s
+        while max(self.arrivals, default=-1) < tick:
+            assert time.monotonic() < deadline and run.proc.poll() is None, \
+                '\n'.join(run.lines)
+            time.sleep(0.005)
+
     def close(self) -> None:
         self.stop = True
         self.thread.join(timeout=5)
@@ -131,10 +142,13 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     from dualstage_sim.scenario import Scenario
     out = tmp_path / 'out'
     run = Bringup.running(out)
-    time.sleep(3.0)                        # well into the run (about 1 s simulated)
-    assert run.proc.poll() is None, '\n'.join(run.lines)
-    os.kill(run.pids['mpc'], signal.SIGKILL)
-    code = run.finish()
+    probe = StateProbe()
+    try:
+        probe.wait_tick(KILL_TICK, run)    # both stages moving, the run far from its end
+        os.kill(run.pids['mpc'], signal.SIGKILL)
+        code = run.finish()
+    finally:
+        probe.close()
     text = '\n'.join(run.lines)
     assert code == 1, text
     assert 'mpc died (killed by SIGKILL)' in text or 'mpc died' in text, text
@@ -168,8 +182,7 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     run = Bringup.running(out)
     probe = StateProbe()
     try:
-        time.sleep(4.0)
-        assert run.proc.poll() is None, '\n'.join(run.lines)
+        probe.wait_tick(KILL_TICK, run)
         os.kill(run.pids['recorder'], signal.SIGKILL)
         killed_at = time.monotonic()
         code = run.finish()
