@@ -32,7 +32,7 @@ rebuild:
 	@tools/bootstrap.sh --force
 
 run: bootstrap
-	@$(ENV) && mkdir -p $(OUT) && ros2run dualstage_sim bringup --params $(PARAMS) --out $(OUT)
+	@$(ENV) && mkdir -p $(OUT) && ros2run dualstage_bringup bringup --params $(PARAMS) --out $(OUT)
 
 simulate: bootstrap
 	@$(ENV) && mkdir -p $(OUT) && ros2run dualstage_sim simulate --params $(PARAMS) --out $(OUT)

@@ -11,7 +11,7 @@ import sys
 
 ROOT = Path(__file__).resolve().parent.parent
 SOURCES = ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
-           'dualstage_sim', 'tests', 'bench')
+           'dualstage_sim', 'dualstage_bag', 'dualstage_bringup', 'tests', 'bench')
 for _folder in reversed(SOURCES):
     if str(ROOT / _folder) not in sys.path:
         sys.path.insert(0, str(ROOT / _folder))

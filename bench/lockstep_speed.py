@@ -6,7 +6,7 @@ Lockstep speed: simulated seconds per wall second of one run, three ways.
   executor (tests/graph_harness.py), once with the SingleThreadedExecutor and once with
   rclpy's EventsExecutor; wall = from the sim's first state to its last (startup, i.e.
   node creation and matching, is reported apart);
-- multi-process graph: `ros2run dualstage_sim bringup --no-report` (five processes, DDS);
+- multi-process graph: `ros2run dualstage_bringup bringup --no-report` (five processes, DDS);
   wall = between the sim's "starting" and "run ... at tick" log lines; the rest of the
   bringup wall time (start of the processes, matching, stopping them) is reported apart.
 
@@ -173,7 +173,7 @@ def parse_sim_log(text: str) -> tuple[float, float, str, int] | None:
 
 
 def measure_multi_process(params: Path, pattern: Path) -> dict:
-    """Run `ros2run dualstage_sim bringup --no-report` once; return its row."""
+    """Run `ros2run dualstage_bringup bringup --no-report` once; return its row."""
     from dualstage_common.plant_config import PlantConfig
     from dualstage_common.params import load_params_yaml
     ros2run = shutil.which('ros2run')
@@ -185,7 +185,7 @@ def measure_multi_process(params: Path, pattern: Path) -> dict:
         env = {**os.environ, 'ROS_DOMAIN_ID': random_domain_id(),
                'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                'RCUTILS_CONSOLE_OUTPUT_FORMAT': LOG_FORMAT}
-        argv = [ros2run, 'dualstage_sim', 'bringup', '--params', str(params), '--pattern',
+        argv = [ros2run, 'dualstage_bringup', 'bringup', '--params', str(params), '--pattern',
                 str(pattern), '--out', out, '--no-report', '--timeout', str(BRINGUP_TIMEOUT_S)]
         t0 = time.perf_counter()
         proc = subprocess.run(argv, env=env, cwd=ROOT, stdin=subprocess.DEVNULL,

@@ -65,7 +65,7 @@ def run_config(name: str, pattern: Path, out: Path, timeout_s: float = 300.0) ->
     options, _ = CONFIGS[name]
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(random.randint(30, 99)))
-    cmd = [sys.executable, '-m', 'dualstage_sim.bringup_cli', '--params', str(PARAMS),
+    cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
            '--pattern', str(pattern), '--out', str(out), '--bag', 'run', '--mode', 'realtime',
            '--timeout', str(timeout_s), *options]
     t0 = time.monotonic()

@@ -3,7 +3,7 @@
 <package format="3">
   <name>dualstage_fine</name>
   <version>0.1.0</version>
-  <description>Fine-stage PID with model feedforward.</description>
+  <description>Fine-stage PID with model feedforward on eq. 6.</description>
   <maintainer email="dualstage@example.com">dualstage developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -12,9 +12,9 @@
   <exec_depend>dualstage_msgs</exec_depend>
   <exec_depend>dualstage_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- osqp, mcap, mcap-ros2-support: pip, pinned in requirements.lock -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

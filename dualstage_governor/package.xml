@@ -12,10 +12,9 @@
   <exec_depend>dualstage_msgs</exec_depend>
   <exec_depend>dualstage_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
-  <!-- osqp, mcap, mcap-ros2-support: pip, pinned in requirements.lock -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -3,7 +3,7 @@
 <package format="3">
   <name>dualstage_mpc</name>
   <version>0.1.0</version>
-  <description>Coarse-stage constrained MPC (Problem 2) with OSQP and PQP solvers.</description>
+  <description>Coarse-stage constrained MPC (Problem 2): QP (25), OSQP and PQP solvers.</description>
   <maintainer email="dualstage@example.com">dualstage developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,9 +13,11 @@
   <exec_depend>dualstage_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <!-- osqp, mcap, mcap-ros2-support: pip, pinned in requirements.lock -->
+  <exec_depend>python3-osqp-pip</exec_depend>
+  <!-- keys ending in -pip: pip packages (rosdep's pip keys), pinned in requirements.lock -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -3,7 +3,7 @@
 <package format="3">
   <name>dualstage_sim</name>
   <version>0.1.0</version>
-  <description>Plant simulator node, MCAP recorder and replay, bringup, offline closed-loop simulator and report.</description>
+  <description>Plant simulator node over a ROS-free supervisor, offline closed-loop simulator, metrics, plots and report.</description>
   <maintainer email="dualstage@example.com">dualstage developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -15,14 +15,12 @@
   <exec_depend>dualstage_governor</exec_depend>
   <exec_depend>dualstage_mpc</exec_depend>
   <exec_depend>dualstage_fine</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>dualstage_bag</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- osqp, mcap, mcap-ros2-support: pip, pinned in requirements.lock -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

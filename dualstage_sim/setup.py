@@ -15,18 +15,14 @@ setup(
     maintainer='dualstage developers',
     maintainer_email='dualstage@example.com',
     description=(
-        'Plant simulator node, MCAP recorder and replay, bringup, offline closed-loop '
-        'simulator and report.'
+        'Plant simulator node over a ROS-free supervisor, offline closed-loop simulator, '
+        'metrics, plots and report.'
     ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'sim = dualstage_sim.sim_node:main',
-            'recorder = dualstage_sim.recorder_node:main',
-            'replay = dualstage_sim.replay_node:main',
-            'bringup = dualstage_sim.bringup_cli:main',
             'simulate = dualstage_sim.simulate_cli:main',
-            'graph = dualstage_sim.graph_cli:main',
             'report = dualstage_sim.report_cli:main',
         ],
     },

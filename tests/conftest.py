@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON_PACKAGES = ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
-                   'dualstage_sim')
+                   'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')
 for pkg in reversed(PYTHON_PACKAGES):
     path = str(ROOT / pkg)
     if path not in sys.path:

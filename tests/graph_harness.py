@@ -71,7 +71,7 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
     if make_extra_nodes is not None:
         nodes.extend(make_extra_nodes())
     if recorder_out is not None:
-        from dualstage_sim.recorder_node import RecorderNode
+        from dualstage_bag.recorder_node import RecorderNode
         nodes.append(RecorderNode(str(recorder_out)))
     # every node and the probe listen to the state, unless the caller says otherwise (a node
     # whose state subscription is remapped onto a relay)

@@ -8,7 +8,7 @@ import numpy as np
 
 from dualstage_common.horizon import AxisHorizon
 from dualstage_common.plant_config import CoarseAxisConfig
-from dualstage_mpc.coarse_model import discretize
+from dualstage_common.coarse_model import discretize
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 import pytest
 import yaml
 
-from dualstage_sim.qos_profiles import (
+from dualstage_bag.qos_profiles import (
     Durability, Duration, History, INFINITE, Liveliness, offered_qos_profiles_yaml,
     parse_offered_qos_profiles, qos_yaml, QosProfile, Reliability)
 

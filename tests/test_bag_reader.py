@@ -2,11 +2,11 @@
 
 import pytest
 
-from dualstage_sim import bag_reader
-from dualstage_sim.bag_reader import (bag_summary, BagMessage, format_bag_info, read_messages,
+from dualstage_bag import bag_reader
+from dualstage_bag.bag_reader import (bag_summary, BagMessage, format_bag_info, read_messages,
                                       ReadReport, repair, replay_schedule, resolve_mcap,
                                       write_metadata_yaml)
-from dualstage_sim.bag_writer import BagWriter
+from dualstage_bag.bag_writer import BagWriter
 
 MSGS = {
     'builtin_interfaces/Time': 'int32 sec\nuint32 nanosec\n',
@@ -32,7 +32,7 @@ def stamped_cdr(prefix, k, t_ns):
     """Return the CDR bytes of a Stamped message (mcap_ros2's dynamic encoder)."""
     from mcap_ros2._dynamic import serialize_dynamic
 
-    from dualstage_sim.msg_definitions import full_definition
+    from dualstage_bag.msg_definitions import full_definition
     enc = serialize_dynamic(STAMPED, full_definition(STAMPED, [prefix]))[STAMPED]
     return enc({'header': {'stamp': {'sec': t_ns // 10**9, 'nanosec': t_ns % 10**9},
                            'frame_id': ''}, 'values': [0.5] * (k % 5), 'k': k})

@@ -11,10 +11,10 @@ import textwrap
 import pytest
 import yaml
 
-from dualstage_sim import bag_reader
-from dualstage_sim.bag_writer import BagWriter, LIBRARY
-from dualstage_sim.msg_definitions import full_definition
-from dualstage_sim.qos_profiles import Durability, QosProfile, Reliability
+from dualstage_bag import bag_reader
+from dualstage_bag.bag_writer import BagWriter, LIBRARY
+from dualstage_bag.msg_definitions import full_definition
+from dualstage_bag.qos_profiles import Durability, QosProfile, Reliability
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = (
@@ -281,7 +281,7 @@ def test_flush_by_time_and_size_keeps_the_file_readable(tmp_path, prefix):
 WRITER_SCRIPT = """
 import sys, time
 sys.path.insert(0, {sim!r})
-from dualstage_sim.bag_writer import BagWriter
+from dualstage_bag.bag_writer import BagWriter
 writer = BagWriter({out!r}, search_paths=[{prefix!r}], flush_period_s=3600.0,
                    chunk_size=1 << 30, fsync=False)
 writer.add_topic('/x', 'demo_msgs/msg/Inner')
@@ -303,7 +303,7 @@ def test_sigkilled_writer_leaves_a_readable_recording(tmp_path, prefix):
 
     out = tmp_path / 'killed'
     script = tmp_path / 'writer.py'
-    script.write_text(WRITER_SCRIPT.format(sim=str(ROOT / 'dualstage_sim'), out=str(out),
+    script.write_text(WRITER_SCRIPT.format(sim=str(ROOT / 'dualstage_bag'), out=str(out),
                                            prefix=prefix))
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
     try:
@@ -342,9 +342,9 @@ def test_cores_import_without_rclpy():
     code = textwrap.dedent(f"""
         import sys
         sys.modules['rclpy'] = None  # any import of rclpy now fails
-        sys.path.insert(0, {str(ROOT / 'dualstage_sim')!r})
-        import dualstage_sim.bag_writer, dualstage_sim.bag_reader
-        import dualstage_sim.msg_definitions, dualstage_sim.qos_profiles
+        sys.path.insert(0, {str(ROOT / 'dualstage_bag')!r})
+        import dualstage_bag.bag_writer, dualstage_bag.bag_reader
+        import dualstage_bag.msg_definitions, dualstage_bag.qos_profiles
         assert not [m for m, mod in sys.modules.items()
                     if mod is not None and m.startswith(('rclpy', 'rosidl', 'rosbag2'))]
     """)

@@ -31,7 +31,7 @@ class Bringup:
     """A bringup process whose children's pids are read from its output as it goes."""
 
     def __init__(self, out: Path) -> None:
-        cmd = [sys.executable, '-m', 'dualstage_sim.bringup_cli', '--params', str(PARAMS),
+        cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
                '--pattern', str(PATTERN), '--out', str(out), '--bag', 'run', '--timeout',
                '300']
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -130,7 +130,7 @@ class StateProbe:
 
 
 def decoded(out: Path):
-    from dualstage_sim import bag_reader
+    from dualstage_bag import bag_reader
     report = bag_reader.ReadReport()
     msgs = [(d.topic, d.message) for d in bag_reader.decode(out / 'run', report=report)]
     return msgs, report
@@ -174,7 +174,7 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
 
 
 def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp_path):
-    from dualstage_sim.recorder_node import FLUSH_PERIOD_S, TIMER_PERIOD_S
+    from dualstage_bag.recorder_node import FLUSH_PERIOD_S, TIMER_PERIOD_S
     from dualstage_common import topics
     out = tmp_path / 'out'
     # the probe joins once the run is on: the sim starts when the graph's own subscribers

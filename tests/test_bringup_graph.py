@@ -13,7 +13,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 def bringup(tmp_path, mode, pattern):
     out = tmp_path / mode
-    cmd = [sys.executable, '-m', 'dualstage_sim.bringup_cli', '--params',
+    cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
            str(ROOT / 'config' / 'default.yaml'), '--pattern', str(pattern), '--out', str(out),
            '--bag', 'run', '--mode', mode, '--timeout', '300']
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)

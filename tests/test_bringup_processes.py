@@ -8,12 +8,12 @@ import sys
 import textwrap
 import time
 
-from dualstage_sim import bringup_cli
-from dualstage_sim.bringup_cli import ChildCommand, GraphPlan, Supervisor, Timeouts
-from dualstage_sim.process_group import ProcessGroup
+from dualstage_bringup import bringup_cli
+from dualstage_bringup.bringup_cli import ChildCommand, GraphPlan, Supervisor, Timeouts
+from dualstage_bringup.process_group import ProcessGroup
 
 ROOT = Path(__file__).resolve().parent.parent
-SIM_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim')]
+SIM_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
 
 # A dummy child: writes its pid to PIDDIR/<name>, then behaves as asked.
 CHILD = textwrap.dedent("""
@@ -184,8 +184,8 @@ DRIVER = textwrap.dedent("""
     from pathlib import Path
     child, piddir = sys.argv[1], Path(sys.argv[2])
     sys.path[:0] = sys.argv[3:]
-    from dualstage_sim import bringup_cli
-    from dualstage_sim.bringup_cli import ChildCommand, GraphPlan
+    from dualstage_bringup import bringup_cli
+    from dualstage_bringup.bringup_cli import ChildCommand, GraphPlan
 
     def cmd(name, behaviour):
         return ChildCommand(name, [sys.executable, child, name, str(piddir), behaviour])

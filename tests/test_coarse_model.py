@@ -1,4 +1,4 @@
-"""Tests of the exact zero-order-hold discretisation of eq. 3 (dualstage_mpc.coarse_model)."""
+"""Tests of the exact zero-order-hold discretisation of eq. 3 (dualstage_common.coarse_model)."""
 
 import math
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dualstage_common.plant_config import CoarseAxisConfig
-from dualstage_mpc.coarse_model import C_OUTPUT, continuous_model, discretize
+from dualstage_common.coarse_model import C_OUTPUT, continuous_model, discretize
 
 
 def analytic_step(axis: CoarseAxisConfig, x0: np.ndarray, u_nm: float, t_s: float) -> np.ndarray:

@@ -15,7 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON_PACKAGES = ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
-                   'dualstage_sim')
+                   'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')
 
 
 def is_ros_adapter(path: Path) -> bool:

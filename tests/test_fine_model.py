@@ -1,4 +1,4 @@
-"""Tests for dualstage_fine.fine_model: eq. 6, its exact ZOH discretisation and its inverse."""
+"""Tests for dualstage_common.fine_model: eq. 6, its exact ZOH discretisation and its inverse."""
 
 import math
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dualstage_common.plant_config import FineAxisConfig
-from dualstage_fine import fine_model
+from dualstage_common import fine_model
 
 
 def analytic_step(w: float, z: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -281,7 +281,7 @@ def test_cores_import_without_rclpy():
             'sys.modules["rclpy"] = None\n'      # any import of rclpy now raises
             'import dualstage_mpc.mpc, dualstage_mpc.qp, dualstage_mpc.osqp_solver\n'
             'import dualstage_mpc.pqp_solver, dualstage_mpc.config, dualstage_mpc.solver\n'
-            'import dualstage_mpc.coarse_model\n'
+            'import dualstage_common.coarse_model\n'
             'assert "rclpy" not in [m for m in sys.modules if sys.modules[m] is not None]\n')
     paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_mpc')]
     env = {'PYTHONPATH': ':'.join(paths)}
@@ -301,7 +301,7 @@ def test_closed_loop_with_the_governor_keeps_ref_within_the_fine_stroke(solver_n
     from dualstage_common.pattern import load_pattern_csv
     from dualstage_common.plant_config import PlantConfig
     from dualstage_governor.config import GovernorConfig
-    from dualstage_mpc.coarse_model import discretize
+    from dualstage_common.coarse_model import discretize
 
     flat = load_params_yaml(ROOT / 'config' / 'default.yaml')
     plant = PlantConfig.from_params(flat)

@@ -5,8 +5,8 @@ import re
 
 import pytest
 
-from dualstage_sim import msg_definitions
-from dualstage_sim.msg_definitions import (
+from dualstage_bag import msg_definitions
+from dualstage_bag.msg_definitions import (
     full_definition, MessageDefinitionError, parse_dependencies, schema_name,
     split_type_name, type_description_hash)
 

@@ -14,12 +14,13 @@ EXECUTABLES = [
     ('dualstage_mpc', 'mpc'),
     ('dualstage_fine', 'fine'),
     ('dualstage_sim', 'sim'),
-    ('dualstage_sim', 'recorder'),
-    ('dualstage_sim', 'replay'),
-    ('dualstage_sim', 'bringup'),
     ('dualstage_sim', 'simulate'),
     ('dualstage_sim', 'report'),
-    ('dualstage_sim', 'graph'),
+    ('dualstage_bag', 'recorder'),
+    ('dualstage_bag', 'replay'),
+    ('dualstage_bag', 'reindex'),
+    ('dualstage_bringup', 'bringup'),
+    ('dualstage_bringup', 'graph'),
 ]
 PACKAGES = sorted(p.parent.name for p in ROOT.glob('*/package.xml'))
 
@@ -27,7 +28,8 @@ PACKAGES = sorted(p.parent.name for p in ROOT.glob('*/package.xml'))
 def test_workspace_links_every_package():
     """ros2_ws/src holds a relative link to each top-level package."""
     assert set(PACKAGES) >= {'dualstage_msgs', 'dualstage_common', 'dualstage_governor',
-                             'dualstage_mpc', 'dualstage_fine', 'dualstage_sim'}
+                             'dualstage_mpc', 'dualstage_fine', 'dualstage_sim',
+                             'dualstage_bag', 'dualstage_bringup'}
     for pkg in PACKAGES:
         link = ROOT / 'ros2_ws' / 'src' / pkg
         assert link.is_symlink(), f'{link} is not a symlink'

@@ -9,7 +9,7 @@ import pytest
 from dualstage_common.plant_config import AxisPair, CoarseAxisConfig, TimingConfig
 from dualstage_common.plant_config import FineAxisConfig, PlantConfig
 from dualstage_fine.config import FinePidConfig
-from dualstage_fine.fine_model import admissible_command_bound_m
+from dualstage_common.fine_model import admissible_command_bound_m
 from dualstage_fine.pid import DualFineController, FineController
 from dualstage_sim.plants import FinePlant
 

@@ -9,7 +9,7 @@ import pytest
 
 from dualstage_common.horizon import AxisHorizon
 from dualstage_common.plant_config import CoarseAxisConfig
-from dualstage_mpc.coarse_model import discretize
+from dualstage_common.coarse_model import discretize
 from dualstage_mpc.config import MpcConfig
 from dualstage_mpc.qp import CoarseQp, merge_bounds
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from dualstage_common import scheduling as sched
-from dualstage_sim import bringup_cli, graph_cli
-from dualstage_sim.process_group import ProcessGroup
+from dualstage_bringup import bringup_cli, graph_cli
+from dualstage_bringup.process_group import ProcessGroup
 from dualstage_sim.tick_stats import interval_stats_ms, tick_report
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -86,7 +86,7 @@ def test_composed_all_plan_runs_four_nodes_in_one_graph_process(tmp_path):
     assert plan.nodes == [] and plan.match_topics == ()
     assert plan.last.name == 'graph' and plan.last.nice == -5
     argv = plan.last.argv
-    assert argv[0] == '/x/lib/dualstage_sim/graph' and '--nodes' not in argv
+    assert argv[0] == '/x/lib/dualstage_bringup/graph' and '--nodes' not in argv
     assert f'tick_log_file:={tmp_path / "t.json"}' in argv
     assert 'sim.clock_period_ticks:=25' in argv and 'sim.mode:=realtime' in argv
 
@@ -163,7 +163,7 @@ def test_graph_node_list_is_checked():
 @pytest.mark.parametrize('composed', ['none', 'split'])
 def test_short_realtime_run_writes_sane_tick_and_cpu_reports(tmp_path, composed):
     out = tmp_path / 'out'
-    cmd = [sys.executable, '-m', 'dualstage_sim.bringup_cli', '--params',
+    cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
            str(ROOT / 'config' / 'default.yaml'), '--pattern',
            str(ROOT / 'config' / 'patterns' / 'irregular.csv'), '--out', str(out), '--bag',
            'run', '--mode', 'realtime', '--timeout', '300', '--no-report',

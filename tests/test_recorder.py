@@ -13,12 +13,12 @@ import time
 
 import pytest
 
-from dualstage_sim import bag_reader
+from dualstage_bag import bag_reader
 
 pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parent.parent
-SOURCE_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim')]
+SOURCE_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
 N_PER_TOPIC = 40
 
 
@@ -36,7 +36,7 @@ def ros_context():
 def make_message(topic, i):
     """Return the i-th test message of `topic`: header stamp 1 s + i ms + a topic offset."""
     from dualstage_common import topics
-    from dualstage_sim.recorder_node import message_class
+    from dualstage_bag.recorder_node import message_class
     msg = message_class(topics.TOPIC_TYPES[topic])()
     offset = sorted(topics.TOPIC_TYPES).index(topic)  # distinct stamps across topics too
     msg.header.stamp.sec = 1 + i // 1000
@@ -70,7 +70,7 @@ def test_header_stamp_decoding():
     from rclpy.serialization import serialize_message
 
     from dualstage_common import topics
-    from dualstage_sim.recorder_node import header_stamp_ns
+    from dualstage_bag.recorder_node import header_stamp_ns
     for topic in topics.TOPIC_TYPES:
         msg = make_message(topic, 1234)
         assert header_stamp_ns(serialize_message(msg)) == stamp_ns(msg)
@@ -91,7 +91,7 @@ def test_records_every_topic_with_stamps_as_log_times(tmp_path, ros_context):
 
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
-    from dualstage_sim.recorder_node import counts_path, message_class, RecorderNode
+    from dualstage_bag.recorder_node import counts_path, message_class, RecorderNode
 
     out = tmp_path / 'run'
     recorder = RecorderNode(str(out), context=ros_context)
@@ -153,7 +153,7 @@ def test_stop_on_finished_after_the_grace_period(tmp_path, ros_context):
 
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
-    from dualstage_sim.recorder_node import message_class, RecorderNode
+    from dualstage_bag.recorder_node import message_class, RecorderNode
 
     recorder = RecorderNode(str(tmp_path / 'run'), stop_on_finished=True, grace_s=0.3,
                             context=ros_context)
@@ -188,7 +188,7 @@ def test_undecodable_stamp_falls_back_to_the_last_stamp(tmp_path, ros_context):
 
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
-    from dualstage_sim.recorder_node import message_class, RecorderNode
+    from dualstage_bag.recorder_node import message_class, RecorderNode
 
     recorder = RecorderNode(str(tmp_path / 'run'), context=ros_context)
     talker = rclpy.create_node('talker', context=ros_context)
@@ -221,7 +221,7 @@ PUBLISHER = textwrap.dedent("""
     import rclpy
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
-    from dualstage_sim.recorder_node import message_class
+    from dualstage_bag.recorder_node import message_class
     rate, duration, pause, burst = (float(sys.argv[1]), float(sys.argv[2]),
                                     float(sys.argv[3]), int(sys.argv[4]))
     rclpy.init()
@@ -281,7 +281,7 @@ EXECUTORS = ('single', 'events')
 @pytest.mark.parametrize('executor_kind', EXECUTORS)
 def test_keeps_up_with_4000_messages_per_second(tmp_path, ros_context, executor_kind):
     """Either executor, publisher in another process, 4000 msgs/s for 2 s: none lost."""
-    from dualstage_sim.recorder_node import make_executor, RecorderNode
+    from dualstage_bag.recorder_node import make_executor, RecorderNode
 
     recorder = RecorderNode(str(tmp_path / 'run'), context=ros_context)
     executor = make_executor(executor_kind, ros_context)
@@ -308,7 +308,7 @@ def test_keeps_up_with_4000_messages_per_second(tmp_path, ros_context, executor_
     assert bag_reader.bag_summary(tmp_path / 'run').message_count == sent
 
 
-RECORDER = [sys.executable, '-m', 'dualstage_sim.recorder_node']
+RECORDER = [sys.executable, '-m', 'dualstage_bag.recorder_node']
 
 
 def recorder_env():
@@ -330,7 +330,7 @@ def test_sigkilled_recorder_leaves_a_readable_file_up_to_the_last_flush(tmp_path
     from rclpy.serialization import deserialize_message
 
     from dualstage_common import topics
-    from dualstage_sim.recorder_node import message_class
+    from dualstage_bag.recorder_node import message_class
     out = tmp_path / 'run'
     env = recorder_env()
     params, pattern = ROOT / 'config' / 'default.yaml', ROOT / 'config' / 'patterns' / 'grid.csv'
@@ -372,7 +372,7 @@ def test_sigkilled_recorder_leaves_a_readable_file_up_to_the_last_flush(tmp_path
 
 def test_clean_sigterm_and_sigint_lose_nothing(tmp_path):
     """SIGTERM (and SIGINT) close the recording: complete file, counts printed and saved."""
-    from dualstage_sim.recorder_node import counts_path
+    from dualstage_bag.recorder_node import counts_path
     env = recorder_env()
     for sig in (signal.SIGTERM, signal.SIGINT):
         out = tmp_path / f'run_{sig.name}'

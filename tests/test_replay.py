@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from dualstage_sim import bag_reader
-from dualstage_sim.bag_writer import BagWriter
+from dualstage_bag import bag_reader
+from dualstage_bag.bag_writer import BagWriter
 
 pytestmark = pytest.mark.ros
 
@@ -39,7 +39,7 @@ def recording(tmp_path):
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
     from dualstage_msgs.msg import CoarseCommand, GovernorEvent, StageState
-    from dualstage_sim.recorder_node import offered_qos
+    from dualstage_bag.recorder_node import offered_qos
 
     path = tmp_path / 'bag'
     with BagWriter(path) as writer:
@@ -64,7 +64,7 @@ def recording(tmp_path):
 
 def options(*argv):
     """Return parsed replay options."""
-    from dualstage_sim.replay_node import build_parser
+    from dualstage_bag.replay_node import build_parser
     return build_parser().parse_args([*map(str, argv)])
 
 
@@ -82,7 +82,7 @@ class Sink:
         from rosgraph_msgs.msg import Clock
 
         from dualstage_common.ros_support import qos_for
-        from dualstage_sim.recorder_node import message_class
+        from dualstage_bag.recorder_node import message_class
         self.node = rclpy.create_node('sink', context=context)
         self.got = {topic: [] for topic in topic_types}
         self.arrival = []
@@ -135,7 +135,7 @@ def recorded(path, topics=None):
 
 def test_replays_every_message_in_order_with_the_same_bytes(recording, ros_context):
     """Count, per-topic order and payload bytes equal the recording; rate 2 halves the time."""
-    from dualstage_sim.replay_node import ReplayNode
+    from dualstage_bag.replay_node import ReplayNode
     summary = bag_reader.bag_summary(recording)
     replay = ReplayNode(options(recording, '--rate', 2.0, '--clock', 200), context=ros_context)
     sink = Sink(ros_context, summary.types)
@@ -156,7 +156,7 @@ def test_replays_every_message_in_order_with_the_same_bytes(recording, ros_conte
 def test_schedule_scales_the_recorded_timing(recording, ros_context):
     """The node's schedule: offsets (t - t0 - offset) / rate, filtered, in log-time order."""
     from dualstage_common import topics
-    from dualstage_sim.replay_node import ReplayNode
+    from dualstage_bag.replay_node import ReplayNode
     replay = ReplayNode(options(recording, '--rate', 2.5, '--start-offset', 0.05,
                                 '--topics', topics.STATE), context=ros_context)
     items = list(replay.schedule())
@@ -172,7 +172,7 @@ def test_schedule_scales_the_recorded_timing(recording, ros_context):
 def test_topic_filter_and_start_offset(recording, ros_context):
     """--topics plays only those; --start-offset skips the first seconds of the recording."""
     from dualstage_common import topics
-    from dualstage_sim.replay_node import ReplayNode
+    from dualstage_bag.replay_node import ReplayNode
     summary = bag_reader.bag_summary(recording)
     replay = ReplayNode(options(recording, '--rate', 4, '--start-offset', 0.1,
                                 '--topics', topics.STATE, topics.EVENTS), context=ros_context)
@@ -193,8 +193,8 @@ def test_replay_into_the_recorder_reproduces_the_recording(recording, ros_contex
     """Recording -> replay -> recorder gives the same messages and log times (with loop x2)."""
     from rclpy.executors import SingleThreadedExecutor
 
-    from dualstage_sim.recorder_node import RecorderNode
-    from dualstage_sim.replay_node import ReplayNode
+    from dualstage_bag.recorder_node import RecorderNode
+    from dualstage_bag.replay_node import ReplayNode
     replay = ReplayNode(options(recording, '--rate', 5, '--loop'), context=ros_context)
     recorder = RecorderNode(str(tmp_path / 'again'), context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
@@ -231,7 +231,7 @@ def test_cli_refuses_bad_options_and_answers_help(recording):
     from dualstage_sim import replay_node
     assert replay_node.main([str(recording), '--rate', '0']) == replay_node.EXIT_USAGE
     assert replay_node.main([str(recording.parent / 'missing')]) == replay_node.EXIT_USAGE
-    proc = subprocess.run([sys.executable, '-m', 'dualstage_sim.replay_node', '--help'],
+    proc = subprocess.run([sys.executable, '-m', 'dualstage_bag.replay_node', '--help'],
                           capture_output=True, text=True, timeout=60,
                           cwd=recording.parent, env=_env())
     assert proc.returncode == 0 and '--start-offset' in proc.stdout
@@ -239,6 +239,6 @@ def test_cli_refuses_bad_options_and_answers_help(recording):
 
 def _env():
     import os
-    paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim')]
+    paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
     return dict(os.environ, PYTHONPATH=os.pathsep.join(
         [*paths, *filter(None, [os.environ.get('PYTHONPATH')])]))

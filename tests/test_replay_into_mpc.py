@@ -26,8 +26,8 @@ def test_replay_into_fresh_mpc_reproduces_recorded_torques(rclpy_context, tmp_pa
     from dualstage_common.ros_support import qos_for
     from dualstage_mpc.mpc_node import MpcNode
     from dualstage_msgs.msg import CoarseCommand
-    from dualstage_sim import bag_reader
-    from dualstage_sim.replay_node import build_parser, ReplayNode
+    from dualstage_bag import bag_reader
+    from dualstage_bag.replay_node import build_parser, ReplayNode
 
     bag = tmp_path / 'run'
     sim, received, _ = run_graph_in_process(DEFAULT_PARAMS, IRREGULAR, recorder_out=bag)
@@ -41,7 +41,7 @@ def test_replay_into_fresh_mpc_reproduces_recorded_torques(rclpy_context, tmp_pa
     # What the MPC consumes, cut from the recording with its bytes and times unchanged: the
     # coarse references and the states of the coarse steps (25x fewer messages than every
     # state, so the replay cannot overrun a queue on a loaded host).
-    from dualstage_sim.bag_writer import BagWriter
+    from dualstage_bag.bag_writer import BagWriter
     from dualstage_sim.scenario import Scenario
     nf = Scenario.from_yaml(DEFAULT_PARAMS).plant.timing.nf
     steps = {int(m.log_time_ns) for m in bag_reader.decode(bag, [topics.STATE])

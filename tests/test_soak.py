@@ -64,7 +64,7 @@ RUNS = 10
 TIMING_KEYS = {'mpc_solve_ms_mean', 'mpc_solve_ms_p99', 'deadline_misses'}
 WALL_CLOCK_CHANNELS = {'mpc_solve_s', 'step_compute_s'}   # trajectory arrays of wall time
 PACKAGES = ('dualstage_common', 'dualstage_governor', 'dualstage_mpc', 'dualstage_fine',
-            'dualstage_sim')
+            'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')
 
 
 def current_rss_bytes() -> int:

@@ -20,12 +20,13 @@ import pytest
 
 from dualstage_common.horizon import AxisHorizon
 from dualstage_common.plant_config import CoarseAxisConfig
-from dualstage_mpc.coarse_model import discretize
+from dualstage_common.coarse_model import discretize
 from dualstage_mpc.config import MpcConfig
 from dualstage_mpc.osqp_solver import map_status
 from dualstage_mpc.pqp_solver import PqpSolver
 from dualstage_mpc.qp import CoarseQp
-from dualstage_mpc.solver import make_solver, SolverStatus
+from dualstage_mpc.solver import SolverStatus
+from dualstage_mpc.solver_factory import make_solver
 from mpc_reference import condensed_by_simulation, make_reference, reference_solution
 
 AXIS = CoarseAxisConfig()

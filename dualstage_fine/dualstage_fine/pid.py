@@ -8,7 +8,7 @@ import numpy as np
 
 from dualstage_common.plant_config import FineAxisConfig, PlantConfig
 from dualstage_fine.config import FinePidConfig
-from dualstage_fine.fine_model import admissible_command_bound_m, inverse_command_m
+from dualstage_common.fine_model import admissible_command_bound_m, inverse_command_m
 
 
 def _clip(value: float, bound: float) -> float:

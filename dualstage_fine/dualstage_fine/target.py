@@ -6,12 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualstage_common.plant_config import CoarseAxisConfig
-
-
-def coarse_acceleration_mps2(axis: CoarseAxisConfig, vel_mps: float, torque_nm: float) -> float:
-    """Return y_s'' = (L u_s - b_s y_s') / J_s (eq. 3) under the held torque [m/s^2]."""
-    return (axis.gain_n_per_nm * torque_nm - axis.damping_nspm * vel_mps) / axis.inertia_kg
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ import numpy as np
 from dualstage_common.plant_config import PlantConfig
 from dualstage_fine.config import FinePidConfig
 from dualstage_fine.pid import DualFineController
-from dualstage_fine.target import coarse_acceleration_mps2, tick_mean_acceleration
+from dualstage_common.coarse_model import coarse_acceleration_mps2
+from dualstage_fine.target import tick_mean_acceleration
 
 
 class FineTracker:

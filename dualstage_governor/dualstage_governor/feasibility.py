@@ -18,7 +18,7 @@ import numpy as np
 
 from dualstage_common.params import ParamError
 from dualstage_common.plant_config import PlantConfig
-from dualstage_mpc.coarse_model import discretize
+from dualstage_common.coarse_model import discretize
 
 # Vertex offsets (sign of delta_pos, sign of delta_vel) of a terminal box.
 VERTEX_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])

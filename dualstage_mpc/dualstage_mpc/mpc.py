@@ -26,10 +26,11 @@ import numpy as np
 
 from dualstage_common.horizon import AxisHorizon, CoarseHorizon
 from dualstage_common.plant_config import AxisPair, CoarseAxisConfig, TimingConfig
-from dualstage_mpc.coarse_model import discretize
+from dualstage_common.coarse_model import discretize
 from dualstage_mpc.config import MpcConfig
 from dualstage_mpc.qp import CoarseQp, QpParameters
-from dualstage_mpc.solver import make_solver, SolverStatus
+from dualstage_mpc.solver import SolverStatus
+from dualstage_mpc.solver_factory import make_solver
 
 
 class MpcStatus(enum.IntEnum):

@@ -82,13 +82,3 @@ def shift_index(blocks: list[tuple[int, int, int]]) -> np.ndarray:
         parts.append((start + t[:, None] * width + np.arange(width)[None, :]).ravel())
     return np.concatenate(parts)
 
-
-def make_solver(qp: CoarseQp, cfg: MpcConfig) -> QpSolver:
-    """Return the solver named by cfg.solver."""
-    if cfg.solver == 'osqp':
-        from dualstage_mpc.osqp_solver import OsqpSolver
-        return OsqpSolver(qp, cfg)
-    if cfg.solver == 'pqp':
-        from dualstage_mpc.pqp_solver import PqpSolver
-        return PqpSolver(qp, cfg)
-    raise ValueError(f'unknown solver {cfg.solver!r}')

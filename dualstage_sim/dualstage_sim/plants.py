@@ -14,9 +14,9 @@ from typing import Sequence
 import numpy as np
 
 from dualstage_common.plant_config import CoarseAxisConfig, FineAxisConfig, PlantConfig
-from dualstage_fine import fine_model
-from dualstage_fine.target import coarse_acceleration_mps2
-from dualstage_mpc import coarse_model
+from dualstage_common import fine_model
+from dualstage_common.coarse_model import coarse_acceleration_mps2
+from dualstage_common import coarse_model
 
 
 def _substep_s(dt_s: float, substeps: int) -> float:

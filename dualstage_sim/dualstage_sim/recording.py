@@ -16,8 +16,8 @@ import numpy as np
 
 from dualstage_common import topics
 from dualstage_common.pattern import Pattern
-from dualstage_fine import fine_model
-from dualstage_fine.target import coarse_acceleration_mps2
+from dualstage_common import fine_model
+from dualstage_common.coarse_model import coarse_acceleration_mps2
 from dualstage_sim.closed_loop import assemble_trajectory, TICK_CHANNELS
 from dualstage_sim.scenario import Scenario
 

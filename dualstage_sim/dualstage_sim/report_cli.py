@@ -42,7 +42,7 @@ def trajectory_from_recording(path: Path, params: str | None,
     """
     import tempfile
 
-    from dualstage_sim.bag_reader import attachments, decode
+    from dualstage_bag.bag_reader import attachments, decode
     from dualstage_sim.recording import deadline_misses, trajectory_from_messages
     from dualstage_sim.scenario import Scenario
     stored = attachments(path)

@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from dualstage_common.plant_config import CoarseAxisConfig, FineAxisConfig
-from dualstage_mpc import coarse_model
+from dualstage_common import coarse_model
 
 # Share of the fine limits the neutral ramp may use. The command staircase (ZOH at Tf) makes
 # the plant accelerate by up to w^2 * (command step) at the start of a tick, on top of the

@@ -17,19 +17,19 @@ from typing import Callable, Dict, List, Optional, Sequence
 from dualstage_common import topics
 from dualstage_common.cli import EXECUTOR_ENV, make_parser, parse_args
 from dualstage_common.scheduling import RT_PRIORITY_ENV
-from dualstage_sim.process_group import LogFollower, ProcessGroup
+from dualstage_bringup.process_group import LogFollower, ProcessGroup
 
 # (package, executable) started by bringup, in start order: the recorder first so that it
 # sees every message, the sim last since it owns /clock and starts the run.
 GRAPH = (
-    ('dualstage_sim', 'recorder'),
+    ('dualstage_bag', 'recorder'),
     ('dualstage_governor', 'governor'),
     ('dualstage_mpc', 'mpc'),
     ('dualstage_fine', 'fine'),
     ('dualstage_sim', 'sim'),
 )
-# --composed: nodes sharing a process (dualstage_sim graph), the recorder on its own.
-COMPOSED_GRAPH = (('dualstage_sim', 'recorder'), ('dualstage_sim', 'graph'))
+# --composed: nodes sharing a process (dualstage_bringup graph), the recorder on its own.
+COMPOSED_GRAPH = (('dualstage_bag', 'recorder'), ('dualstage_bringup', 'graph'))
 COMPOSITIONS = ('none', 'all', 'split')
 # Topics whose publishers (governor, mpc, fine) the recorder must have matched before the sim
 # starts the run; /dualstage/state comes from the sim itself.
@@ -131,7 +131,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
 
     tick_log: where the sim writes its realtime timing report (dualstage_sim.tick_stats).
     composed: 'none' (a process per node), 'all' (governor, mpc, fine and sim in one
-    process, dualstage_sim graph) or 'split' (governor + mpc, then fine + sim).
+    process, dualstage_bringup graph) or 'split' (governor + mpc, then fine + sim).
     nice: niceness of the processes on the 1 kHz loop (sim and fine, or the composed graph).
     rt_priority: > 0 puts the same processes in SCHED_FIFO at that priority (once set up),
     the governor and mpc at rt_priority - 10 (at least 1).
@@ -435,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='publish /clock every N fine ticks (overrides '
                         'sim.clock_period_ticks of --params)')
     parser.add_argument('--composed', choices=COMPOSITIONS, default='none',
-                        help='nodes sharing a process and executor (dualstage_sim graph, like '
+                        help='nodes sharing a process and executor (dualstage_bringup graph, like '
                         'ROS 2 composition): none (a process per node), all (governor, mpc, '
                         'fine, sim in one), split (governor + mpc, and fine + sim: the 1 kHz '
                         'loop alone); the recorder always runs on its own (default: '

@@ -19,8 +19,8 @@ from rosgraph_msgs.msg import Clock
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_support import qos_for
-from dualstage_sim import bag_reader
-from dualstage_sim.qos_profiles import parse_offered_qos_profiles
+from dualstage_bag import bag_reader
+from dualstage_bag.qos_profiles import parse_offered_qos_profiles
 
 DEFAULT_CLOCK_HZ = 40.0  # as `ros2 bag play --clock`
 CLOCK_QOS_DEPTH = 10

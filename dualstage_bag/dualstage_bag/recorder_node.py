@@ -24,9 +24,9 @@ from rclpy.serialization import deserialize_message
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_support import qos_for
-from dualstage_sim.bag_writer import BagWriter
-from dualstage_sim.msg_definitions import full_definition
-from dualstage_sim.qos_profiles import QosProfile
+from dualstage_bag.bag_writer import BagWriter
+from dualstage_bag.msg_definitions import full_definition
+from dualstage_bag.qos_profiles import QosProfile
 
 # Wall time between two forced chunk flushes, and the period of the timer that forces them
 # when no message arrives: a chunk is closed at most FLUSH_PERIOD_S + TIMER_PERIOD_S = 0.5 s
@@ -147,7 +147,7 @@ class RecorderNode(Node):
         self._last_stamp: Optional[int] = None
         self.writer = BagWriter(self.out, flush_period_s=flush_period_s,
                                 compression=compression,
-                                custom_data={'recorder': 'dualstage_sim recorder'})
+                                custom_data={'recorder': 'dualstage_bag recorder'})
         self._write = self.writer.write
         for name, source in (attachments or {}).items():
             # written before any chunk: a killed recording keeps them too

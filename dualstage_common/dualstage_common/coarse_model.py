@@ -24,3 +24,8 @@ def discretize(axis: CoarseAxisConfig, dt_s: float) -> tuple[np.ndarray, np.ndar
     Exact for a zero-order-hold input: the exponential of the augmented matrix [[Ac, Bc], [0, 0]].
     """
     return zoh_discretize(*continuous_model(axis), dt_s)
+
+
+def coarse_acceleration_mps2(axis: CoarseAxisConfig, vel_mps: float, torque_nm: float) -> float:
+    """Return y_s'' = (L u_s - b_s y_s') / J_s (eq. 3) under the held torque [m/s^2]."""
+    return (axis.gain_n_per_nm * torque_nm - axis.damping_nspm * vel_mps) / axis.inertia_kg

@@ -1,0 +1,1 @@
+"""rosbag2-format MCAP recording: writer, reader, message definitions, QoS, recorder, replay."""

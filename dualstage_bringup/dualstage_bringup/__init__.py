@@ -1,0 +1,1 @@
+"""Bringup of the dualstage graph: the nodes as processes (judged) or composed."""
