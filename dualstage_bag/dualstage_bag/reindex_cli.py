@@ -14,6 +14,8 @@ from typing import Sequence
 from dualstage_bag import bag_reader
 from dualstage_common.cli import make_parser, parse_args
 
+MCAP_MAGIC = b'\x89MCAP0\r\n'   # the first bytes of every MCAP file (MCAP spec)
+
 EXIT_OK = 0
 EXIT_FAILED = 1   # not a recording, or unreadable
 EXIT_USAGE = 2
@@ -31,6 +33,9 @@ def main(args: Sequence[str] | None = None) -> int:
     for path in options.bags:
         try:
             mcap = bag_reader.resolve_mcap(path)
+            with open(mcap, 'rb') as stream:
+                if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                    raise ValueError('not an MCAP file (no MCAP magic at its start)')
             was_complete = bag_reader.bag_summary(mcap).complete
             report = bag_reader.repair(mcap, keep_original=not options.no_keep)
         except (OSError, ValueError) as exc:
