@@ -18,7 +18,8 @@ from dualstage_bag import bag_reader
 pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parent.parent
-SOURCE_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
+SOURCE_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag',
+                                         'dualstage_bringup')]
 N_PER_TOPIC = 40
 
 

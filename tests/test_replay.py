@@ -228,7 +228,7 @@ def test_replay_into_the_recorder_reproduces_the_recording(recording, ros_contex
 
 def test_cli_refuses_bad_options_and_answers_help(recording):
     """--rate 0 and a missing bag are usage errors (exit 2); --help needs no ROS."""
-    from dualstage_sim import replay_node
+    from dualstage_bag import replay_node
     assert replay_node.main([str(recording), '--rate', '0']) == replay_node.EXIT_USAGE
     assert replay_node.main([str(recording.parent / 'missing')]) == replay_node.EXIT_USAGE
     proc = subprocess.run([sys.executable, '-m', 'dualstage_bag.replay_node', '--help'],
@@ -239,6 +239,7 @@ def test_cli_refuses_bad_options_and_answers_help(recording):
 
 def _env():
     import os
-    paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
+    paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag',
+                                     'dualstage_bringup')]
     return dict(os.environ, PYTHONPATH=os.pathsep.join(
         [*paths, *filter(None, [os.environ.get('PYTHONPATH')])]))
