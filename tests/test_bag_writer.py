@@ -110,10 +110,13 @@ def test_mcap_reader_sees_rosbag2_layout(tmp_path, prefix):
             assert channel.message_encoding == 'cdr'
             qos = yaml.safe_load(channel.metadata['offered_qos_profiles'])
             assert isinstance(qos, list) and len(qos) == 1
-            assert all(type(qos[0][k]) is int
-                       for k in ('history', 'reliability', 'durability', 'liveliness'))
+            # bag format 9: policies by name (Jazzy)
+            assert (qos[0]['history'], qos[0]['liveliness']) == ('keep_last', 'automatic')
+            assert set(channel.metadata) == {'offered_qos_profiles', 'topic_type_hash'}
         assert yaml.safe_load(channels['/demo/b'].metadata['offered_qos_profiles'])[0][
-            'reliability'] == int(Reliability.BEST_EFFORT)
+            'reliability'] == 'best_effort'
+        assert yaml.safe_load(channels['/demo/a'].metadata['offered_qos_profiles'])[0][
+            'reliability'] == 'reliable'
         stats = summary.statistics
         assert stats.message_count == 330
         assert stats.message_start_time == 0 and stats.message_end_time == 299_000_000
@@ -124,10 +127,16 @@ def test_mcap_reader_sees_rosbag2_layout(tmp_path, prefix):
                    for ci in summary.chunk_indexes)
         assert [m.name for m in reader.iter_metadata()] == ['rosbag2']
         meta = yaml.safe_load(next(iter(reader.iter_metadata())).metadata['serialized_metadata'])
-        assert meta['version'] == 8 and meta['storage_identifier'] == 'mcap'
+        assert meta['version'] == 9 and meta['storage_identifier'] == 'mcap'
         assert meta['message_count'] == 330 and meta['ros_distro'] == 'jazzy'
         assert {t['topic_metadata']['name']: t['message_count']
                 for t in meta['topics_with_message_count']} == counts
+        # version 9: offered_qos_profiles is a YAML list in the metadata, not a string
+        for entry in meta['topics_with_message_count']:
+            qos = entry['topic_metadata']['offered_qos_profiles']
+            assert isinstance(qos, list) and qos[0]['history'] == 'keep_last'
+        on_disk = yaml.safe_load((tmp_path / 'run' / 'metadata.yaml').read_text())
+        assert on_disk == {'rosbag2_bagfile_information': meta}
         stream.seek(0)
         seq = {}
         last = -1
@@ -140,7 +149,7 @@ def test_mcap_reader_sees_rosbag2_layout(tmp_path, prefix):
 
 def test_rosbags_decodes_the_bag_directory(tmp_path, prefix):
     from rosbags.highlevel import AnyReader
-    from rosbags.interfaces import QosReliability
+    from rosbags.interfaces import QosDurability, QosHistory, QosReliability
 
     write_demo_bag(tmp_path / 'run', prefix, n=200).close()
     with AnyReader([tmp_path / 'run']) as reader:
@@ -151,6 +160,10 @@ def test_rosbags_decodes_the_bag_directory(tmp_path, prefix):
             '/demo/a': 100, '/demo/b': 100, '/demo/inner': 20}
         assert topics['/demo/b'].ext.offered_qos_profiles[0].reliability == \
             QosReliability.BEST_EFFORT
+        # rosbags maps a policy it cannot read to UNKNOWN silently: check it read them all
+        qos_a = topics['/demo/a'].ext.offered_qos_profiles[0]
+        assert (qos_a.history, qos_a.depth, qos_a.reliability, qos_a.durability) == (
+            QosHistory.KEEP_LAST, 100, QosReliability.RELIABLE, QosDurability.VOLATILE)
         seen = 0
         for connection, timestamp, raw in reader.messages(
                 connections=[topics['/demo/a'], topics['/demo/b']]):
@@ -165,6 +178,30 @@ def test_rosbags_decodes_the_bag_directory(tmp_path, prefix):
             assert connection.topic == ('/demo/a' if i % 2 == 0 else '/demo/b')
             seen += 1
         assert seen == 200
+
+
+def test_version_8_bag_for_old_readers(tmp_path, prefix):
+    # a version-8 bag (integer QoS enums, QoS as a YAML string) as Iron wrote them
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import QosReliability
+
+    write_demo_bag(tmp_path / 'old', prefix, n=40, bag_format_version=8).close()
+    meta = yaml.safe_load((tmp_path / 'old' / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information']
+    assert meta['version'] == 8
+    qos_text = meta['topics_with_message_count'][0]['topic_metadata']['offered_qos_profiles']
+    assert isinstance(qos_text, str) and qos_text.startswith('- history: 1\n')
+    with open(tmp_path / 'old' / 'old_0.mcap', 'rb') as stream:
+        reader = make_reader(stream)
+        record = yaml.safe_load(next(iter(reader.iter_metadata())).metadata[
+            'serialized_metadata'])
+        assert record == meta
+    with AnyReader([tmp_path / 'old']) as reader:
+        b = next(c for c in reader.connections if c.topic == '/demo/b')
+        assert b.ext.offered_qos_profiles[0].reliability == QosReliability.BEST_EFFORT
+    with pytest.raises(ValueError, match='bag format version'):
+        BagWriter(tmp_path / 'new', bag_format_version=10)
 
 
 def test_mcap_ros2_decodes_the_file(tmp_path, prefix):

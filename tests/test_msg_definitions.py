@@ -84,10 +84,14 @@ def test_nested_type_matches_hand_written_rosbag2_text(prefix):
     assert full_definition('demo_msgs/Sample', [str(prefix)]) == expected
 
 
-def test_qualified_names_option(prefix):
-    text = full_definition('demo_msgs/msg/Sample', [str(prefix)], qualified_names=True)
-    assert re.findall(r'^MSG: (.*)$', text, re.MULTILINE) == [
-        'demo_msgs/msg/Inner', 'builtin_interfaces/msg/Time', 'std_msgs/msg/Header']
+def test_sections_are_named_as_the_fields_spell_them(prefix):
+    # rosbag2 Jazzy and Foxglove's parser: 'MSG: std_msgs/Header', never 'std_msgs/msg/Header'
+    text = full_definition('demo_msgs/msg/Sample', [str(prefix)])
+    sections = re.findall(r'^MSG: (.*)$', text, re.MULTILINE)
+    assert sections == ['demo_msgs/Inner', 'builtin_interfaces/Time', 'std_msgs/Header']
+    assert not any('/msg/' in name for name in sections)
+    field_types = set(re.findall(r'^\s*([a-zA-Z0-9_]+/[a-zA-Z0-9_]+)[\[\s]', text, re.MULTILINE))
+    assert set(sections) <= field_types
 
 
 def test_each_dependency_once_depth_first(prefix):

@@ -129,13 +129,15 @@ def test_records_every_topic_with_stamps_as_log_times(tmp_path, ros_context):
         assert [m.log_time_ns for m in messages] == [stamp_ns(s) for s in sent[topic]]
         cls = message_class(topics.TOPIC_TYPES[topic])
         assert [deserialize_message(m.data, cls) for m in messages] == sent[topic]
-    # offered QoS = the project's QoS; schemas with qualified dependency names
-    assert '- history: 1\n  depth: 200\n  reliability: 1' in \
+    # offered QoS = the project's QoS (bag format 9: policies by name); schemas with the
+    # dependency sections named as the fields spell them (rosbag2 Jazzy, Foxglove)
+    assert '- history: keep_last\n  depth: 200\n  reliability: reliable' in \
         summary.topics[topics.REF].offered_qos_profiles
     from mcap.reader import make_reader
     with open(bag_reader.resolve_mcap(out), 'rb') as stream:
         schemas = make_reader(stream).get_summary().schemas.values()
-        assert all('MSG: std_msgs/msg/Header' in s.data.decode() for s in schemas)
+        assert all('MSG: std_msgs/Header\n' in s.data.decode() for s in schemas)
+        assert not any('MSG: std_msgs/msg/' in s.data.decode() for s in schemas)
     # an independent reader decodes every message
     with AnyReader([out]) as reader:
         seen = {}

@@ -1,5 +1,5 @@
 """
-MCAP recording in rosbag2's format (Jazzy, storage 'mcap', bag format version 8), ROS-free.
+MCAP recording in rosbag2's format (Jazzy, storage 'mcap', bag format version 9), ROS-free.
 
 On-disk layout (see README "Recordings"):
 - a path that does not end in '.mcap' is a bag directory, as `ros2 bag record -s mcap -o DIR`
@@ -36,11 +36,14 @@ from mcap.writer import Writer as McapWriter
 import yaml
 
 from .msg_definitions import full_definition, schema_name, type_description_hash
-from .qos_profiles import qos_yaml, QosLike
+from .qos_profiles import (check_version, LATEST_VERSION, offered_qos_profiles_list,
+                           parse_offered_qos_profiles, qos_yaml, QosLike)
 
 PROFILE = 'ros2'
 STORAGE_IDENTIFIER = 'mcap'
-BAG_FORMAT_VERSION = 8  # rosbag2 Jazzy: integer QoS enums, QoS as a YAML string
+# rosbag2 Jazzy writes 9: QoS policies by name, metadata.yaml's offered_qos_profiles a YAML
+# list (8: integer enums, a YAML string). 8 is kept for writing test fixtures of old bags.
+BAG_FORMAT_VERSION = LATEST_VERSION
 ROS_DISTRO = 'jazzy'
 LIBRARY = f'dualstage bag_writer; mcap-python {MCAP_VERSION}'
 METADATA_RECORD_NAME = 'rosbag2'
@@ -77,21 +80,32 @@ def _pick_compression(name: str) -> CompressionType:
     raise ValueError(f"compression must be 'auto', 'zstd', 'lz4' or 'none', got {name!r}")
 
 
+def _qos_field(text: object, version: int) -> object:
+    """Return a topic's offered_qos_profiles for metadata: a list (9) or its YAML text (8)."""
+    profiles = parse_offered_qos_profiles(str(text))
+    if version >= 9:
+        return offered_qos_profiles_list(profiles, version)
+    return qos_yaml(profiles, version)
+
+
 def rosbag2_metadata(topics: Sequence[Dict[str, object]], relative_file: str,
                      start_ns: int, end_ns: int, *, ros_distro: str = ROS_DISTRO,
-                     custom_data: Optional[Dict[str, str]] = None) -> Dict[str, object]:
+                     custom_data: Optional[Dict[str, str]] = None,
+                     version: int = BAG_FORMAT_VERSION) -> Dict[str, object]:
     """
-    Return rosbag2's BagMetadata (version 8) as a mapping, keys in rosbag2's order.
+    Return rosbag2's BagMetadata (bag format `version`, 9 by default) as a mapping.
 
-    topics: dicts with name, type, offered_qos_profiles (text), type_description_hash and
-    message_count. This mapping is the MCAP 'rosbag2' record's serialized_metadata and, under
-    'rosbag2_bagfile_information', the content of metadata.yaml.
+    Keys in rosbag2's order. topics: dicts with name, type, offered_qos_profiles (YAML text of
+    version 8 or 9), type_description_hash and message_count. This mapping is the MCAP
+    'rosbag2' record's serialized_metadata and, under 'rosbag2_bagfile_information', the
+    content of metadata.yaml.
     """
+    check_version(version)
     count = sum(int(t['message_count']) for t in topics)
     start = int(start_ns) if count else 0
     duration = max(0, int(end_ns) - int(start_ns)) if count else 0
     return {
-        'version': BAG_FORMAT_VERSION,
+        'version': version,
         'storage_identifier': STORAGE_IDENTIFIER,
         'duration': {'nanoseconds': duration},
         'starting_time': {'nanoseconds_since_epoch': start},
@@ -102,7 +116,7 @@ def rosbag2_metadata(topics: Sequence[Dict[str, object]], relative_file: str,
                     'name': str(t['name']),
                     'type': str(t['type']),
                     'serialization_format': MessageEncoding.CDR,
-                    'offered_qos_profiles': str(t['offered_qos_profiles']),
+                    'offered_qos_profiles': _qos_field(t['offered_qos_profiles'], version),
                     'type_description_hash': str(t.get('type_description_hash', '')),
                 },
                 'message_count': int(t['message_count']),
@@ -174,7 +188,9 @@ class BagWriter:
                  search_paths: Optional[Sequence[str]] = None,
                  ros_distro: str = ROS_DISTRO,
                  custom_data: Optional[Dict[str, str]] = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 bag_format_version: int = BAG_FORMAT_VERSION) -> None:
+        self.bag_format_version = check_version(bag_format_version)
         if chunk_size <= 0:
             raise ValueError(f'chunk_size must be > 0 bytes, got {chunk_size}')
         if not flush_period_s > 0:
@@ -236,8 +252,9 @@ class BagWriter:
         """
         Register `topic` of message type 'pkg/msg/Type' (or 'pkg/Type'); return its channel id.
 
-        qos: the offered QoS profile(s) (QosProfile, a list, or ready YAML text); default is
-        one KEEP_LAST(10) RELIABLE VOLATILE profile. definition: the full ros2msg text; by
+        qos: the offered QoS profile(s) (QosProfile, a list, or YAML text of bag format 8 or 9,
+        written in this bag's version); default is one KEEP_LAST(10) RELIABLE VOLATILE
+        profile. definition: the full ros2msg text; by
         default it is built from the .msg files (`msg_definitions.full_definition`).
         """
         name = schema_name(type_name)
@@ -255,12 +272,11 @@ class BagWriter:
                 schema_id = self._mcap.register_schema(
                     name=name, encoding=SchemaEncoding.ROS2, data=text.encode('utf-8'))
                 self._schemas[name] = schema_id
-            qos_text = qos_yaml(qos)
+            qos_text = qos_yaml(qos, self.bag_format_version)
             if type_hash is None:
                 type_hash = type_description_hash(name, self._search_paths)
-            metadata = {'offered_qos_profiles': qos_text}
-            if type_hash:
-                metadata['topic_type_hash'] = type_hash
+            # both keys always, as rosbag2's MCAP plugin writes them (the hash may be '')
+            metadata = {'offered_qos_profiles': qos_text, 'topic_type_hash': type_hash}
             channel_id = self._mcap.register_channel(
                 topic=topic, message_encoding=MessageEncoding.CDR, schema_id=schema_id,
                 metadata=metadata)
@@ -371,7 +387,8 @@ class BagWriter:
         start = self._durable_start_ns if durable_only else self._start_ns
         end = self._durable_end_ns if durable_only else self._end_ns
         return rosbag2_metadata(topics, self.mcap_path.name, start or 0, end,
-                                ros_distro=self._ros_distro, custom_data=self._custom_data)
+                                ros_distro=self._ros_distro, custom_data=self._custom_data,
+                                version=self.bag_format_version)
 
     def _write_metadata_yaml(self) -> None:
         if self.bag_dir is not None:

@@ -160,16 +160,16 @@ def parse_dependencies(text: str, package: str,
     return sorted(deps)
 
 
-def full_definition(type_name: str, search_paths: Optional[Sequence[str]] = None, *,
-                    qualified_names: bool = False) -> str:
+def full_definition(type_name: str, search_paths: Optional[Sequence[str]] = None) -> str:
     """
     Return the ros2msg schema text of `type_name` as rosbag2 (Jazzy) writes it to MCAP.
 
     The type's .msg text verbatim, then for each dependency, depth first, each once (sorted
     per message, as rosbag2 does), a newline, a line of 80 '=', a line 'MSG: pkg/Type' and
-    the dependency's text. rosbag2 names dependencies as written in the field ('pkg/Type');
-    qualified_names=True writes 'pkg/msg/Type' instead (both forms are read by rosbag2,
-    Foxglove, mcap_ros2 and rosbags).
+    the dependency's text. The dependency is named exactly as the field spells it
+    ('std_msgs/Header', not 'std_msgs/msg/Header'), as rosbag2 Jazzy's
+    LocalMessageDefinitionSource does: Foxglove's parser (@foxglove/rosmsg) looks a field's
+    type up by that spelling and rejects a schema whose section names differ.
     """
     root = split_type_name(type_name)
     seen: Set[Tuple[str, str]] = set()
@@ -185,8 +185,7 @@ def full_definition(type_name: str, search_paths: Optional[Sequence[str]] = None
             if key in seen:
                 continue
             seen.add(key)
-            label = f'{key[0]}/msg/{key[1]}' if qualified_names else dep
-            parts.append(f'\n{DELIMITER}\nMSG: {label}\n')
+            parts.append(f'\n{DELIMITER}\nMSG: {dep}\n')
             parts.append(append_recursive(key[0], key[1], depth - 1))
         return ''.join(parts)
 

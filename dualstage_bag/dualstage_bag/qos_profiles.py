@@ -1,4 +1,11 @@
-"""rosbag2's `offered_qos_profiles` YAML (Jazzy, bag format version 8) without rclpy."""
+"""
+rosbag2's `offered_qos_profiles` (bag format version 9, as Jazzy writes it) without rclpy.
+
+Version 9 (Jazzy) names the policies ('keep_last', 'reliable', 'volatile', 'automatic'; the
+names of rmw's qos_string_conversions) and stores the profiles in metadata.yaml as a YAML list;
+version 8 (Iron, and Jazzy bags written by this project before issue 15) used the rmw enum
+integers and a YAML text. Both are read.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +21,10 @@ import yaml
 INFINITE_SEC = 9223372036
 INFINITE_NSEC = 854775807
 FOXY_FASTRTPS_INFINITE = (2147483647, 4294967295)
+FOXY_CONNEXT_INFINITE = (2147483647, 2147483647)
+FOXY_CYCLONEDDS_INFINITE = (9223372036, 854775807)  # 0x7FFF_FFFF_FFFF_FFFF ns, = INFINITE
+LATEST_VERSION = 9  # bag format version rosbag2 Jazzy writes
+SUPPORTED_VERSIONS = (8, 9)
 
 
 class History(enum.IntEnum):
@@ -56,6 +67,32 @@ class Liveliness(enum.IntEnum):
     BEST_AVAILABLE = 5
 
 
+# Policy names of bag format 9 (rmw's *_policy_to_str); a value without a name (UNKNOWN, and
+# the deprecated MANUAL_BY_NODE) is written 'unknown', as rosbag2 does for UNKNOWN.
+_POLICY_NAMES: Dict[type, Dict[int, str]] = {
+    History: {0: 'system_default', 1: 'keep_last', 2: 'keep_all'},
+    Reliability: {0: 'system_default', 1: 'reliable', 2: 'best_effort', 4: 'best_available'},
+    Durability: {0: 'system_default', 1: 'transient_local', 2: 'volatile',
+                 4: 'best_available'},
+    Liveliness: {0: 'system_default', 1: 'automatic', 3: 'manual_by_topic',
+                 5: 'best_available'},
+}
+UNKNOWN_NAME = 'unknown'
+
+
+def policy_name(value: enum.IntEnum) -> str:
+    """Return the bag format 9 name of a policy value ('keep_last', ...; else 'unknown')."""
+    return _POLICY_NAMES[type(value)].get(int(value), UNKNOWN_NAME)
+
+
+def check_version(version: int) -> int:
+    """Return `version` if this module writes it (8 or 9), else raise ValueError."""
+    if isinstance(version, bool) or version not in SUPPORTED_VERSIONS:
+        raise ValueError(f'bag format version must be one of {list(SUPPORTED_VERSIONS)}, '
+                         f'got {version!r}')
+    return int(version)
+
+
 @dataclass(frozen=True)
 class Duration:
     """An rmw_time_t: seconds and nanoseconds."""
@@ -76,8 +113,8 @@ class Duration:
     @property
     def is_infinite(self) -> bool:
         """Return True for RMW_DURATION_INFINITE or the Foxy-era Fast DDS value."""
-        return ((self.sec, self.nsec) == (INFINITE_SEC, INFINITE_NSEC)
-                or (self.sec, self.nsec) == FOXY_FASTRTPS_INFINITE)
+        return (self.sec, self.nsec) in ((INFINITE_SEC, INFINITE_NSEC), FOXY_FASTRTPS_INFINITE,
+                                         FOXY_CONNEXT_INFINITE)
 
 
 INFINITE = Duration()
@@ -122,19 +159,28 @@ class QosProfile:
             elif isinstance(value, dict):
                 object.__setattr__(self, name, Duration(int(value['sec']), int(value['nsec'])))
 
-    def to_dict(self) -> Dict[str, Any]:
-        """Return the rosbag2 v8 mapping: integer enums, {sec, nsec} durations, in its order."""
+    def to_dict(self, version: int = LATEST_VERSION) -> Dict[str, Any]:
+        """
+        Return rosbag2's mapping of the profile, keys in its order, {sec, nsec} durations.
+
+        version 9: policies by name ('keep_last', ...); version 8: rmw enum integers.
+        """
+        check_version(version)
+
         def duration(d: Duration) -> Dict[str, int]:
             return {'sec': int(d.sec), 'nsec': int(d.nsec)}
 
+        def policy(value: enum.IntEnum) -> Any:
+            return int(value) if version < 9 else policy_name(value)
+
         return {
-            'history': int(self.history),
+            'history': policy(self.history),
             'depth': int(self.depth),
-            'reliability': int(self.reliability),
-            'durability': int(self.durability),
+            'reliability': policy(self.reliability),
+            'durability': policy(self.durability),
             'deadline': duration(self.deadline),
             'lifespan': duration(self.lifespan),
-            'liveliness': int(self.liveliness),
+            'liveliness': policy(self.liveliness),
             'liveliness_lease_duration': duration(self.liveliness_lease_duration),
             'avoid_ros_namespace_conventions': bool(self.avoid_ros_namespace_conventions),
         }
@@ -143,20 +189,31 @@ class QosProfile:
 QosLike = Union[QosProfile, Sequence[QosProfile], str, None]
 
 
-def offered_qos_profiles_yaml(profiles: Union[QosProfile, Sequence[QosProfile]]) -> str:
+def offered_qos_profiles_list(profiles: Union[QosProfile, Sequence[QosProfile]],
+                              version: int = LATEST_VERSION) -> List[Dict[str, Any]]:
+    """Return the profiles as rosbag2 puts them in metadata.yaml from version 9: a list."""
+    if isinstance(profiles, QosProfile):
+        profiles = [profiles]
+    return [profile.to_dict(version) for profile in profiles]
+
+
+def offered_qos_profiles_yaml(profiles: Union[QosProfile, Sequence[QosProfile]],
+                              version: int = LATEST_VERSION) -> str:
     """
     Return the YAML text rosbag2 stores for a topic's offered QoS profiles.
 
-    The same block-style sequence yaml-cpp's YAML::Dump emits (keys in rosbag2's order, no
-    trailing newline); an empty list is '[]'.
+    This is the MCAP channel's 'offered_qos_profiles' metadata (and, up to version 8, the
+    string in metadata.yaml): the same block-style sequence yaml-cpp's YAML::Dump emits (keys
+    in rosbag2's order, no trailing newline); an empty list is '[]'.
     """
+    check_version(version)
     if isinstance(profiles, QosProfile):
         profiles = [profiles]
     if not profiles:
         return '[]'
     lines: List[str] = []
     for profile in profiles:
-        entries = list(profile.to_dict().items())
+        entries = list(profile.to_dict(version).items())
         for index, (key, value) in enumerate(entries):
             prefix = '- ' if index == 0 else '  '
             if isinstance(value, dict):
@@ -171,8 +228,12 @@ def offered_qos_profiles_yaml(profiles: Union[QosProfile, Sequence[QosProfile]])
 
 def _enum_value(enum_cls: type, value: Any) -> int:
     if isinstance(value, str) and not value.lstrip('-').isdigit():
-        # bag format 9 (newer distros) writes lower-case names
-        return int(enum_cls[value.upper()])
+        # bag format 9 writes lower-case names
+        try:
+            return int(enum_cls[value.upper()])
+        except KeyError:
+            raise ValueError(f'{enum_cls.__name__.lower()} policy {value!r} is not one of '
+                             f'{sorted(n.lower() for n in enum_cls.__members__)}') from None
     return int(enum_cls(int(value)))
 
 
@@ -180,13 +241,18 @@ def parse_offered_qos_profiles(text: Union[str, List[Dict[str, Any]], None]) -> 
     """Parse offered_qos_profiles (v8 integer enums or v9 names; YAML text or list)."""
     if text is None or text == '':
         return []
-    items = yaml.safe_load(text) if isinstance(text, str) else text
+    try:
+        items = yaml.safe_load(text) if isinstance(text, str) else text
+    except yaml.YAMLError as exc:
+        raise ValueError(f'offered_qos_profiles is not valid YAML ({exc})') from None
     if items is None:
         return []
     if not isinstance(items, list):
-        raise ValueError(f'offered_qos_profiles is not a YAML list: {text!r}')
+        raise ValueError(f'offered_qos_profiles is not a YAML list: {text!r:.200}')
     out = []
     for item in items:
+        if not isinstance(item, dict):
+            raise ValueError(f'offered_qos_profiles entry is not a mapping: {item!r:.200}')
         def duration(key: str) -> Duration:
             value = item.get(key) or {}
             return Duration(int(value.get('sec', INFINITE_SEC)),
@@ -207,11 +273,26 @@ def parse_offered_qos_profiles(text: Union[str, List[Dict[str, Any]], None]) -> 
     return out
 
 
-def qos_yaml(qos: QosLike) -> str:
-    """Return offered_qos_profiles text for a profile, a list of them, ready text or None."""
+def as_profiles(qos: QosLike) -> List[QosProfile]:
+    """
+    Return the profiles of a profile, a list of them, YAML text (version 8 or 9) or None.
+
+    None is one KEEP_LAST(10) RELIABLE VOLATILE profile (rclpy's default publisher QoS).
+    """
     if qos is None:
-        return offered_qos_profiles_yaml([QosProfile()])
+        return [QosProfile()]
     if isinstance(qos, str):
-        parse_offered_qos_profiles(qos)  # validate
-        return qos
-    return offered_qos_profiles_yaml(qos)
+        return parse_offered_qos_profiles(qos)
+    if isinstance(qos, QosProfile):
+        return [qos]
+    return list(qos)
+
+
+def qos_yaml(qos: QosLike, version: int = LATEST_VERSION) -> str:
+    """
+    Return offered_qos_profiles text in `version` for a profile, a list, text or None.
+
+    Text of either version is parsed and written again in `version` (a version-8 bag being
+    repaired gets version-9 QoS, as its new metadata says 9).
+    """
+    return offered_qos_profiles_yaml(as_profiles(qos), version)

@@ -158,7 +158,7 @@ class RecorderNode(Node):
         for topic, type_name in topics.TOPIC_TYPES.items():
             qos = qos_for(topic)
             self.writer.add_topic(topic, type_name, qos=offered_qos(qos),
-                                  definition=full_definition(type_name, qualified_names=True))
+                                  definition=full_definition(type_name))
             sub_qos = qos_for(topic)
             sub_qos.depth = max(int(qos.depth), int(queue_depth))
             callbacks = SubscriptionEventCallbacks(
