@@ -26,6 +26,49 @@ die() { echo "bootstrap: error: $*" >&2; exit 1; }
 say() { echo "bootstrap: $*"; }
 sha() { sha256sum | cut -c1-64; }
 
+# run_with_progress LOG STATUS_FN CMD...: run CMD with its output in LOG; every
+# PROGRESS_PERIOD_S seconds print "bootstrap:   <STATUS_FN LOG> (<elapsed> s)" so that a long
+# step is never silent. Returns CMD's exit status.
+PROGRESS_PERIOD_S="${PROGRESS_PERIOD_S:-5}"
+run_with_progress() {
+    local log="$1" status_fn="$2" pid rc start waited errexit=0
+    shift 2
+    [[ $- == *e* ]] && errexit=1
+    start=$SECONDS
+    "$@" > "$log" 2>&1 &
+    pid=$!
+    while kill -0 "$pid" 2>/dev/null; do
+        waited=0
+        while (( waited < PROGRESS_PERIOD_S * 10 )) && kill -0 "$pid" 2>/dev/null; do
+            sleep 0.1
+            waited=$((waited + 1))
+        done
+        kill -0 "$pid" 2>/dev/null || break
+        say "  $("$status_fn" "$log") ($((SECONDS - start)) s)"
+    done
+    set +e
+    wait "$pid"
+    rc=$?
+    (( errexit )) && set -e
+    return $rc
+}
+pip_status() {
+    local collected
+    collected="$(grep -cE '^(Collecting|Requirement already satisfied) ' "$1" 2>/dev/null || true)"
+    if grep -q '^Installing collected packages' "$1" 2>/dev/null; then
+        echo "pip: installing ${collected:-0} downloaded packages"
+    else
+        echo "pip: ${collected:-0} of $PIN_COUNT pins fetched$(grep -o 'Downloading [^ ]*' "$1" \
+            2>/dev/null | tail -n1 | sed 's/^Downloading /, now /')"
+    fi
+}
+colcon_status() {
+    local last
+    last="$(grep -E '^(Starting|Finished) +[<>]{3}' "$1" 2>/dev/null | tail -n1 || true)"
+    echo "colcon: ${last:-starting} ($(grep -c '^Finished' "$1" 2>/dev/null || true) of ${#CHANGED[@]} built)"
+}
+npm_status() { echo "npm ci: installing $(basename "$(dirname "$1")")"; }
+
 cd "$ROOT"
 [[ -f "$LOCK" ]] || die "requirements.lock not found in $ROOT"
 
@@ -120,11 +163,12 @@ for line in open(sys.argv[1]):
         print(line)
 EOF
     fi
-    say "installing pinned packages from requirements.lock ($(grep -c '==' "$REQ") pins; log .venv/.dualstage/pip.log)"
-    pip_args=(--disable-pip-version-check --no-deps)
+    PIN_COUNT="$(grep -c '==' "$REQ" || true)"
+    say "installing pinned packages from requirements.lock ($PIN_COUNT pins; log .venv/.dualstage/pip.log)"
+    pip_args=(--disable-pip-version-check --no-deps --progress-bar off)
     [[ $FORCE == 1 ]] && pip_args+=(--force-reinstall)
-    if ! "$VPY" -m pip install "${pip_args[@]}" -r "$REQ" \
-            > "$STAMPS/pip.log" 2>&1; then
+    if ! run_with_progress "$STAMPS/pip.log" pip_status \
+            "$VPY" -m pip install "${pip_args[@]}" -r "$REQ"; then
         log="$STAMPS/pip.log"
         if grep -qiE "Could not fetch|NewConnectionError|Max retries exceeded|Name or service not known|Temporary failure in name resolution|Network is unreachable|ConnectTimeout|ReadTimeout|ProxyError|SSLError" "$log"; then
             why="$(grep -m1 -oE "Failed to establish a new connection: [^')]*|Temporary failure in name resolution|Name or service not known|Network is unreachable|Read timed out|Connect(ion)? ?[Tt]imeout[^')]*|SSLError[^')]*|ProxyError[^')]*" "$log" || true)"
@@ -143,6 +187,28 @@ EOF
     echo "$DEPS_KEY" > "$STAMPS/deps"
 else
     say "pinned packages up to date"
+fi
+
+# --- node packages of the Foxglove check (tools/foxglove_check) ---------------------------
+# The libraries Foxglove decodes recordings with, pinned by package-lock.json; the tests use
+# them to check that every recording opens in Foxglove. Skipped (with a note) without npm.
+FOX="$ROOT/tools/foxglove_check"
+if [[ -f "$FOX/package-lock.json" ]]; then
+    NPM_KEY="$( (cat "$FOX/package-lock.json"; node --version 2>/dev/null || true) | sha)"
+    if [[ $FORCE == 0 && -d "$FOX/node_modules" \
+          && "$(cat "$FOX/node_modules/.dualstage-npm" 2>/dev/null)" == "$NPM_KEY" ]]; then
+        say "node packages up to date (tools/foxglove_check)"
+    elif ! command -v npm >/dev/null 2>&1 || ! command -v node >/dev/null 2>&1; then
+        say "note: node/npm not found: tools/foxglove_check not installed (the Foxglove" \
+            "decoding tests will be skipped, or fail under make test)"
+    else
+        say "npm ci in tools/foxglove_check ($(grep -c '"node_modules/' "$FOX/package-lock.json") packages; log tools/foxglove_check/npm.log)"
+        if ! (cd "$FOX" && run_with_progress "$FOX/npm.log" npm_status \
+                npm ci --no-audit --no-fund); then
+            die "npm ci failed in tools/foxglove_check: $(grep -m1 -i 'err' "$FOX/npm.log" | cut -c1-200); see $FOX/npm.log"
+        fi
+        echo "$NPM_KEY" > "$FOX/node_modules/.dualstage-npm"
+    fi
 fi
 
 # --- workspace ----------------------------------------------------------------------------
@@ -213,11 +279,11 @@ say "colcon build: ${CHANGED[*]}"
     set +e
     # `python -m colcon` so that setup.py runs on the venv's interpreter and the installed
     # executables get its shebang (a system colcon would give them /usr/bin/python3)
-    "$VENV/bin/python" -m colcon build --symlink-install --packages-select "${CHANGED[@]}" \
+    run_with_progress log/bootstrap-colcon.log colcon_status \
+        "$VENV/bin/python" -m colcon build --symlink-install --packages-select "${CHANGED[@]}" \
         --parallel-workers "$(nproc)" \
         --event-handlers console_cohesion- console_start_end+ summary+ \
-        --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$VENV/bin/python" \
-        > log/bootstrap-colcon.log 2>&1
+        --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$VENV/bin/python"
     rc=$?
     grep -E '^(Starting|Finished|Failed|Aborted) +[<>]{3}|^Summary:|^  [0-9]+ packages? (failed|aborted)' \
         log/bootstrap-colcon.log | sed 's/^/  /'
