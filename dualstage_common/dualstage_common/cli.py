@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from typing import Sequence
 
@@ -15,8 +16,13 @@ EXECUTOR_ENV = 'DUALSTAGE_EXECUTOR'
 PROFILE_ENV = 'DUALSTAGE_PROFILE_DIR'
 
 ROS_ARGS_EPILOG = (
-    'ROS arguments go after --ros-args, e.g. '
-    '--ros-args --params-file config/default.yaml -p use_sim_time:=true -r __node:=my_name')
+    'ROS arguments go after --ros-args, e.g.\n'
+    '  --ros-args --params-file config/default.yaml -p use_sim_time:=true -r __node:=my_name\n'
+    'Every node reads the same params YAML (config/default.yaml); without one it uses the\n'
+    'defaults of its parameters.')
+# Parameters a node cannot start without; its --help names them (make_parser(required=...)).
+PATTERN_FILE_HELP = ('pattern_file', 'the pattern CSV (x,y[,dwell_s] in metres), e.g. '
+                     '-p pattern_file:=config/patterns/grid.csv')
 
 
 def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -42,11 +48,22 @@ def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
     return own, ros
 
 
-def make_parser(prog: str, description: str | None) -> argparse.ArgumentParser:
-    """Return an ArgumentParser whose help also says how to pass ROS arguments."""
+def make_parser(prog: str, description: str | None,
+                required: Sequence[tuple[str, str]] = ()) -> argparse.ArgumentParser:
+    """
+    Return an ArgumentParser whose help also says how to pass ROS arguments.
+
+    required: (ROS argument or parameter, what it is) pairs the node needs, listed in --help
+    under "required ROS arguments" (e.g. PATTERN_FILE_HELP).
+    """
     summary = (description or '').strip().splitlines()
+    epilog = ROS_ARGS_EPILOG
+    if required:
+        lines = [f'  {name}: {text}' for name, text in required]
+        epilog = 'required ROS arguments:\n' + '\n'.join(lines) + '\n\n' + ROS_ARGS_EPILOG
     return argparse.ArgumentParser(
-        prog=prog, description=summary[0] if summary else None, epilog=ROS_ARGS_EPILOG)
+        prog=prog, description=summary[0] if summary else None, epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 def parse_args(parser: argparse.ArgumentParser,
@@ -61,3 +78,20 @@ def parse_args(parser: argparse.ArgumentParser,
     own, ros = split_ros_args(argv)
     namespace = parser.parse_args(own)
     return namespace, [parser.prog] + ros
+
+
+def params_files(ros_args: Sequence[str]) -> list[str]:
+    """Return the files of every `--params-file FILE` inside the --ros-args sections."""
+    _, ros = split_ros_args(ros_args)
+    return [ros[i + 1] for i, arg in enumerate(ros[:-1]) if arg == '--params-file']
+
+
+def ros_param_arg(name: str, value: str) -> str:
+    """
+    Return `name:=value` for `--ros-args -p` with value as a YAML string, whatever it holds.
+
+    rcl parses the text after ':=' as YAML, so a path with ' #' (a comment), ': ' (a mapping)
+    or one that looks like a number or `true` would not arrive as that string. A JSON string
+    literal is a YAML double-quoted scalar: every character arrives unchanged.
+    """
+    return f'{name}:={json.dumps(str(value), ensure_ascii=False)}'

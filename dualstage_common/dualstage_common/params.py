@@ -5,16 +5,125 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+import re
 import typing
 from typing import Any, ClassVar, Iterable, Mapping, TypeVar
+import unicodedata
 
 import yaml
+
+from .input_files import InputFileError, PARAMS_MAX_BYTES, read_input_file
 
 C = TypeVar('C')
 
 
 class ParamError(ValueError):
     """A parameter file or value that cannot be used; the message names the file and key."""
+
+
+class _StrictYamlError(yaml.YAMLError):
+    """What the strict params loader refuses (alias, duplicate key, odd numeral), with line."""
+
+
+# Numerals as rcl's params parser and a reader expect them. PyYAML (YAML 1.1) also takes
+# '1_000', '0.0_1', '010' (octal 8), '0x1f', '1:30' (sexagesimal 90) and reads '1e-3' as a
+# string: the first five are refused, the exponent form is a float, as in ROS 2.
+_STRICT_INT = re.compile(r'[-+]?(0|[1-9][0-9]*)')
+_STRICT_FLOAT = re.compile(
+    r'[-+]?([0-9]+\.[0-9]*|\.[0-9]+)([eE][-+]?[0-9]+)?|[-+]?[0-9]+[eE][-+]?[0-9]+'
+    r'|[-+]?\.(inf|Inf|INF)|\.(nan|NaN|NAN)')
+_EXPONENT_FLOAT = re.compile(r'^[-+]?([0-9]+(\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$')
+_NUMBER_LIKE = re.compile(r'[-+]?[0-9._:]*[0-9][0-9._:eE+-]*')
+
+
+class _StrictParamsLoader(yaml.SafeLoader):
+    """
+    SafeLoader for params files: bounded and unambiguous.
+
+    No aliases (rcl's own parser refuses them too; an alias bomb expands to gigabytes), no
+    duplicate keys (YAML forbids them; PyYAML silently keeps the last), only plain decimal
+    numerals (no '1_000', '0.0_1', octal, hex, sexagesimal, non-ASCII digits).
+    """
+
+    def compose_node(self, parent, index):  # noqa: D102 - PyYAML hook
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise _StrictYamlError(
+                f'line {event.start_mark.line + 1}: alias *{event.anchor} refused: aliases '
+                '(and merge keys) are not supported in params files, as in ROS 2')
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):  # noqa: D102 - PyYAML hook
+        if isinstance(node, yaml.MappingNode):
+            first: dict = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    hash(key)
+                except TypeError:
+                    continue  # PyYAML's own error names it below
+                if key in first:
+                    raise _StrictYamlError(
+                        f'duplicate key {key!r} at line {line} (first at line {first[key]})')
+                first[key] = line
+        return super().construct_mapping(node, deep=deep)
+
+    def construct_yaml_int(self, node):  # noqa: D102 - PyYAML hook
+        _check_numeral(node, _STRICT_INT, 'integer')
+        return super().construct_yaml_int(node)
+
+    def construct_yaml_float(self, node):  # noqa: D102 - PyYAML hook
+        _check_numeral(node, _STRICT_FLOAT, 'number')
+        return super().construct_yaml_float(node)
+
+    def construct_yaml_str(self, node):  # noqa: D102 - PyYAML hook
+        value = super().construct_yaml_str(node)
+        if node.style is None and any(not ch.isascii() and ch.isdigit() for ch in value):
+            folded = unicodedata.normalize('NFKC', value)
+            if _NUMBER_LIKE.fullmatch(folded.strip()):
+                raise _StrictYamlError(
+                    f'line {node.start_mark.line + 1}: {value!r} is written with non-ASCII '
+                    f'digits: write {folded.strip()!r} (or quote it to mean a string)')
+        return value
+
+
+def _check_numeral(node: yaml.ScalarNode, pattern: re.Pattern, kind: str) -> None:
+    if node.style is None and not pattern.fullmatch(node.value):
+        raise _StrictYamlError(
+            f'line {node.start_mark.line + 1}: {node.value!r} is not a plain decimal {kind} '
+            "(no '_' separators, octal, hex or sexagesimal forms): write it as e.g. "
+            "'0.01', '1000' or '1e-3'")
+
+
+_StrictParamsLoader.add_constructor('tag:yaml.org,2002:int',
+                                    _StrictParamsLoader.construct_yaml_int)
+_StrictParamsLoader.add_constructor('tag:yaml.org,2002:float',
+                                    _StrictParamsLoader.construct_yaml_float)
+_StrictParamsLoader.add_constructor('tag:yaml.org,2002:str',
+                                    _StrictParamsLoader.construct_yaml_str)
+_StrictParamsLoader.add_constructor('tag:yaml.org,2002:map',
+                                    _StrictParamsLoader.construct_yaml_map)
+_StrictParamsLoader.add_implicit_resolver('tag:yaml.org,2002:float', _EXPONENT_FLOAT,
+                                          list('-+0123456789'))
+
+
+def parse_params_yaml(text: str, source: str) -> Any:
+    """
+    Return the document of a params YAML text, refusing aliases, duplicates, odd numerals.
+
+    Raise ParamError naming `source`, the line and the reason.
+    """
+    try:
+        return yaml.load(text, Loader=_StrictParamsLoader)  # noqa: S506 - a SafeLoader
+    except _StrictYamlError as exc:
+        raise ParamError(f'{source}: not valid YAML for ROS 2 parameters ({exc})') from None
+    except yaml.YAMLError as exc:
+        raise ParamError(f'{source}: not valid YAML ({exc})') from None
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+        # PyYAML's constructors raise these on e.g. `2001-02-30` (an impossible date) or
+        # nesting deeper than the interpreter's recursion limit.
+        raise ParamError(f'{source}: not valid YAML ({type(exc).__name__}: {exc})') from None
 
 
 def param_field(default: Any, description: str, *, lb: float | None = None,
@@ -90,29 +199,39 @@ def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return flat
 
 
+def _read_params_doc(path: Path) -> Any:
+    """Return the YAML document of a params file (bounded read, strict parse)."""
+    try:
+        data = read_input_file(path, max_bytes=PARAMS_MAX_BYTES, what='params file')
+    except InputFileError as exc:
+        raise ParamError(str(exc)) from None
+    try:
+        text = data.decode('utf-8-sig')
+    except UnicodeDecodeError as exc:
+        raise ParamError(f'{path}: not UTF-8 text (byte {exc.start}): a binary file, not a '
+                         'params YAML') from None
+    if '\x00' in text:
+        raise ParamError(f'{path}: not a params YAML: binary data (a NUL byte at offset '
+                         f'{data.index(0)})')
+    if not text.strip() or all(not line.strip() or line.lstrip().startswith('#')
+                               for line in text.splitlines()):
+        raise ParamError(f'{path}: params file is empty (expected "/**:" with '
+                         '"ros__parameters:")')
+    return parse_params_yaml(text, str(path))
+
+
 def load_params_yaml(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
     """
     Read a ROS 2 params YAML into flat dotted parameter names.
 
     Parameters under `/**` apply to every node; a section named after `node_name` (with or
     without a leading slash) overrides them, as in rclpy. Raise ParamError on a missing file,
-    bad YAML or a file without any `ros__parameters` section.
+    one that is not a regular file or over PARAMS_MAX_BYTES (refused without reading it), an
+    empty or binary file, bad YAML (aliases, duplicate keys and odd numerals included: see
+    parse_params_yaml) or a file without any `ros__parameters` section.
     """
     path = Path(path)
-    try:
-        text = path.read_bytes().decode('utf-8-sig')
-    except OSError as exc:
-        raise ParamError(f'{path}: cannot read params file ({exc.strerror})') from exc
-    except UnicodeDecodeError as exc:
-        raise ParamError(f'{path}: not UTF-8 text (byte {exc.start})') from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ParamError(f'{path}: not valid YAML ({exc})') from exc
-    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
-        # PyYAML's constructors raise these on e.g. `2001-02-30` (an impossible date) or
-        # nesting deeper than the interpreter's recursion limit.
-        raise ParamError(f'{path}: not valid YAML ({type(exc).__name__}: {exc})') from None
+    doc = _read_params_doc(path)
     if not isinstance(doc, Mapping):
         raise ParamError(f'{path}: expected a mapping of node names to ros__parameters')
     sections = []
@@ -137,6 +256,26 @@ def load_params_yaml(path: str | Path, node_name: str | None = None) -> dict[str
             raise ParamError(f'{path}: section {key!r}: nesting too deep (recursive '
                              'alias?)') from None
     return flat
+
+
+def check_params_file(path: str | Path) -> None:
+    """
+    Refuse a params file that rcl should not be handed, with one clear line (ParamError).
+
+    The checks of load_params_yaml that do not depend on the node: a bounded regular file,
+    UTF-8 text, not empty, strict YAML (no aliases, duplicate keys or odd numerals) whose top
+    level maps node names to `ros__parameters` mappings. A node calls it on each
+    `--params-file` before rclpy.init, whose own parser would raise a traceback (binary file)
+    or take an empty file silently.
+    """
+    path = Path(path)
+    doc = _read_params_doc(path)
+    if not isinstance(doc, Mapping) or not doc:
+        raise ParamError(f'{path}: expected a mapping of node names to ros__parameters')
+    for key, section in doc.items():
+        if not isinstance(section, Mapping) or not isinstance(
+                section.get('ros__parameters'), Mapping):
+            raise ParamError(f'{path}: section {key!r} has no ros__parameters mapping')
 
 
 def config_keys(cls: type, prefix: str) -> list[str]:

@@ -6,10 +6,17 @@ import csv
 from dataclasses import dataclass
 import math
 from pathlib import Path
+import re
 from typing import Sequence
 import warnings
 
 import numpy as np
+
+from .input_files import InputFileError, PATTERN_MAX_BYTES, read_input_file
+
+# A cell's number: plain ASCII decimal, optional exponent. Python's float() also takes
+# '0.0_1' and full-width or other non-ASCII digits ('１２'): refused, not guessed.
+_DECIMAL = re.compile(r'[-+]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?')
 
 
 class PatternError(ValueError):
@@ -68,7 +75,9 @@ def load_pattern_csv(path: str | Path, reach_m: tuple[float, float] | None = Non
 
     reach_m is the reachable half-range per axis (coarse stroke plus fine field); a target
     outside it is refused. Every refusal names the file, the row (1 = header) and the reason.
-    The file is UTF-8 (a byte-order mark is allowed).
+    The file is UTF-8 (a byte-order mark is allowed), a regular file of at most
+    PATTERN_MAX_BYTES (a FIFO or device is refused without reading it). Numbers are plain ASCII
+    decimals ('0.01', '-2.5e-3'); '0.0_1' or full-width digits are refused, not guessed.
 
     Duplicates: a target equal to the previous one is refused (a zero-length move is a typo,
     not a visit). A later return to an earlier target is legitimate (re-inspecting a point)
@@ -80,9 +89,9 @@ def load_pattern_csv(path: str | Path, reach_m: tuple[float, float] | None = Non
     path = Path(path)
     src = str(path)
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise PatternError(f'{src}: cannot read pattern file ({exc.strerror})') from exc
+        data = read_input_file(path, max_bytes=PATTERN_MAX_BYTES, what='pattern file')
+    except InputFileError as exc:
+        raise PatternError(str(exc)) from None
     try:
         text = data.decode('utf-8-sig')
     except UnicodeDecodeError as exc:
@@ -152,6 +161,10 @@ def _parse_rows(src: str, lines: list[str], reach_m: tuple[float, float] | None)
                     f'{src}: row {row_no}: {name}={cell!r} is not a number') from None
             if not math.isfinite(v):
                 raise PatternError(f'{src}: row {row_no}: {name}={cell!r} is not finite')
+            if not _DECIMAL.fullmatch(cell):
+                raise PatternError(
+                    f'{src}: row {row_no}: {name}={cell!r} is not a plain decimal number '
+                    "(ASCII digits, no '_'): write it as e.g. 0.01 or -2.5e-3")
             values.append(v)
         x, y = values[0], values[1]
         dw = values[2] if idw is not None else 0.0

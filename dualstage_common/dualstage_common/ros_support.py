@@ -11,12 +11,14 @@ from typing import Any, Callable, Sequence
 from rcl_interfaces.msg import ParameterDescriptor
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dualstage_common import topics
-from dualstage_common.cli import EXECUTOR_ENV, PROFILE_ENV
+from dualstage_common.cli import EXECUTOR_ENV, params_files, PROFILE_ENV
+from dualstage_common.params import check_params_file, ParamError
 from dualstage_common.plant_config import AXES, CoarseAxisConfig, FineAxisConfig, PlantConfig
 from dualstage_common.plant_config import TimingConfig
 from dualstage_common.scheduling import rt_priority_from_env, set_fifo_priority
@@ -67,7 +69,20 @@ def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> in
 
 def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
               body: Callable[[Node, SingleThreadedExecutor], None]) -> int:
-    rclpy.init(args=list(ros_argv))
+    # rcl would take an empty params file silently and answer a binary one, a FIFO or an
+    # alias bomb with a traceback or a hang: check each one first, one line and exit 2.
+    for path in params_files(ros_argv):
+        try:
+            check_params_file(path)
+        except ParamError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 2
+    try:
+        rclpy.init(args=list(ros_argv))
+    except RCLError as exc:
+        print(f'error: ROS arguments refused by rcl: {str(exc).splitlines()[0]}',
+              file=sys.stderr)
+        return 2
     node = None
     try:
         try:

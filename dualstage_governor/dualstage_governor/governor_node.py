@@ -8,7 +8,7 @@ from typing import Sequence
 from rclpy.node import Node
 
 from dualstage_common import topics
-from dualstage_common.cli import make_parser, parse_args
+from dualstage_common.cli import make_parser, parse_args, PATTERN_FILE_HELP
 from dualstage_common.horizon import EventKind, GovernorEvent as CoreEvent, GovernorStatus
 from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import coarse_reference_msg, fine_reference_msgs
@@ -118,7 +118,7 @@ class GovernorNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Run the governor node; `--help` answers without starting ROS."""
-    _, ros_argv = parse_args(make_parser('governor', __doc__), args)
+    _, ros_argv = parse_args(make_parser('governor', __doc__, required=(PATTERN_FILE_HELP,)), args)
     return spin_node(GovernorNode, ros_argv)
 
 

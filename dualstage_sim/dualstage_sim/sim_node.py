@@ -11,7 +11,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from dualstage_common import topics
-from dualstage_common.cli import make_parser, parse_args
+from dualstage_common.cli import make_parser, parse_args, PATTERN_FILE_HELP
 from dualstage_common.horizon import EventKind, GovernorEvent as CoreEvent
 from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
@@ -494,7 +494,7 @@ class SimNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Run the sim node until the run ends; `--help` answers without starting ROS."""
-    _, ros_argv = parse_args(make_parser('sim', __doc__), args)
+    _, ros_argv = parse_args(make_parser('sim', __doc__, required=(PATTERN_FILE_HELP,)), args)
     return run_until_done(SimNode, ros_argv)
 
 
