@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use('Agg')
 from matplotlib.collections import LineCollection  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+from mpl_toolkits.axes_grid1 import make_axes_locatable  # noqa: E402
 import numpy as np  # noqa: E402
 
 AXIS_NAMES = ('x', 'y')
@@ -19,11 +20,42 @@ def _limit_lines(ax, bound: float, label: str) -> None:
     ax.axhline(-bound, color='k', ls='--', lw=0.8)
 
 
+def _fit_limits(ax, points: np.ndarray, margin: float = 0.06) -> None:
+    """Set equal-scale x/y limits that just hold `points` (N, 2), plus a margin on each side."""
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if not len(points):
+        return
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = (lo + hi) / 2
+    half = np.maximum((hi - lo) / 2, 1e-4) * (1 + margin)  # a 1-point pattern: +-0.1 mm
+    ax.set_xlim(centre[0] - half[0], centre[0] + half[0])
+    ax.set_ylim(centre[1] - half[1], centre[1] + half[1])
+    ax.set_aspect('equal', adjustable='box')
+
+
+def _save(fig, path: Path, **kwargs) -> Path:
+    fig.savefig(path, dpi=120, **kwargs)
+    plt.close(fig)
+    return path
+
+
 def plot_xy_path(traj: Mapping[str, np.ndarray], path: Path) -> Path:
-    """Fig. 7: ref and coarse XY path, the coarse coloured by its speed, with the targets."""
+    """Fig. 7 as a PNG (xy_path_figure)."""
+    return _save(xy_path_figure(traj), path, bbox_inches='tight')
+
+
+def xy_path_figure(traj: Mapping[str, np.ndarray]):
+    """
+    Fig. 7: ref and coarse XY path, the coarse coloured by its speed, with the targets.
+
+    The axes just hold the targets and both paths (equal scale, a 6 % margin).
+    """
     ys = traj['coarse_pos_m']
     speed = np.linalg.norm(traj['coarse_vel_mps'], axis=1)
-    fig, ax = plt.subplots(figsize=(8, 6))
+    extent = np.concatenate([traj['targets_m'], traj['ref_pos_m'], ys])
+    span = np.ptp(extent, axis=0) if len(extent) else np.ones(2)
+    aspect = float(np.clip(span[1] / max(span[0], 1e-9), 0.3, 1.5))  # figure follows data
+    fig, ax = plt.subplots(figsize=(9, 1.8 + 7.0 * aspect))
     ax.plot(traj['ref_pos_m'][:, 0], traj['ref_pos_m'][:, 1], color='0.6', lw=0.6,
             label='ref (beam target)')
     if len(ys) > 1:
@@ -31,36 +63,66 @@ def plot_xy_path(traj: Mapping[str, np.ndarray], path: Path) -> Path:
         lc = LineCollection(seg, cmap='jet_r', linewidths=1.6)
         lc.set_array(speed[:-1])
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, label='coarse speed |v_s| [m/s]')
+        _fit_limits(ax, extent)
+        bar = make_axes_locatable(ax).append_axes('right', size='2.5%', pad=0.12)
+        fig.colorbar(lc, cax=bar, label='coarse speed |v_s| [m/s]')
     ax.plot(traj['targets_m'][:, 0], traj['targets_m'][:, 1], 'k+', ms=7, label='targets P(i)')
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
     ax.set_title(f'XY path (coarse peak speed {speed.max() if speed.size else 0:.3f} m/s)')
-    ax.set_aspect('equal', adjustable='datalim')
-    ax.legend(loc='best', fontsize=8)
+    _fit_limits(ax, extent)
+    ax.legend(loc='upper left', bbox_to_anchor=(0.0, -0.12), ncol=3, fontsize=8,
+              frameon=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def plot_axis_tracking(traj: Mapping[str, np.ndarray], axis: int, path: Path) -> Path:
-    """Figs. 8-9: ref, coarse reference ys_bar and coarse position y_s along one axis."""
-    fig, ax = plt.subplots(figsize=(9, 4))
+    """Figs. 8-9 as a PNG (axis_tracking_figure)."""
+    return _save(axis_tracking_figure(traj, axis), path)
+
+
+def axis_tracking_figure(traj: Mapping[str, np.ndarray], axis: int):
+    """
+    Figs. 8-9: ref, ys_bar and y_s along one axis, with the split between the stages.
+
+    Top: ref, the coarse reference ys_bar and the coarse position y_s [m]. Middle: ref - y_s,
+    what the fine stage must cover (eq. 1), against its stroke +-d_max,f [mm]. Bottom: the
+    beam error ref - (y_s + y_f) that remains [um]: the two errors differ by three orders
+    of magnitude, so each has its own panel and scale.
+    """
+    name = AXIS_NAMES[axis]
     t = traj['t_s']
-    ax.plot(t, traj['ref_pos_m'][:, axis], lw=0.8, label='ref')
+    ref = traj['ref_pos_m'][:, axis]
+    ys = traj['coarse_pos_m'][:, axis]
+    beam = ys + traj['fine_pos_m'][:, axis]
+    fig, (ax, ax_split, ax_beam) = plt.subplots(
+        3, 1, figsize=(9, 7.5), sharex=True, gridspec_kw={'height_ratios': [2.2, 1.2, 1.2]})
+    ax.plot(t, ref, lw=0.8, label='ref')
     if 'ys_bar_next_m' in traj and len(traj['ys_bar_next_m']):
         ax.plot(traj['step_t_s'] + float(traj['ts_s']), traj['ys_bar_next_m'][:, axis],
                 lw=0.8, ls=':', label='ys_bar(k+1)')
-    ax.plot(t, traj['coarse_pos_m'][:, axis], lw=1.2, label='coarse y_s')
-    ax.set_xlabel('t [s]')
-    ax.set_ylabel(f'{AXIS_NAMES[axis]} [m]')
-    ax.set_title(f'Reference and coarse stage trajectory ({AXIS_NAMES[axis].upper()} axis)')
+    ax.plot(t, ys, lw=1.2, label='coarse y_s')
+    ax.set_ylabel(f'{name} [m]')
+    ax.set_title(f'Reference, coarse stage and the split between the stages '
+                 f'({name.upper()} axis)')
     ax.legend(loc='best', fontsize=8)
+    ax_split.plot(t, (ref - ys) * 1e3, lw=0.8, color='tab:purple',
+                  label='ref - y_s (fine stage share)')
+    stroke_mm = float(traj['fine_stroke_m'][axis]) * 1e3
+    _limit_lines(ax_split, stroke_mm, 'd_max,f')
+    ax_split.set_ylabel('ref - y_s [mm]')
+    ax_split.legend(loc='upper right', fontsize=8)
+    ax_beam.plot(t, (ref - beam) * 1e6, lw=0.8, color='tab:red',
+                 label='ref - (y_s + y_f) (beam error)')
+    if 'target_tol_m' in traj:
+        tol_um = float(np.asarray(traj['target_tol_m']).reshape(-1)[0]) * 1e6
+        _limit_lines(ax_beam, tol_um, 'target tolerance')
+    ax_beam.set_ylabel('beam error [um]')
+    ax_beam.set_xlabel('t [s]')
+    ax_beam.legend(loc='upper right', fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def plot_coarse_limits(traj: Mapping[str, np.ndarray], axis: int, path: Path) -> Path:
