@@ -180,3 +180,52 @@ def test_recursive_alias_and_impossible_date_are_param_errors(tmp_path):
         path = tmp_path / 'odd.yaml'
         path.write_text(text)
         check_params_outcome(path)
+
+
+# -- issue 14.3: the strict params loader takes every number a dumper writes ---------------
+@FUZZ
+@given(value=st.one_of(st.floats(allow_nan=False), st.integers(-10 ** 30, 10 ** 30),
+                       st.booleans(), st.text(max_size=12)))
+def test_strict_loader_reads_back_what_yaml_dumpers_write(value):
+    from dualstage_common.params import parse_params_yaml
+    for text in (yaml.safe_dump({'a': value}, allow_unicode=True),
+                 yaml.safe_dump({'a': value}, allow_unicode=False)):
+        try:
+            got = parse_params_yaml(text, 'mem')['a']
+        except ParamError as exc:
+            # only a string of non-ASCII digits written plain is refused (it looks like a
+            # number to a reader); the refusal says so
+            assert isinstance(value, str) and 'non-ASCII digits' in str(exc), (value, exc)
+            continue
+        assert got == value and type(got) is type(value)
+
+
+@FUZZ
+@given(names=st.lists(st.sampled_from(['a', 'b', 'c']), min_size=2, max_size=6),
+       alias_at=st.integers(0, 5))
+def test_any_alias_or_repeated_key_is_refused(names, alias_at):
+    from dualstage_common.params import parse_params_yaml
+    has_alias = 1 <= alias_at < len(names)
+    lines = [f'{names[0]}: &x0 0'] + [
+        f'{n}: *x0' if i == alias_at else f'{n}: {i}' for i, n in enumerate(names) if i]
+    text = '\n'.join(lines) + '\n'
+    repeated = len(set(names)) < len(names)
+    try:
+        doc = parse_params_yaml(text, 'mem')
+    except ParamError as exc:
+        assert has_alias or repeated
+        assert ('alias *x0 refused' in str(exc)) if has_alias else ('duplicate key' in str(exc))
+        return
+    assert not has_alias and not repeated and set(doc) == set(names)
+
+
+@FUZZ
+@given(x=st.floats(-0.25, 0.25), y=st.floats(-0.25, 0.25))
+def test_pattern_takes_every_float_repr(tmp_path, x, y):
+    path = tmp_path / 'repr.csv'
+    path.write_text(f'x,y\n0,0\n{x!r},{y!r}\n')
+    outcome = load_pattern(path)
+    if (x, y) == (0.0, 0.0):
+        assert isinstance(outcome, PatternError)  # a duplicate of the previous target
+    else:
+        assert isinstance(outcome, Pattern) and tuple(outcome.targets_m[1]) == (x, y)
