@@ -63,9 +63,10 @@ pip_status() {
     fi
 }
 colcon_status() {
-    local last
+    local last built
     last="$(grep -E '^(Starting|Finished) +[<>]{3}' "$1" 2>/dev/null | tail -n1 || true)"
-    echo "colcon: ${last:-starting} ($(grep -c '^Finished' "$1" 2>/dev/null || true) of ${#CHANGED[@]} built)"
+    built="$(grep -c '^Finished' "$1" 2>/dev/null || true)"
+    echo "colcon: ${last:-starting} (${built:-0} of ${#CHANGED[@]} built)"
 }
 npm_status() { echo "npm ci: installing $(basename "$(dirname "$1")")"; }
 

@@ -193,7 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     if args.check:
         same = out.is_file() and out.read_text(encoding='utf-8') == text
-        print(f'{out}: {"up to date" if same else "out of date: run tools/make_foxglove_layout.py"}')
+        state = 'up to date' if same else 'out of date: run tools/make_foxglove_layout.py'
+        print(f'{out}: {state}')
         return 0 if same else 1
     out.write_text(text, encoding='utf-8')
     print(f'wrote {out}')
