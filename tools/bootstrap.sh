@@ -192,7 +192,8 @@ fi
 
 # --- node packages of the Foxglove check (tools/foxglove_check) ---------------------------
 # The libraries Foxglove decodes recordings with, pinned by package-lock.json; the tests use
-# them to check that every recording opens in Foxglove. Skipped (with a note) without npm.
+# them to check that every recording opens in Foxglove. Skipped (with a note) without npm,
+# a warning if npm ci fails (the rest of the project does not need it).
 FOX="$ROOT/tools/foxglove_check"
 if [[ -f "$FOX/package-lock.json" ]]; then
     NPM_KEY="$( (cat "$FOX/package-lock.json"; node --version 2>/dev/null || true) | sha)"
@@ -204,11 +205,14 @@ if [[ -f "$FOX/package-lock.json" ]]; then
             "decoding tests will be skipped, or fail under make test)"
     else
         say "npm ci in tools/foxglove_check ($(grep -c '"node_modules/' "$FOX/package-lock.json") packages; log tools/foxglove_check/npm.log)"
-        if ! (cd "$FOX" && run_with_progress "$FOX/npm.log" npm_status \
+        if (cd "$FOX" && run_with_progress "$FOX/npm.log" npm_status \
                 npm ci --no-audit --no-fund); then
-            die "npm ci failed in tools/foxglove_check: $(grep -m1 -i 'err' "$FOX/npm.log" | cut -c1-200); see $FOX/npm.log"
+            echo "$NPM_KEY" > "$FOX/node_modules/.dualstage-npm"
+        else
+            # not fatal: make run and simulate do not need it; make test fails those tests
+            say "warning: npm ci failed in tools/foxglove_check:" \
+                "$(grep -m1 -i 'err' "$FOX/npm.log" | cut -c1-160); see $FOX/npm.log"
         fi
-        echo "$NPM_KEY" > "$FOX/node_modules/.dualstage-npm"
     fi
 fi
 
