@@ -180,3 +180,11 @@ def test_qos_yaml_accepts_profile_list_text_or_none():
     assert qos_yaml(ROSBAG2_TEXT, 8) == ROSBAG2_V8_TEXT
     with pytest.raises(ValueError):
         qos_yaml('history: 1')  # not a list
+
+
+def test_an_alias_bomb_in_a_bag_is_refused_before_expanding():
+    # offered_qos_profiles comes from a bag file, which may come from anywhere
+    bomb = '- &a [x, x, x, x, x, x, x, x, x]\n' + ''.join(
+        f'- &{c} [{", ".join(["*" + p] * 9)}]\n' for p, c in zip('abcdefgh', 'bcdefghi'))
+    with pytest.raises(ValueError, match=r'alias \*a refused'):
+        parse_offered_qos_profiles(bomb)

@@ -204,3 +204,24 @@ def test_replay_schedule_from_a_recording(recording):
     items = list(replay_schedule(read_messages(recording), rate=10.0, topics=['/slow']))
     assert len(items) == 50
     assert items[-1].wall_offset_s == pytest.approx(0.049)
+
+
+@pytest.mark.parametrize('bad', ['fifo', 'bomb', 'binary', 'not a mapping'])
+def test_a_broken_metadata_yaml_does_not_stop_finding_the_recording(tmp_path, recording, bad):
+    import os
+    folder = tmp_path / 'bag'
+    folder.mkdir()
+    target = folder / 'bag_0.mcap'
+    os.replace(recording, target)
+    meta = folder / 'metadata.yaml'
+    if bad == 'fifo':
+        os.mkfifo(meta)  # would block a plain open() for ever
+    elif bad == 'bomb':
+        meta.write_text('a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1]\n' + ''.join(
+            f'{c}: &{c} [{", ".join(["*" + p] * 9)}]\n' for p, c in zip('abcdefgh', 'bcdefghi')))
+    elif bad == 'binary':
+        meta.write_bytes(bytes(range(256)))
+    else:
+        meta.write_text('- 1\n- 2\n')
+    assert resolve_mcap(folder) == target
+    assert bag_summary(folder).message_count == 550

@@ -15,6 +15,9 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 import yaml
 
+from dualstage_common.input_files import (BAG_METADATA_MAX_BYTES, InputFileError,
+                                          read_input_file, safe_load_no_aliases)
+
 from .bag_writer import (BagWriter, dump_metadata_yaml, METADATA_FILE, METADATA_RECORD_KEY,
                          METADATA_RECORD_NAME, rosbag2_metadata, write_text_atomic)
 
@@ -103,12 +106,14 @@ def resolve_mcap(path: PathLike) -> Path:
     meta = path / METADATA_FILE
     if meta.is_file():
         try:
-            info = yaml.safe_load(meta.read_text(encoding='utf-8'))
+            info = safe_load_no_aliases(read_input_file(
+                meta, max_bytes=BAG_METADATA_MAX_BYTES, what='bag metadata').decode('utf-8'))
             names = info['rosbag2_bagfile_information']['relative_file_paths']
             if names and (path / Path(names[0]).name).is_file():
                 return path / Path(names[0]).name
-        except (OSError, KeyError, TypeError, yaml.YAMLError):
-            pass
+        except (InputFileError, UnicodeDecodeError, KeyError, TypeError, IndexError,
+                yaml.YAMLError):
+            pass  # a broken metadata.yaml: look for the .mcap itself
     files = sorted(path.glob('*.mcap'))
     if len(files) != 1:
         raise FileNotFoundError(f'{path}: expected one .mcap file, found {len(files)}')
@@ -213,9 +218,9 @@ def _distro_of(metadata: Iterable[Metadata]) -> str:
     for record in metadata:
         if record.name == METADATA_RECORD_NAME and METADATA_RECORD_KEY in record.metadata:
             try:
-                info = yaml.safe_load(record.metadata[METADATA_RECORD_KEY]) or {}
+                info = safe_load_no_aliases(record.metadata[METADATA_RECORD_KEY]) or {}
                 return str(info.get('ros_distro', '') or '')
-            except yaml.YAMLError:
+            except (yaml.YAMLError, AttributeError):
                 return ''
     return ''
 

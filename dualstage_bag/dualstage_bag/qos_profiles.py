@@ -15,6 +15,8 @@ from typing import Any, Dict, List, Sequence, Union
 
 import yaml
 
+from dualstage_common.input_files import safe_load_no_aliases
+
 # rmw_time_t that rmw implementations report (and rosbag2 Jazzy records) for "infinite":
 # RMW_DURATION_INFINITE = {9223372036 s, 854775807 ns}. rosbag2 also reads the Foxy-era
 # Fast DDS value {2147483647 s, 4294967295 ns} as infinite, but no longer writes it.
@@ -242,7 +244,8 @@ def parse_offered_qos_profiles(text: Union[str, List[Dict[str, Any]], None]) -> 
     if text is None or text == '':
         return []
     try:
-        items = yaml.safe_load(text) if isinstance(text, str) else text
+        # a bag may come from anywhere: no alias (a few bytes that expand to gigabytes)
+        items = safe_load_no_aliases(text) if isinstance(text, str) else text
     except yaml.YAMLError as exc:
         raise ValueError(f'offered_qos_profiles is not valid YAML ({exc})') from None
     if items is None:

@@ -5,11 +5,15 @@ from __future__ import annotations
 import errno
 import os
 import stat
+from typing import Any
+
+import yaml
 
 # Size caps [bytes]. The default params file is ~10 KB and a 100,000-target pattern ~3 MB;
 # anything near the caps is a wrong file (an image, a log, /dev/zero), not an input.
 PARAMS_MAX_BYTES = 1 << 20   # 1 MiB
 PATTERN_MAX_BYTES = 16 << 20  # 16 MiB
+BAG_METADATA_MAX_BYTES = 16 << 20  # a bag's metadata.yaml: ~1 KB per topic
 
 _KINDS = {
     stat.S_IFDIR: 'a directory', stat.S_IFCHR: 'a character device (e.g. /dev/zero)',
@@ -78,3 +82,29 @@ def read_input_file(path: str | os.PathLike, *, max_bytes: int, what: str) -> by
     finally:
         os.close(fd)
 
+
+
+class YamlAliasError(yaml.YAMLError):
+    """A YAML alias in an input that must not have one (the message gives its line)."""
+
+
+class NoAliasSafeLoader(yaml.SafeLoader):
+    """
+    PyYAML's SafeLoader that refuses any alias before building anything.
+
+    An alias (and a merge key, which needs one) can make a few hundred bytes expand to
+    gigabytes ("billion laughs"); neither rcl's params parser nor rosbag2 writes them.
+    """
+
+    def compose_node(self, parent, index):  # noqa: D102 - PyYAML hook
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise YamlAliasError(
+                f'line {event.start_mark.line + 1}: alias *{event.anchor} refused: YAML '
+                'aliases (and merge keys) are not accepted here, as in ROS 2')
+        return super().compose_node(parent, index)
+
+
+def safe_load_no_aliases(text: str) -> Any:
+    """Return yaml.safe_load(text), refusing aliases (YamlAliasError, a yaml.YAMLError)."""
+    return yaml.load(text, Loader=NoAliasSafeLoader)  # noqa: S506 - a SafeLoader

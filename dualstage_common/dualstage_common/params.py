@@ -12,7 +12,8 @@ import unicodedata
 
 import yaml
 
-from .input_files import InputFileError, PARAMS_MAX_BYTES, read_input_file
+from .input_files import (InputFileError, NoAliasSafeLoader, PARAMS_MAX_BYTES,
+                          read_input_file, YamlAliasError)
 
 C = TypeVar('C')
 
@@ -36,7 +37,7 @@ _EXPONENT_FLOAT = re.compile(r'^[-+]?([0-9]+(\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+
 _NUMBER_LIKE = re.compile(r'[-+]?[0-9._:]*[0-9][0-9._:eE+-]*')
 
 
-class _StrictParamsLoader(yaml.SafeLoader):
+class _StrictParamsLoader(NoAliasSafeLoader):
     """
     SafeLoader for params files: bounded and unambiguous.
 
@@ -44,14 +45,6 @@ class _StrictParamsLoader(yaml.SafeLoader):
     duplicate keys (YAML forbids them; PyYAML silently keeps the last), only plain decimal
     numerals (no '1_000', '0.0_1', octal, hex, sexagesimal, non-ASCII digits).
     """
-
-    def compose_node(self, parent, index):  # noqa: D102 - PyYAML hook
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()
-            raise _StrictYamlError(
-                f'line {event.start_mark.line + 1}: alias *{event.anchor} refused: aliases '
-                '(and merge keys) are not supported in params files, as in ROS 2')
-        return super().compose_node(parent, index)
 
     def construct_mapping(self, node, deep=False):  # noqa: D102 - PyYAML hook
         if isinstance(node, yaml.MappingNode):
@@ -116,7 +109,7 @@ def parse_params_yaml(text: str, source: str) -> Any:
     """
     try:
         return yaml.load(text, Loader=_StrictParamsLoader)  # noqa: S506 - a SafeLoader
-    except _StrictYamlError as exc:
+    except (_StrictYamlError, YamlAliasError) as exc:
         raise ParamError(f'{source}: not valid YAML for ROS 2 parameters ({exc})') from None
     except yaml.YAMLError as exc:
         raise ParamError(f'{source}: not valid YAML ({exc})') from None
