@@ -113,7 +113,7 @@ class _SimClock:
     @contextlib.contextmanager
     def installed(self) -> Iterator[None]:
         from dualstage_sim.sim_node import SimNode
-        orig_start, orig_end = SimNode.try_start, SimNode.check_end
+        orig_start, orig_end = SimNode.try_start, SimNode.run_ended
         clock = self
 
         def try_start(node: Any) -> None:
@@ -121,17 +121,16 @@ class _SimClock:
             if getattr(node, 'started', False) and clock.start_s is None:
                 clock.start_s = time.perf_counter()
 
-        def check_end(node: Any) -> bool:
-            done = orig_end(node)
-            if done and clock.end_s is None:
+        def run_ended(node: Any) -> None:
+            if clock.end_s is None:
                 clock.end_s = time.perf_counter()
-            return done
+            orig_end(node)
 
-        SimNode.try_start, SimNode.check_end = try_start, check_end
+        SimNode.try_start, SimNode.run_ended = try_start, run_ended
         try:
             yield
         finally:
-            SimNode.try_start, SimNode.check_end = orig_start, orig_end
+            SimNode.try_start, SimNode.run_ended = orig_start, orig_end
 
 
 def measure_in_process(params: Path, pattern: Path, executor_kind: str) -> dict:

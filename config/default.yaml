@@ -141,9 +141,14 @@
                                   #     Shorter lags are covered (mpc: shifted plan at once).
       safe_stop_time_s: 1.0       # [s] a safe stop ends the run after at most 1 s
                                   #     simulated (braking from v_max,s takes 0.09 s).
-      start_subscribers: 3 # [-] lockstep/realtime start once governor, mpc and fine listen.
+      start_nodes: governor,mpc,fine,recorder  # [-] node names, in order: the
+                           #     /dualstage/state subscribers the sim waits for before
+                           #     tick 0 (any other subscriber, e.g. a plotting tool,
+                           #     never counts)
+      start_subscribers: 3 # [-] how many of start_nodes (the first): 3 = governor, mpc and
+                           #     fine; bringup passes 4 to wait for the recorder too.
       start_timeout_s: 60.0       # [s] no start after 60 s (a node missing or dead before the
-                                  #     start): the run ends unstarted, exit 1.
+                                  #     start): the run ends unstarted, exit 6.
       deadline_s: 0.0      # [s] realtime: command lateness counted as a miss; 0 = one
                            #     period of that command (Tf fine, Ts coarse).
       clock_period_ticks: 1  # [-] /clock every tick (1/Tf); a larger value saves each

@@ -73,13 +73,15 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
     if recorder_out is not None:
         from dualstage_bag.recorder_node import RecorderNode
         nodes.append(RecorderNode(str(recorder_out)))
-    # every node and the probe listen to the state, unless the caller says otherwise (a node
-    # whose state subscription is remapped onto a relay)
-    extra_sub = {} if 'sim.start_subscribers' in extra else {
-        'sim.start_subscribers': len(nodes) + 1}
+    # the sim waits for every node that listens to the state, by name, probe included,
+    # unless the caller says otherwise (a node whose state subscription is remapped onto a
+    # relay is not one of them)
     from rclpy.parameter import Parameter
-    sim = SimNode(parameter_overrides=ov + [Parameter(k, value=v)
-                                            for k, v in extra_sub.items()])
+    listeners = [n.get_name() for n in nodes + [probe]
+                 if any(sub.topic_name == topics.STATE for sub in n.subscriptions)]
+    start = {} if 'sim.start_subscribers' in extra or 'sim.start_nodes' in extra else {
+        'sim.start_nodes': ','.join(listeners), 'sim.start_subscribers': len(listeners)}
+    sim = SimNode(parameter_overrides=ov + [Parameter(k, value=v) for k, v in start.items()])
     if executor_kind == 'events':
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()

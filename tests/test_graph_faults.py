@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dualstage_common import topics
+from dualstage_common.run_outcome import RunEnd
 from graph_harness import DEFAULT_PARAMS, IRREGULAR, run_graph_in_process
 
 pytestmark = pytest.mark.ros
@@ -100,7 +101,7 @@ def test_mpc_killed_sim_brakes_coarse_holds_fine_governor_halts(rclpy_context, p
     assert log['tick'] <= sim.fault_tick <= (log['tick'] // nf + 1) * nf
     assert sim.fault_tick % nf == 0
     assert 'mpc silent' in sim.status and sim.status.startswith('safe stop')
-    assert 'both stages at rest' in sim.status and sim.exit_code == 1
+    assert 'both stages at rest' in sim.status and sim.exit_code == RunEnd.SAFE_STOP
     states = states_of(received)
     after = [s for s in states if s.step > sim.fault_tick]
     assert after and all(s.fault == StageState.FAULT_COARSE_CMD for s in after)
@@ -126,7 +127,7 @@ def test_governor_killed_fine_holds_reference_coarse_brakes(rclpy_context, plant
     assert sim.fault == Fault.GOVERNOR and sim.fine_action == FineAction.TRACK
     # the governor publishes one period ahead: it is missed two period starts later at most
     assert log['tick'] < sim.fault_tick <= (log['tick'] // nf + 2) * nf
-    assert 'governor silent' in sim.status and sim.exit_code == 1
+    assert 'governor silent' in sim.status and sim.exit_code == RunEnd.SAFE_STOP
     fine = nodes['fine']
     assert fine.hold is not None and fine.hold.at_rest
     states = states_of(received)
@@ -145,6 +146,7 @@ def test_fine_killed_fine_goes_to_neutral_coarse_brakes(rclpy_context, plant):
     assert sim.fault == Fault.FINE_CMD and sim.fine_action == FineAction.NEUTRAL
     assert sim.fault_tick == log['tick']          # the very tick it stopped answering
     assert 'fine silent' in sim.status and 'both stages at rest' in sim.status
+    assert sim.exit_code == RunEnd.SAFE_STOP
     states = states_of(received)
     last = assert_at_rest(states)
     before = [s for s in states if s.step == sim.fault_tick][0]
@@ -172,14 +174,13 @@ def test_lossy_coarse_ref_and_state_to_mpc(rclpy_context, plant):
     sim, received, _ = run_graph_in_process(
         DEFAULT_PARAMS, IRREGULAR, timeout_s=300, node_args={'mpc': remap_args('mpc', wanted)},
         make_extra_nodes=make, nodes_out=nodes,
-        **{'sim.resend_after_s': 0.05, 'mpc.ref_timeout_s': 0.05,
-           'sim.start_subscribers': 4})  # governor, fine, relay, probe
+        **{'sim.resend_after_s': 0.05, 'mpc.ref_timeout_s': 0.05})
     r = relay[0]
     nf = plant.timing.nf
     dropped_refs = r.counts[topics.COARSE_REF]['dropped']
     dropped_period_states = [i for i in r.dropped_steps[topics.STATE] if i % nf == 0]
     assert dropped_refs >= 5 and dropped_period_states, r.counts
-    assert sim.status == 'finished'
+    assert sim.status == 'finished' and sim.exit_code == RunEnd.FINISHED == 0
     mpc = nodes['mpc']
     # every lost horizon was answered by the safe action, and nothing else was
     # (by step: a command is published again when the sim re-sends the state it answers)
@@ -217,8 +218,7 @@ def test_duplicated_and_out_of_order_messages_are_ignored_and_counted(rclpy_cont
     nodes: dict = {}
     sim, received, _ = run_graph_in_process(
         DEFAULT_PARAMS, IRREGULAR, timeout_s=300, make_extra_nodes=make, nodes_out=nodes,
-        node_args={'mpc': remap_args('mpc', mpc_in), 'fine': remap_args('fine', fine_in)},
-        **{'sim.start_subscribers': 4})   # governor, the two relays, the probe
+        node_args={'mpc': remap_args('mpc', mpc_in), 'fine': remap_args('fine', fine_in)})
     scenario = Scenario.from_yaml(DEFAULT_PARAMS)
     pattern = scenario.load_pattern(IRREGULAR)
     compare(scenario, pattern, run(scenario, pattern, progress=False), sim, received)
@@ -227,7 +227,6 @@ def test_duplicated_and_out_of_order_messages_are_ignored_and_counted(rclpy_cont
         copies = sum(c['injected'] + c['upstream_repeats'] for c in counts.values())
         assert sum(c['injected'] for c in counts.values()) > 100
         assert nodes[name].ignored == copies, (name, counts)
-
 
 
 def test_a_node_missing_at_the_start_ends_the_run_unstarted(rclpy_context):
@@ -244,7 +243,8 @@ def test_a_node_missing_at_the_start_ends_the_run_unstarted(rclpy_context):
     t0 = time.perf_counter()
     sim.spin(executor, lambda: time.perf_counter() - t0 > 10)
     assert sim.done and not sim.started and sim.plants.tick == 0
-    assert sim.status.startswith('aborted: 0 of 3 subscribers') and sim.exit_code == 1
+    assert sim.status.startswith('aborted: governor, mpc, fine not subscribed')
+    assert sim.exit_code == RunEnd.NOT_STARTED
     assert time.perf_counter() - t0 < 5
     executor.shutdown()
     sim.destroy_node()

@@ -33,7 +33,7 @@ def offline_and_graph(pattern_path, rclpy_context, executor_kind='single'):
 def compare(scenario, pattern, offline, sim, received):
     from dualstage_sim.metrics import compute_metrics
     from dualstage_sim.recording import sampled_peaks, trajectory_from_messages
-    assert sim.status == 'finished'
+    assert sim.status == 'finished' and sim.exit_code == 0
     traj = trajectory_from_messages(scenario, pattern, received)
     n = offline.trajectory['torque_nm'].shape[0]
     assert traj['torque_nm'].shape[0] == n, 'graph and offline ran a different number of ticks'
@@ -93,7 +93,8 @@ def test_lockstep_sim_stops_safely_when_a_command_never_comes(rclpy_context):
     assert sim.plants.tick == 1
     assert 'fine_cmd for tick 0' in sim.status and 'coarse_cmd' not in sim.status
     assert sim.status.startswith('safe stop') and sim.resent >= 1
-    assert sim.exit_code == 1
+    from dualstage_common.run_outcome import RunEnd
+    assert sim.exit_code == RunEnd.SAFE_STOP
     executor.shutdown()
     for n in nodes + [sim]:
         n.destroy_node()

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import math
 from typing import ClassVar
 
-from dualstage_common.params import param_field, ParamGroup
+from dualstage_common.params import param_field, ParamError, ParamGroup
 from dualstage_common.params import validate_fields
 
 
@@ -48,9 +48,14 @@ class SimConfig(ParamGroup):
     safe_stop_time_s: float = param_field(1.0, 'simulated time a safe stop runs at most before '
                                           'the run ends (it ends earlier once both stages '
                                           'rest) [s]', lb=0.0, lb_open=True)
-    start_subscribers: int = param_field(3, 'subscribers of /dualstage/state (governor, mpc, '
-                                         'fine) the sim node waits for before tick 0', lb=0,
-                                         ub=100)
+    start_nodes: str = param_field('governor,mpc,fine,recorder', 'comma-separated names of '
+                                   'the nodes that must subscribe to /dualstage/state, in '
+                                   'order, before tick 0 (the first sim.start_subscribers '
+                                   'of them are waited for; another subscriber, e.g. a '
+                                   'plotting tool, never counts)')
+    start_subscribers: int = param_field(3, 'how many of sim.start_nodes (the first ones) the '
+                                         'sim waits for before tick 0: 3 the controllers, 4 '
+                                         'with the recorder (bringup)', lb=0, ub=100)
     start_timeout_s: float = param_field(60.0, 'wall time the sim waits for its '
                                          'start_subscribers before it ends the run unstarted '
                                          '[s]', lb=0.0, lb_open=True)
@@ -63,6 +68,25 @@ class SimConfig(ParamGroup):
 
     def __post_init__(self) -> None:
         validate_fields(self)
+        names = self.start_node_names_all
+        if any(not n or any(c.isspace() for c in n) for n in names):
+            raise ParamError(f'SimConfig.start_nodes: {self.start_nodes!r} is not a '
+                             'comma-separated list of node names')
+        if self.start_subscribers > len(names):
+            raise ParamError(f'SimConfig.start_subscribers: {self.start_subscribers} is more '
+                             f'than the {len(names)} names of sim.start_nodes '
+                             f'({self.start_nodes!r})')
+
+    @property
+    def start_node_names_all(self) -> tuple[str, ...]:
+        """Return every name of start_nodes (empty for an empty string)."""
+        return tuple(n.strip() for n in self.start_nodes.split(',')) if self.start_nodes \
+            else ()
+
+    @property
+    def start_node_names(self) -> tuple[str, ...]:
+        """Return the nodes the sim waits for before tick 0: the first start_subscribers."""
+        return self.start_node_names_all[:self.start_subscribers]
 
     def max_steps(self, ts_s: float) -> int:
         """Return the number of coarse steps after which a run stops unfinished."""
