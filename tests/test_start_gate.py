@@ -1,0 +1,110 @@
+"""
+The sim's start gate in a live graph (issue 15 item 5): tick 0 waits for the named nodes.
+
+An extra /dualstage/state subscriber (a plotting tool) joining before the recorder must not
+let the sim start: the recorder would lose the first states.
+"""
+
+import time
+
+import pytest
+
+from dualstage_common import topics
+from graph_harness import DEFAULT_PARAMS, IRREGULAR, overrides
+
+pytestmark = pytest.mark.ros
+
+START_NODES = 'governor,mpc,fine,recorder'
+
+
+@pytest.fixture
+def rclpy_context():
+    import rclpy
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def listener(name: str, received: list):
+    """Return a node called `name` that keeps every StageState it receives."""
+    from rclpy.node import Node
+
+    from dualstage_common.ros_support import qos_for
+    from dualstage_msgs.msg import StageState
+    node = Node(name)
+    node.create_subscription(StageState, topics.STATE, received.append, qos_for(topics.STATE))
+    return node
+
+
+def controllers():
+    from dualstage_fine.fine_node import FineNode
+    from dualstage_governor.governor_node import GovernorNode
+    from dualstage_mpc.mpc_node import MpcNode
+    ov = overrides(DEFAULT_PARAMS, IRREGULAR)
+    return [GovernorNode(parameter_overrides=ov), MpcNode(parameter_overrides=ov),
+            FineNode(parameter_overrides=ov)]
+
+
+def make_sim(**params):
+    from rclpy.parameter import Parameter
+
+    from dualstage_sim.sim_node import SimNode
+    ov = overrides(DEFAULT_PARAMS, IRREGULAR, **{'sim.start_nodes': START_NODES,
+                                                 'sim.start_subscribers': 4, **params})
+    return SimNode(parameter_overrides=ov)
+
+
+def spin_until(executor, sim, done, limit_s):
+    t0 = time.perf_counter()
+    sim.spin(executor, lambda: done() or time.perf_counter() - t0 > limit_s)
+
+
+def shut(executor, nodes):
+    executor.shutdown()
+    for n in nodes:
+        n.destroy_node()
+
+
+def test_an_extra_subscriber_does_not_stand_in_for_the_recorder(rclpy_context):
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualstage_common.run_outcome import RunEnd
+    plotted: list = []
+    nodes = controllers() + [listener('plotter', plotted)]
+    # (the timeout leaves discovery time to match the four subscribers, checked below)
+    sim = make_sim(**{'sim.start_timeout_s': 5.0})
+    executor = SingleThreadedExecutor()
+    for n in nodes + [sim]:
+        executor.add_node(n)
+    spin_until(executor, sim, lambda: sim.state_pub.get_subscription_count() >= 4, 30.0)
+    matched = sim.state_pub.get_subscription_count()
+    spin_until(executor, sim, lambda: sim.done, 30.0)
+    # four subscribers were matched (governor, mpc, fine, plotter), yet the sim never started
+    assert matched == 4
+    assert sim.done and not sim.started and sim.plants.tick == 0 and plotted == []
+    assert sim.status.startswith('aborted: recorder not subscribed')
+    assert sim.exit_code == RunEnd.NOT_STARTED
+    shut(executor, nodes + [sim])
+
+
+def test_the_sim_starts_once_the_recorder_joins_and_it_gets_tick_zero(rclpy_context):
+    from rclpy.executors import SingleThreadedExecutor
+    plotted: list = []
+    recorded: list = []
+    nodes = controllers() + [listener('plotter', plotted)]
+    sim = make_sim(**{'sim.start_timeout_s': 60.0})
+    executor = SingleThreadedExecutor()
+    for n in nodes + [sim]:
+        executor.add_node(n)
+    # the controllers and the plotter are matched, the recorder is not there yet
+    spin_until(executor, sim, lambda: sim.state_pub.get_subscription_count() >= 4, 30.0)
+    assert sim.state_pub.get_subscription_count() == 4
+    for _ in range(20):                 # several looks of the start gate (every 20 ms)
+        executor.spin_once(timeout_sec=0.02)
+    assert not sim.started and plotted == []
+    recorder = listener('recorder', recorded)
+    executor.add_node(recorder)
+    spin_until(executor, sim, lambda: len(recorded) >= 3, 60.0)
+    assert sim.started
+    assert [int(m.step) for m in recorded[:3]] == [0, 1, 2]     # nothing lost at the start
+    shut(executor, nodes + [recorder, sim])
