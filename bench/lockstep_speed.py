@@ -96,7 +96,7 @@ def measure_simulate(params: Path, pattern: Path) -> dict:
     t0 = time.perf_counter()
     result = run(scenario, pat, progress=False)
     wall = time.perf_counter() - t0
-    ticks = int(result.trajectory['t_s'].size)
+    ticks = result.trajectory.ticks
     status = 'finished' if result.finished else ('stalled' if result.stalled else 'time cap')
     return row('simulate', 'simulate (offline closed loop, one process)',
                ticks * scenario.plant.timing.tf_s, wall, None, status,

@@ -89,15 +89,15 @@ def test_default_scenario_keeps_the_paper_regime(grid_run):
 def test_loop_order_and_hold(irregular_run, scenario):
     traj = irregular_run.trajectory
     nf = scenario.plant.timing.nf
-    steps = len(traj['step_k'])
-    assert len(traj['t_s']) == steps * nf
-    np.testing.assert_array_equal(traj['step_k'], np.arange(steps))
-    torque = traj['torque_nm'].reshape(steps, nf, 2)
+    steps = len(traj.step_k)
+    assert len(traj.t_s) == steps * nf
+    np.testing.assert_array_equal(traj.step_k, np.arange(steps))
+    torque = traj.torque_nm.reshape(steps, nf, 2)
     assert np.all(torque == torque[:, :1, :])          # torque held over each period (ZOH)
     # The run starts at rest on P(0), the beam on it, and ends FINISHED on the last target.
-    np.testing.assert_array_equal(traj['coarse_pos_m'][0], traj['targets_m'][0])
-    assert traj['governor_status'][-1] == int(GovernorStatus.FINISHED)
-    np.testing.assert_allclose(traj['ref_pos_m'][-1], traj['targets_m'][-1], atol=1e-12)
+    np.testing.assert_array_equal(traj.coarse_pos_m[0], traj.targets_m[0])
+    assert traj.governor_status[-1] == int(GovernorStatus.FINISHED)
+    np.testing.assert_allclose(traj.ref_pos_m[-1], traj.targets_m[-1], atol=1e-12)
 
 
 def test_without_governor_the_fine_stroke_is_exceeded(scenario):
@@ -110,14 +110,14 @@ def test_without_governor_the_fine_stroke_is_exceeded(scenario):
 
 def _decimated(traj, nf):
     keys = ('ref_pos_m', 'coarse_pos_m', 'coarse_vel_mps', 'fine_pos_m', 'torque_nm')
-    return {k: traj[k][::nf] for k in keys}
+    return {k: getattr(traj, k)[::nf] for k in keys}
 
 
 def test_regression_against_stored_trajectory(irregular_run, scenario):
     nf = scenario.plant.timing.nf
     now = _decimated(irregular_run.trajectory, nf)
     now['inspection_time_s'] = np.array(irregular_run.metrics['inspection_time_s'])
-    now['governor_status'] = irregular_run.trajectory['governor_status']
+    now['governor_status'] = irregular_run.trajectory.governor_status
     if os.environ.get('DUALSTAGE_REGEN') == '1':
         REGRESSION.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(REGRESSION, **now)
@@ -144,7 +144,7 @@ def test_simulate_and_report_clis(tmp_path, capsys):
     assert '"inspection_time_s"' in printed
     assert (out / 'metrics.json').exists() and (out / 'trajectory.npz').exists()
     traj = load_trajectory(out)
-    assert traj['coarse_pos_m'].shape[1] == 2
+    assert traj.coarse_pos_m.shape[1] == 2
     assert report_main([str(out), '--out', str(tmp_path / 'rep')]) == 0
     pngs = sorted(p.name for p in (tmp_path / 'rep').glob('*.png'))
     assert pngs == ['coarse_limits_x.png', 'coarse_limits_y.png', 'fine_stroke.png',

@@ -32,16 +32,16 @@ def offline_and_graph(pattern_path, rclpy_context, executor_kind='single'):
 
 def compare(scenario, pattern, offline, sim, received):
     from dualstage_sim.metrics import compute_metrics
-    from dualstage_sim.recording import sampled_peaks, trajectory_from_messages
+    from dualstage_sim.recording import trajectory_from_messages
     assert sim.status == 'finished' and sim.exit_code == 0
     traj = trajectory_from_messages(scenario, pattern, received)
-    n = offline.trajectory['torque_nm'].shape[0]
-    assert traj['torque_nm'].shape[0] == n, 'graph and offline ran a different number of ticks'
+    n = offline.trajectory.ticks
+    assert traj.ticks == n, 'graph and offline ran a different number of ticks'
     for channel in ('torque_nm', 'fine_cmd_m', 'coarse_pos_m', 'fine_pos_m', 'ref_pos_m'):
-        np.testing.assert_allclose(traj[channel], offline.trajectory[channel], rtol=0,
-                                   atol=1e-9, err_msg=channel)
+        np.testing.assert_allclose(getattr(traj, channel), getattr(offline.trajectory, channel),
+                                   rtol=0, atol=1e-9, err_msg=channel)
     ours = compute_metrics(traj)
-    theirs = compute_metrics(sampled_peaks(offline.trajectory))
+    theirs = compute_metrics(offline.trajectory.with_sampled_peaks())
     for key, value in theirs.items():
         if key in TIMING_METRICS:
             continue

@@ -5,19 +5,25 @@ import pytest
 
 from dualstage_sim.metrics import beam_error_at_arrivals, compute_metrics, METRIC_KEYS
 from dualstage_sim.metrics import target_arrivals
+from dualstage_sim.trajectory import Trajectory
 
 TF = 1e-3
 
 
 def trajectory(ref, beam_offset=None):
-    """Build a minimal trajectory dict: the coarse stage on ref, the fine stage offset."""
+    """Build a Trajectory of two steps: the coarse stage on ref, the fine stage offset."""
     ref = np.asarray(ref, dtype=float)
     n = len(ref)
     vel = np.diff(ref, axis=0, append=ref[-1:]) / TF     # forward difference: 0 on arrival
     fine = np.zeros((n, 2)) if beam_offset is None else np.asarray(beam_offset, dtype=float)
     zeros = np.zeros((n, 2))
-    return {
-        't_s': np.arange(n) * TF, 'ref_pos_m': ref, 'ref_vel_mps': vel,
+    unused = {name: zeros for name in ('fine_vel_mps', 'fine_acc_mps2', 'fine_cmd_m')}
+    unused.update({'step_t_s': np.array([0.0, 0.025]), 'step_k': np.array([0, 1]),
+                   'speed_scale': np.ones(2), 'mpc_iterations': np.zeros((2, 2), dtype=int),
+                   'stroke_bound_m': np.full((2, 2), 0.008),
+                   'ys_bar_next_m': np.zeros((2, 2))})
+    return Trajectory.from_arrays({
+        **unused, 't_s': np.arange(n) * TF, 'ref_pos_m': ref, 'ref_vel_mps': vel,
         'ref_acc_mps2': np.zeros((n, 2)), 'coarse_vel_mps': vel - 1.5,
         'coarse_acc_mps2': np.full((n, 2), -50.0), 'tf_s': np.array(TF),
         'coarse_pos_m': ref - 0.004, 'fine_pos_m': 0.004 + fine,
@@ -32,7 +38,7 @@ def trajectory(ref, beam_offset=None):
         'mpc_ok': np.array([[True, True], [True, False]]),
         'governor_status': np.array([0, 1]), 'status_slowed': np.array(1),
         'status_fallback': np.array(2), 'step_compute_s': np.array([0.01, 0.03]),
-        'ts_s': np.array(0.025)}
+        'ts_s': np.array(0.025)})
 
 
 def path():
@@ -47,8 +53,8 @@ def path():
 
 def test_arrivals_are_the_first_ticks_at_rest_on_each_target():
     t = trajectory(path())
-    np.testing.assert_array_equal(target_arrivals(t['ref_pos_m'], t['ref_acc_mps2'],
-                                                  t['targets_m'], TF), [0, 14, 29])
+    np.testing.assert_array_equal(target_arrivals(t.ref_pos_m, t.ref_acc_mps2, t.targets_m, TF),
+                                  [0, 14, 29])
 
 
 def test_an_arrival_between_two_ticks_is_the_nearest_tick():

@@ -125,7 +125,8 @@ def soak_offline(runs: int) -> dict:
         result = run(scenario, pattern, progress=False)
         assert result.finished and not result.stalled
         metrics = {k: v for k, v in result.metrics.items() if k not in TIMING_KEYS}
-        traj = {k: v for k, v in result.trajectory.items() if k not in WALL_CLOCK_CHANNELS}
+        traj = {k: v for k, v in result.trajectory.arrays().items()
+                if k not in WALL_CLOCK_CHANNELS}
         if first_metrics is None:
             first_metrics, first_traj = metrics, traj
         else:
@@ -200,11 +201,11 @@ def test_back_to_back_lockstep_graph_runs_are_identical_and_do_not_leak():
             rclpy.try_shutdown()
         metrics.append({k: v for k, v in compute_metrics(traj).items() if k not in TIMING_KEYS})
         if first is None:
-            first = {k: traj[k] for k in ('torque_nm', 'fine_cmd_m', 'coarse_pos_m',
-                                          'fine_pos_m', 'ref_pos_m')}
+            first = {k: getattr(traj, k) for k in ('torque_nm', 'fine_cmd_m', 'coarse_pos_m',
+                                                   'fine_pos_m', 'ref_pos_m')}
         else:
             for name, value in first.items():
-                np.testing.assert_array_equal(traj[name], value, err_msg=name)
+                np.testing.assert_array_equal(getattr(traj, name), value, err_msg=name)
         del sim, received, traj
         release_free_memory()
         rss.append(current_rss_bytes())

@@ -8,7 +8,8 @@ advance Tf with the coarse torque held (ZOH). The same core objects as the ROS n
 The fine target's velocity is ref' - y_s' (measured); its acceleration is the mean ref
 acceleration over the coming tick (dualstage_fine.target.tick_mean_acceleration, from the
 period's samples) minus the coarse acceleration of eq. 3 under the held torque at the tick's
-start.
+start. The run is recorded as a dualstage_sim.trajectory.Trajectory, the same record a
+recording gives (dualstage_sim.recording).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import math
 from pathlib import Path
 import sys
 import time
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -30,18 +31,15 @@ from dualstage_mpc.mpc import applied_torques_nm
 from dualstage_sim.metrics import compute_metrics
 from dualstage_sim.plants import DualStagePlant
 from dualstage_sim.scenario import Scenario
+from dualstage_sim.trajectory import load_trajectory, Trajectory, TRAJECTORY_FILE
+from dualstage_sim.trajectory import fine_accelerations_mps2, TrajectoryBuilder
 
-TRAJECTORY_FILE = 'trajectory.npz'
+__all__ = ['load_trajectory', 'METRICS_FILE', 'metrics_json', 'run', 'RunResult',
+           'TRAJECTORY_FILE']
+
 METRICS_FILE = 'metrics.json'
 AUTO_PROGRESS_AFTER_S = 3.0      # wall time after which an automatic progress line starts
 PROGRESS_EVERY_S = 2.0           # wall time between two progress lines
-
-# Per fine tick i (shape (n, 2) unless noted): the state at the start of the tick and what was
-# applied during it.
-TICK_CHANNELS = (
-    'ref_pos_m', 'ref_vel_mps', 'ref_acc_mps2', 'coarse_pos_m', 'coarse_vel_mps',
-    'coarse_acc_mps2', 'torque_nm', 'coarse_peak_speed_mps', 'fine_pos_m', 'fine_vel_mps',
-    'fine_acc_mps2', 'fine_cmd_m', 'fine_peak_speed_mps', 'fine_peak_acc_mps2')
 
 
 class ReferenceSource(Protocol):
@@ -60,9 +58,9 @@ class CoarseController(Protocol):
 
 @dataclass
 class RunResult:
-    """Trajectory arrays, the metrics dict (DESIGN keys) and how the run ended."""
+    """The trajectory, the metrics dict (DESIGN keys) and how the run ended."""
 
-    trajectory: dict[str, np.ndarray]
+    trajectory: Trajectory
     metrics: dict[str, Any]
     events: list[GovernorEvent] = field(default_factory=list)
     finished: bool = False
@@ -73,7 +71,7 @@ class RunResult:
         """Write trajectory.npz and metrics.json into out_dir (created); return the folder."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out / TRAJECTORY_FILE, **self.trajectory)
+        self.trajectory.save(out / TRAJECTORY_FILE)
         (out / METRICS_FILE).write_text(metrics_json(self.metrics) + '\n')
         return out
 
@@ -81,15 +79,6 @@ class RunResult:
 def metrics_json(metrics: dict[str, Any]) -> str:
     """Return the metrics as indented JSON (null for a missing value)."""
     return json.dumps(metrics, indent=2)
-
-
-def load_trajectory(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a trajectory.npz (a file, or a folder holding one) into a dict of arrays."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / TRAJECTORY_FILE
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
 
 
 def _mpc_solved(result: Any) -> bool:
@@ -167,11 +156,9 @@ def run(scenario: Scenario, pattern: Pattern,
     plants.reset(pattern.targets_m[0])
     report = _Progress(progress)
     coarse_axes = tuple(plant_cfg.coarse)
+    fine_axes = tuple(plant_cfg.fine)
     cp, fp = plants.coarse, plants.fine
-    ticks: dict[str, list[tuple[float, float]]] = {c: [] for c in TICK_CHANNELS}
-    steps: dict[str, list[Any]] = {c: [] for c in (
-        'step_k', 'governor_status', 'speed_scale', 'mpc_ok', 'mpc_iterations',
-        'mpc_solve_s', 'step_compute_s', 'stroke_bound_m', 'ys_bar_next_m')}
+    record = TrajectoryBuilder()
     events: list[GovernorEvent] = []
     max_steps = scenario.sim.max_steps(ts)
     settle_steps = scenario.sim.settle_steps(ts)
@@ -185,15 +172,12 @@ def run(scenario: Scenario, pattern: Pattern,
         x0 = np.array([[p.pos_m, p.vel_mps] for p in cp])
         results = mpc.solve(x0, cs.horizon)
         torque, solved, iters, solve_s = _torques_of(results)
-        steps['step_compute_s'].append(time.perf_counter() - t0)
-        steps['step_k'].append(cs.k)
-        steps['governor_status'].append(int(cs.status))
-        steps['speed_scale'].append(float(cs.speed_scale))
-        steps['mpc_ok'].append(solved)
-        steps['mpc_iterations'].append(iters)
-        steps['mpc_solve_s'].append(solve_s)
-        steps['stroke_bound_m'].append([h.stroke_bound_m for h in cs.horizon])
-        steps['ys_bar_next_m'].append([h.ys_bar_m[0] for h in cs.horizon])
+        record.add_step(
+            step_k=cs.k, governor_status=int(cs.status), speed_scale=float(cs.speed_scale),
+            mpc_ok=solved, mpc_iterations=iters, mpc_solve_s=solve_s,
+            step_compute_s=time.perf_counter() - t0,
+            stroke_bound_m=[h.stroke_bound_m for h in cs.horizon],
+            ys_bar_next_m=[h.ys_bar_m[0] for h in cs.horizon])
         events.extend(cs.events)
         u0, u1 = applied_torques_nm(results, coarse_axes)
         fine.begin_period(cs.ref_vel_mps, cs.ref_acc_mps2, (u0, u1))
@@ -202,27 +186,18 @@ def run(scenario: Scenario, pattern: Pattern,
             vel_c = (cp[0].vel_mps, cp[1].vel_mps)
             r_pos, r_vel, r_acc = cs.ref_pos_m[j], cs.ref_vel_mps[j], cs.ref_acc_mps2[j]
             cmd, acc_c = fine.tick(j, r_pos, r_vel, pos_c, vel_c, (fp[0].pos_m, fp[1].pos_m))
-            ticks['ref_pos_m'].append((r_pos[0], r_pos[1]))
-            ticks['ref_vel_mps'].append((r_vel[0], r_vel[1]))
-            ticks['ref_acc_mps2'].append((r_acc[0], r_acc[1]))
-            ticks['coarse_pos_m'].append(pos_c)
-            ticks['coarse_vel_mps'].append(vel_c)
-            ticks['coarse_acc_mps2'].append(acc_c)
-            ticks['torque_nm'].append((u0, u1))
-            ticks['fine_pos_m'].append((fp[0].pos_m, fp[1].pos_m))
-            ticks['fine_vel_mps'].append((fp[0].vel_mps, fp[1].vel_mps))
-            ticks['fine_cmd_m'].append((cmd[0], cmd[1]))
+            pos_f = (fp[0].pos_m, fp[1].pos_m)
+            vel_f = (fp[0].vel_mps, fp[1].vel_mps)
             plants.advance((u0, u1), cmd)
-            # After the advance: the acceleration at the start of the tick under the new
-            # command, and the peaks over the tick.
-            ticks['fine_acc_mps2'].append(tuple(
-                p.axis.omega_radps ** 2 * (c - x) - 2 * p.axis.zeta * p.axis.omega_radps * v
-                for p, c, x, v in zip(fp, cmd, ticks['fine_pos_m'][-1],
-                                      ticks['fine_vel_mps'][-1])))
-            ticks['coarse_peak_speed_mps'].append((cp[0].peak_speed_mps, cp[1].peak_speed_mps))
-            ticks['fine_peak_speed_mps'].append((fp[0].peak_speed_mps, fp[1].peak_speed_mps))
-            ticks['fine_peak_acc_mps2'].append((fp[0].peak_abs_acc_mps2,
-                                                fp[1].peak_abs_acc_mps2))
+            acc_f = fine_accelerations_mps2(fine_axes, pos_f, vel_f, cmd)
+            record.add_tick(
+                ref_pos_m=(r_pos[0], r_pos[1]), ref_vel_mps=(r_vel[0], r_vel[1]),
+                ref_acc_mps2=(r_acc[0], r_acc[1]), coarse_pos_m=pos_c, coarse_vel_mps=vel_c,
+                coarse_acc_mps2=acc_c, torque_nm=(u0, u1),
+                coarse_peak_speed_mps=(cp[0].peak_speed_mps, cp[1].peak_speed_mps),
+                fine_pos_m=pos_f, fine_vel_mps=vel_f, fine_acc_mps2=acc_f, fine_cmd_m=cmd,
+                fine_peak_speed_mps=(fp[0].peak_speed_mps, fp[1].peak_speed_mps),
+                fine_peak_acc_mps2=(fp[0].peak_abs_acc_mps2, fp[1].peak_abs_acc_mps2))
         report(f't = {(k + 1) * ts:.2f} s simulated, step {k + 1}, '
                f'status {GovernorStatus(cs.status).name}')
         if cs.status == GovernorStatus.STALLED:
@@ -233,46 +208,9 @@ def run(scenario: Scenario, pattern: Pattern,
         if finished_at is not None and k - finished_at >= settle_steps:
             break
     wall = time.perf_counter() - wall0
-    traj = assemble_trajectory(scenario, pattern, ticks, steps)
+    traj = record.build(scenario, pattern)
     metrics = compute_metrics(traj)
     report(f'done at t = {(k + 1) * ts:.2f} s simulated, '
            f'{metrics["points_reached"]}/{metrics["points_total"]} targets', final=True)
     return RunResult(traj, metrics, events, finished=finished_at is not None,
                      stalled=stalled, wall_time_s=wall)
-
-
-def assemble_trajectory(scenario: Scenario, pattern: Pattern, ticks: dict[str, list],
-                        steps: dict[str, list]) -> dict[str, np.ndarray]:
-    """Return the trajectory dict: tick and step channels, limits, targets, constants."""
-    plant = scenario.plant
-    n = len(ticks['ref_pos_m'])
-    traj: dict[str, np.ndarray] = {
-        't_s': np.arange(n) * plant.timing.tf_s,
-        'step_t_s': np.arange(len(steps['step_k'])) * plant.timing.ts_s,
-    }
-    for name, rows in ticks.items():
-        traj[name] = np.array(rows, dtype=float).reshape(n, 2)
-    for name, rows in steps.items():
-        traj[name] = np.array(rows)
-    traj['mpc_ok'] = traj['mpc_ok'].astype(bool).reshape(-1, 2)
-    traj['mpc_solve_s'] = traj['mpc_solve_s'].astype(float).reshape(-1, 2)
-    traj['mpc_iterations'] = traj['mpc_iterations'].astype(int).reshape(-1, 2)
-
-    def pair(values: Sequence[float]) -> np.ndarray:
-        return np.array(values, dtype=float)
-
-    traj.update({
-        'targets_m': np.asarray(pattern.targets_m, dtype=float),
-        'dwell_s': np.asarray(pattern.dwell_s, dtype=float),
-        'coarse_u_max_nm': pair([c.u_max_nm for c in plant.coarse]),
-        'coarse_v_max_mps': pair([c.v_max_mps for c in plant.coarse]),
-        'coarse_stroke_m': pair([c.stroke_m for c in plant.coarse]),
-        'fine_stroke_m': pair([f.stroke_m for f in plant.fine]),
-        'fine_v_max_mps': pair([f.v_max_mps for f in plant.fine]),
-        'fine_a_max_mps2': pair([f.a_max_mps2 for f in plant.fine]),
-        'ts_s': np.array(plant.timing.ts_s), 'tf_s': np.array(plant.timing.tf_s),
-        'target_tol_m': np.array(scenario.sim.target_tol_m),
-        'status_slowed': np.array(int(GovernorStatus.SLOWED)),
-        'status_fallback': np.array(int(GovernorStatus.FALLBACK)),
-    })
-    return traj

@@ -1,5 +1,5 @@
 """
-Run metrics (the JSON keys of DESIGN "Metrics") from a recorded trajectory.
+Run metrics (the JSON keys of DESIGN "Metrics") of a Trajectory (dualstage_sim.trajectory).
 
 Definitions (fine tick i, axis a; a ratio above 1 is a violated limit; every ratio is the
 largest over both axes):
@@ -36,9 +36,11 @@ largest over both axes):
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
+
+from dualstage_sim.trajectory import Trajectory
 
 METRIC_KEYS = (
     'inspection_time_s', 'points_total', 'points_reached', 'max_fine_stroke_ratio',
@@ -80,19 +82,19 @@ def _max_ratio(values: np.ndarray, limits: np.ndarray) -> float:
     return float(np.max(np.abs(values) / np.asarray(limits)[None, :]))
 
 
-def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
+def compute_metrics(traj: Trajectory) -> dict[str, Any]:
     """Return the metrics dict (keys METRIC_KEYS, JSON-ready) of a closed-loop trajectory."""
-    t = np.asarray(traj['t_s'])
-    ref = np.asarray(traj['ref_pos_m'])
-    ys = np.asarray(traj['coarse_pos_m'])
-    beam = ys + np.asarray(traj['fine_pos_m'])
-    targets = np.asarray(traj['targets_m'])
-    dwell = np.asarray(traj['dwell_s'])
-    tol = float(traj['target_tol_m'])
+    t = np.asarray(traj.t_s)
+    ref = np.asarray(traj.ref_pos_m)
+    ys = np.asarray(traj.coarse_pos_m)
+    beam = ys + np.asarray(traj.fine_pos_m)
+    targets = np.asarray(traj.targets_m)
+    dwell = np.asarray(traj.dwell_s)
+    tol = float(traj.target_tol_m)
     beam_err = np.linalg.norm(ref - beam, axis=1) if t.size else np.zeros(0)
 
-    tf = float(traj['tf_s'])
-    arrivals = target_arrivals(ref, np.asarray(traj['ref_acc_mps2']), targets, tf)
+    tf = float(traj.tf_s)
+    arrivals = target_arrivals(ref, np.asarray(traj.ref_acc_mps2), targets, tf)
     reached = int(np.count_nonzero(beam_err[arrivals[arrivals >= 0]] <= tol))
     inspection = None
     last = arrivals[-1]
@@ -101,35 +103,35 @@ def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
         if settled.size:
             inspection = float(t[last + settled[0]] + dwell[-1])
 
-    solve_ms = 1e3 * np.sum(np.atleast_2d(np.asarray(traj['mpc_solve_s'])), axis=1) \
-        if np.size(traj['mpc_solve_s']) else np.zeros(1)
-    status_ok = np.asarray(traj['mpc_ok'], dtype=bool)
-    gov = np.asarray(traj['governor_status'])
-    compute = np.asarray(traj['step_compute_s'])
-    coarse_vel_peak = np.asarray(traj['coarse_peak_speed_mps'])
+    solve_ms = 1e3 * np.sum(np.atleast_2d(np.asarray(traj.mpc_solve_s)), axis=1) \
+        if np.size(traj.mpc_solve_s) else np.zeros(1)
+    status_ok = np.asarray(traj.mpc_ok, dtype=bool)
+    gov = np.asarray(traj.governor_status)
+    compute = np.asarray(traj.step_compute_s)
+    coarse_vel_peak = np.asarray(traj.coarse_peak_speed_mps)
     metrics = {
         'inspection_time_s': inspection,
         'points_total': int(len(targets)),
         'points_reached': int(reached),
-        'max_fine_stroke_ratio': _max_ratio(ref - ys, traj['fine_stroke_m']),
-        'max_coarse_torque_ratio': _max_ratio(np.asarray(traj['torque_nm']),
-                                              traj['coarse_u_max_nm']),
-        'max_coarse_speed_ratio': _max_ratio(coarse_vel_peak, traj['coarse_v_max_mps']),
-        'max_coarse_stroke_ratio': _max_ratio(ys, traj['coarse_stroke_m']),
+        'max_fine_stroke_ratio': _max_ratio(ref - ys, traj.fine_stroke_m),
+        'max_coarse_torque_ratio': _max_ratio(np.asarray(traj.torque_nm),
+                                              traj.coarse_u_max_nm),
+        'max_coarse_speed_ratio': _max_ratio(coarse_vel_peak, traj.coarse_v_max_mps),
+        'max_coarse_stroke_ratio': _max_ratio(ys, traj.coarse_stroke_m),
         'max_fine_speed_ratio': _max_ratio(
-            np.asarray(traj['ref_vel_mps']) - np.asarray(traj['coarse_vel_mps']),
-            traj['fine_v_max_mps']),
+            np.asarray(traj.ref_vel_mps) - np.asarray(traj.coarse_vel_mps),
+            traj.fine_v_max_mps),
         'max_fine_accel_ratio': _max_ratio(
-            np.asarray(traj['ref_acc_mps2']) - np.asarray(traj['coarse_acc_mps2']),
-            traj['fine_a_max_mps2']),
+            np.asarray(traj.ref_acc_mps2) - np.asarray(traj.coarse_acc_mps2),
+            traj.fine_a_max_mps2),
         'max_beam_error_m': float(beam_err.max()) if beam_err.size else 0.0,
         'mpc_infeasible_steps': int(np.count_nonzero(~status_ok.all(axis=-1)))
         if status_ok.size else 0,
-        'slowdown_steps': int(np.count_nonzero(gov == int(traj['status_slowed']))),
-        'fallback_steps': int(np.count_nonzero(gov == int(traj['status_fallback']))),
+        'slowdown_steps': int(np.count_nonzero(gov == int(traj.status_slowed))),
+        'fallback_steps': int(np.count_nonzero(gov == int(traj.status_fallback))),
         'mpc_solve_ms_mean': float(np.mean(solve_ms)),
         'mpc_solve_ms_p99': float(np.percentile(solve_ms, 99)),
-        'deadline_misses': int(np.count_nonzero(compute > float(traj['ts_s']))),
+        'deadline_misses': int(np.count_nonzero(compute > float(traj.ts_s))),
         'coarse_peak_speed_mps': float(coarse_vel_peak.max()) if coarse_vel_peak.size
         else 0.0,
     }
@@ -139,19 +141,19 @@ def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
     return metrics
 
 
-def beam_error_at_arrivals(traj: Mapping[str, Any]) -> np.ndarray:
+def beam_error_at_arrivals(traj: Trajectory) -> np.ndarray:
     """Return |ref - (y_s + y_f)| [m] at each target's arrival tick (nan if never arrived)."""
-    ref = np.asarray(traj['ref_pos_m'])
-    beam = np.asarray(traj['coarse_pos_m']) + np.asarray(traj['fine_pos_m'])
-    arrivals = target_arrivals(ref, np.asarray(traj['ref_acc_mps2']),
-                               np.asarray(traj['targets_m']), float(traj['tf_s']))
+    ref = np.asarray(traj.ref_pos_m)
+    beam = np.asarray(traj.coarse_pos_m) + np.asarray(traj.fine_pos_m)
+    arrivals = target_arrivals(ref, np.asarray(traj.ref_acc_mps2),
+                               np.asarray(traj.targets_m), float(traj.tf_s))
     out = np.full(arrivals.shape, np.nan)
     ok = arrivals >= 0
     out[ok] = np.linalg.norm(ref[arrivals[ok]] - beam[arrivals[ok]], axis=1)
     return out
 
 
-def fine_plant_peak_ratios(traj: Mapping[str, Any]) -> tuple[float, float]:
+def fine_plant_peak_ratios(traj: Trajectory) -> tuple[float, float]:
     """Return the fine plant's own peak |y_f'| / v_max,f and |y_f''| / a_max,f (substeps)."""
-    return (_max_ratio(np.asarray(traj['fine_peak_speed_mps']), traj['fine_v_max_mps']),
-            _max_ratio(np.asarray(traj['fine_peak_acc_mps2']), traj['fine_a_max_mps2']))
+    return (_max_ratio(np.asarray(traj.fine_peak_speed_mps), traj.fine_v_max_mps),
+            _max_ratio(np.asarray(traj.fine_peak_acc_mps2), traj.fine_a_max_mps2))

@@ -1,25 +1,24 @@
 """
-A run's trajectory from its messages (a recording or a live graph), in closed_loop's channels.
+A run's trajectory from its messages (a recording or a live graph): the Trajectory that
+closed_loop records offline (dualstage_sim.trajectory).
 
 Messages are decoded dualstage_msgs objects (rclpy's, or mcap_ros2's from an MCAP file: the
 fields are the same). The recording samples every quantity at the fine ticks; the offline
 run also knows the motion inside a tick (plant substeps). From messages, the per-tick peaks
-are therefore the sampled magnitudes (`sampled_peaks` gives an offline trajectory the same
-definition, so both can be compared number for number).
+are therefore the sampled magnitudes (`Trajectory.with_sampled_peaks` gives an offline
+trajectory the same definition, so both can be compared number for number).
 """
 
 from __future__ import annotations
 
 from typing import Any, Iterable
 
-import numpy as np
-
 from dualstage_common import topics
 from dualstage_common.pattern import Pattern
 from dualstage_common import fine_model
 from dualstage_common.coarse_model import coarse_acceleration_mps2
-from dualstage_sim.closed_loop import assemble_trajectory, TICK_CHANNELS
 from dualstage_sim.scenario import Scenario
+from dualstage_sim.trajectory import fine_accelerations_mps2, Trajectory, TrajectoryBuilder
 
 MPC_SOLVED = 0   # CoarseCommand.STATUS_SOLVED
 
@@ -33,9 +32,9 @@ def _by_step(msgs: Iterable[Any]) -> dict[int, Any]:
 
 
 def trajectory_from_messages(scenario: Scenario, pattern: Pattern,
-                             messages: Iterable[tuple[str, Any]]) -> dict[str, np.ndarray]:
+                             messages: Iterable[tuple[str, Any]]) -> Trajectory:
     """
-    Return the trajectory dict (as closed_loop.run makes) of a run's (topic, message) pairs.
+    Return the Trajectory (as closed_loop.run records) of a run's (topic, message) pairs.
 
     Ticks run from 0 while the state of the tick and of the next one (which carries the inputs
     the plants held over the tick, in lockstep and realtime alike) and the reference sample
@@ -51,10 +50,7 @@ def trajectory_from_messages(scenario: Scenario, pattern: Pattern,
     refs = _by_step(grouped[topics.REF])
     coarse_cmds = _by_step(grouped[topics.COARSE_CMD])
     coarse_refs = _by_step(grouped[topics.COARSE_REF])
-    ticks: dict[str, list] = {c: [] for c in TICK_CHANNELS}
-    steps: dict[str, list] = {c: [] for c in (
-        'step_k', 'governor_status', 'speed_scale', 'mpc_ok', 'mpc_iterations',
-        'mpc_solve_s', 'step_compute_s', 'stroke_bound_m', 'ys_bar_next_m')}
+    record = TrajectoryBuilder()
     coarse_axes = tuple(plant.coarse)
     fine_axes = tuple(plant.fine)
     i = 0
@@ -66,60 +62,36 @@ def trajectory_from_messages(scenario: Scenario, pattern: Pattern,
         if j == 0:
             cr = coarse_refs[k]
             c = coarse_cmds.get(k)
-            steps['step_k'].append(k)
-            steps['governor_status'].append(int(cr.status))
-            steps['speed_scale'].append(float(cr.speed_scale))
             if c is None:   # the command never arrived: the previous torque was held
-                steps['mpc_ok'].append([False, False])
-                steps['mpc_iterations'].append([0, 0])
-                steps['mpc_solve_s'].append([0.0, 0.0])
-                steps['step_compute_s'].append(0.0)
+                mpc_ok, iters, solve_s, compute_s = (False, False), (0, 0), (0.0, 0.0), 0.0
             else:
-                steps['mpc_ok'].append([c.status_x == MPC_SOLVED, c.status_y == MPC_SOLVED])
-                steps['mpc_iterations'].append([int(c.iterations_x), int(c.iterations_y)])
-                steps['mpc_solve_s'].append([float(c.solve_time_s), 0.0])
-                steps['step_compute_s'].append(float(c.solve_time_s))
-            steps['stroke_bound_m'].append([float(v) for v in cr.stroke_bound_m])
-            steps['ys_bar_next_m'].append([float(cr.ys_bar_x_m[0]), float(cr.ys_bar_y_m[0])])
+                mpc_ok = (c.status_x == MPC_SOLVED, c.status_y == MPC_SOLVED)
+                iters = (int(c.iterations_x), int(c.iterations_y))
+                solve_s, compute_s = (float(c.solve_time_s), 0.0), float(c.solve_time_s)
+            record.add_step(step_k=k, governor_status=int(cr.status),
+                            speed_scale=float(cr.speed_scale), mpc_ok=mpc_ok,
+                            mpc_iterations=iters, mpc_solve_s=solve_s,
+                            step_compute_s=compute_s,
+                            stroke_bound_m=[float(v) for v in cr.stroke_bound_m],
+                            ys_bar_next_m=[float(cr.ys_bar_x_m[0]), float(cr.ys_bar_y_m[0])])
         pos_c = (s.coarse_pos_x_m, s.coarse_pos_y_m)
         vel_c = (s.coarse_vel_x_mps, s.coarse_vel_y_mps)
         pos_f = (s.fine_pos_x_m, s.fine_pos_y_m)
         vel_f = (s.fine_vel_x_mps, s.fine_vel_y_mps)
         acc_c = tuple(coarse_acceleration_mps2(a, v, u)
                       for a, v, u in zip(coarse_axes, vel_c, torque))
-        acc_f = tuple(fine_model.acceleration_mps2(a, p, v, u)
-                      for a, p, v, u in zip(fine_axes, pos_f, vel_f, cmd))
-        ticks['ref_pos_m'].append(tuple(r.position_m))
-        ticks['ref_vel_mps'].append(tuple(r.velocity_mps))
-        ticks['ref_acc_mps2'].append(tuple(r.acceleration_mps2))
-        ticks['coarse_pos_m'].append(pos_c)
-        ticks['coarse_vel_mps'].append(vel_c)
-        ticks['coarse_acc_mps2'].append(acc_c)
-        ticks['torque_nm'].append(torque)
-        ticks['coarse_peak_speed_mps'].append(tuple(abs(v) for v in vel_c))
-        ticks['fine_pos_m'].append(pos_f)
-        ticks['fine_vel_mps'].append(vel_f)
-        ticks['fine_acc_mps2'].append(acc_f)
-        ticks['fine_cmd_m'].append(cmd)
-        ticks['fine_peak_speed_mps'].append(tuple(abs(v) for v in vel_f))
-        ticks['fine_peak_acc_mps2'].append(tuple(abs(a) for a in acc_f))
+        acc_f = fine_accelerations_mps2(fine_axes, pos_f, vel_f, cmd)
+        record.add_tick(
+            ref_pos_m=tuple(r.position_m), ref_vel_mps=tuple(r.velocity_mps),
+            ref_acc_mps2=tuple(r.acceleration_mps2), coarse_pos_m=pos_c, coarse_vel_mps=vel_c,
+            coarse_acc_mps2=acc_c, torque_nm=torque,
+            coarse_peak_speed_mps=tuple(abs(v) for v in vel_c), fine_pos_m=pos_f,
+            fine_vel_mps=vel_f, fine_acc_mps2=acc_f, fine_cmd_m=cmd,
+            fine_peak_speed_mps=tuple(abs(v) for v in vel_f),
+            fine_peak_acc_mps2=tuple(abs(a) for a in acc_f))
         i += 1
-    # keep whole coarse periods only, as the offline loop does
-    whole = i // nf
-    for rows in ticks.values():
-        del rows[whole * nf:]
-    for rows in steps.values():
-        del rows[whole:]
-    return assemble_trajectory(scenario, pattern, ticks, steps)
-
-
-def sampled_peaks(traj: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Return a copy of an offline trajectory whose per-tick peaks are the sampled values."""
-    out = dict(traj)
-    out['coarse_peak_speed_mps'] = np.abs(traj['coarse_vel_mps'])
-    out['fine_peak_speed_mps'] = np.abs(traj['fine_vel_mps'])
-    out['fine_peak_acc_mps2'] = np.abs(traj['fine_acc_mps2'])
-    return out
+    record.keep_steps(i // nf, nf)     # whole coarse periods only, as the offline loop does
+    return record.build(scenario, pattern)
 
 
 def deadline_misses(messages: Iterable[tuple[str, Any]]) -> int:

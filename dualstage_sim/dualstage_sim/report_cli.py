@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 import sys
-from typing import Sequence
+from typing import Sequence, TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from dualstage_sim.trajectory import Trajectory
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -33,9 +36,9 @@ def is_recording(path: Path) -> bool:
 
 
 def trajectory_from_recording(path: Path, params: str | None,
-                              pattern: str | None) -> tuple[dict, int]:
+                              pattern: str | None) -> tuple[Trajectory, int]:
     """
-    Return (trajectory, deadline misses) of a recording.
+    Return (Trajectory, deadline misses) of a recording.
 
     The scenario comes from --params/--pattern, else from the attachments params.yaml and
     pattern.csv that the recorder stores in the MCAP.
