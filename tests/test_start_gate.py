@@ -108,3 +108,24 @@ def test_the_sim_starts_once_the_recorder_joins_and_it_gets_tick_zero(rclpy_cont
     assert sim.started
     assert [int(m.step) for m in recorded[:3]] == [0, 1, 2]     # nothing lost at the start
     shut(executor, nodes + [recorder, sim])
+
+
+def test_the_sim_process_exit_status_says_it_never_started(tmp_path):
+    # The sim executable alone: nobody subscribes, so it ends unstarted with RunEnd's status.
+    import os
+    import subprocess
+    import sys
+
+    from dualstage_common.run_outcome import RunEnd
+    from graph_harness import ROOT
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(
+        [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim')]
+        + [env.get('PYTHONPATH', '')])
+    proc = subprocess.run(
+        [sys.executable, '-m', 'dualstage_sim.sim_node', '--ros-args', '--params-file',
+         str(DEFAULT_PARAMS), '-p', f'pattern_file:={IRREGULAR}',
+         '-p', 'sim.start_timeout_s:=0.5'],
+        env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == RunEnd.NOT_STARTED == 6, proc.stderr[-2000:]
+    assert 'run aborted: governor, mpc, fine not subscribed' in proc.stderr + proc.stdout

@@ -107,6 +107,19 @@ def test_start_gate_names_every_required_node():
     assert missing_start_nodes([], [], 0) == []
 
 
+def test_start_nodes_parameter(base_cfg):
+    from dualstage_common.params import ParamError
+    cfg = replace(base_cfg, start_nodes='governor, mpc,fine ,recorder', start_subscribers=4)
+    assert cfg.start_node_names == ('governor', 'mpc', 'fine', 'recorder')
+    assert replace(cfg, start_subscribers=3).start_node_names == ('governor', 'mpc', 'fine')
+    assert replace(cfg, start_subscribers=0).start_node_names == ()
+    with pytest.raises(ParamError, match='more than the 4 names'):
+        replace(cfg, start_subscribers=5)
+    for bad in ('governor,,fine', 'gov ernor', ','):
+        with pytest.raises(ParamError, match='start_nodes'):
+            replace(cfg, start_nodes=bad, start_subscribers=1)
+
+
 def test_start_waits_then_ends_unstarted_after_the_timeout(plant, base_cfg):
     sup, out = make(plant, base_cfg, start=False, start_timeout_s=0.3)
     assert not sup.try_start(['recorder'], 5.0)            # first look

@@ -68,7 +68,7 @@ class SimConfig(ParamGroup):
 
     def __post_init__(self) -> None:
         validate_fields(self)
-        names = self.start_node_names_all
+        names = self.listed_start_nodes
         if any(not n or any(c.isspace() for c in n) for n in names):
             raise ParamError(f'SimConfig.start_nodes: {self.start_nodes!r} is not a '
                              'comma-separated list of node names')
@@ -78,7 +78,7 @@ class SimConfig(ParamGroup):
                              f'({self.start_nodes!r})')
 
     @property
-    def start_node_names_all(self) -> tuple[str, ...]:
+    def listed_start_nodes(self) -> tuple[str, ...]:
         """Return every name of start_nodes (empty for an empty string)."""
         return tuple(n.strip() for n in self.start_nodes.split(',')) if self.start_nodes \
             else ()
@@ -86,7 +86,7 @@ class SimConfig(ParamGroup):
     @property
     def start_node_names(self) -> tuple[str, ...]:
         """Return the nodes the sim waits for before tick 0: the first start_subscribers."""
-        return self.start_node_names_all[:self.start_subscribers]
+        return self.listed_start_nodes[:self.start_subscribers]
 
     def max_steps(self, ts_s: float) -> int:
         """Return the number of coarse steps after which a run stops unfinished."""
