@@ -15,7 +15,7 @@ import pytest
 
 from dualstage_common.horizon import EventKind
 from dualstage_common.run_outcome import RunEnd
-from dualstage_sim.safe_stop import Fault, FineAction
+from dualstage_sim.safe_stop import Fault, FineAction, NeutralRamp
 from dualstage_sim.scenario import Scenario
 from dualstage_sim.supervisor import LOCKSTEP_POLL_S, MIN_TICK_GAP, missing_start_nodes
 from dualstage_sim.supervisor import SimSupervisor, START_POLL_S
@@ -255,6 +255,13 @@ def test_lockstep_fine_silent_goes_neutral(plant, base_cfg):
     run_paced(sup, t + 0.5)
     assert sup.run_end == RunEnd.SAFE_STOP
     assert out.states[-1][3] == (0.0, 0.0)                        # ramped to 0
+    # not before the ramp of the larger command (2 mm) reached 0
+    ramp = NeutralRamp(plant.fine[0], sup.tf_s, 2e-3)
+    ramp_ticks = 0
+    while not ramp.done:
+        ramp.next_m()
+        ramp_ticks += 1
+    assert sup.plants.tick - sup.fault_tick >= ramp_ticks > 10
     assert all(r.done for r in sup.ramps)
     assert all(abs(f.pos_m) <= 1e-6 for f in sup.plants.fine)
 
