@@ -29,16 +29,16 @@ def test_tracking_figure_has_the_split_between_the_stages(traj, axis):
     import matplotlib.pyplot as plt
     fig = axis_tracking_figure(traj, axis)
     top, split, beam = fig.axes
-    ref, ys = traj['ref_pos_m'][:, axis], traj['coarse_pos_m'][:, axis]
+    ref, ys = traj.ref_pos_m[:, axis], traj.coarse_pos_m[:, axis]
     np.testing.assert_array_equal(line(top, 'ref').get_ydata(), ref)
     np.testing.assert_array_equal(line(top, 'coarse y_s').get_ydata(), ys)
     share = line(split, 'ref - y_s (fine stage share)').get_ydata()
     np.testing.assert_allclose(share, (ref - ys) * 1e3, rtol=0, atol=1e-12)
     error = line(beam, 'ref - (y_s + y_f) (beam error)').get_ydata()
-    np.testing.assert_allclose(error, (ref - ys - traj['fine_pos_m'][:, axis]) * 1e6,
+    np.testing.assert_allclose(error, (ref - ys - traj.fine_pos_m[:, axis]) * 1e6,
                                rtol=0, atol=1e-9)
     # the fine stroke limit is drawn in the split panel, in its unit
-    stroke_mm = float(traj['fine_stroke_m'][axis]) * 1e3
+    stroke_mm = float(traj.fine_stroke_m[axis]) * 1e3
     assert line(split, 'd_max,f').get_ydata()[0] == pytest.approx(stroke_mm)
     assert np.max(np.abs(share)) <= stroke_mm  # and the run respects it
     plt.close(fig)
@@ -48,7 +48,7 @@ def test_xy_figure_range_fits_the_pattern(traj):
     import matplotlib.pyplot as plt
     fig = xy_path_figure(traj)
     ax = fig.axes[0]
-    points = np.concatenate([traj['targets_m'], traj['ref_pos_m'], traj['coarse_pos_m']])
+    points = np.concatenate([traj.targets_m, traj.ref_pos_m, traj.coarse_pos_m])
     lo, hi = points.min(axis=0), points.max(axis=0)
     for (a, b), low, high in zip((ax.get_xlim(), ax.get_ylim()), lo, hi):
         assert a < low and b > high  # every point inside
