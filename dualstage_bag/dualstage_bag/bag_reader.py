@@ -374,15 +374,23 @@ def repair(path: PathLike, *, keep_original: bool = True) -> ReadReport:
     if tmp.exists():
         tmp.unlink()
     channels = list(_iter_channels(mcap))
-    with BagWriter(tmp, flush_period_s=3600.0) as writer:
-        for schema, channel, _ in channels:
-            writer.add_topic(channel.topic, schema.name if schema else '',
-                             qos=channel.metadata.get('offered_qos_profiles', ''),
-                             definition=schema.data.decode('utf-8') if schema else '',
-                             type_hash=channel.metadata.get('topic_type_hash', ''))
-        for _, channel, message in _iter_records(mcap, None, report):
-            writer.write(channel.topic, message.data, message.log_time,
-                         publish_time_ns=message.publish_time, sequence=message.sequence)
+    try:
+        with BagWriter(tmp, flush_period_s=3600.0) as writer:
+            for schema, channel, _ in channels:
+                writer.add_topic(channel.topic, schema.name if schema else '',
+                                 qos=channel.metadata.get('offered_qos_profiles', ''),
+                                 definition=schema.data.decode('utf-8') if schema else '',
+                                 type_hash=channel.metadata.get('topic_type_hash', ''))
+            for _, channel, message in _iter_records(mcap, None, report):
+                writer.write(channel.topic, message.data, message.log_time,
+                             publish_time_ns=message.publish_time, sequence=message.sequence)
+    except BaseException:
+        # a full disk (BagWriteError) or anything else: the original stays as it was
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
     if keep_original:
         os.replace(mcap, mcap.with_name(mcap.name + '.truncated'))
     os.replace(tmp, mcap)

@@ -17,12 +17,23 @@ summary (`bag_reader.read_messages`, `mcap`'s non-seeking reader, rosbag2's
 one. In the directory layout metadata.yaml is rewritten (atomically) at each flush, so it
 always describes what is durable. A file is complete when it ends with the MCAP footer.
 
+A write that fails (a full disk: ENOSPC, an I/O error) stops the recording at once: the file
+is cut back to the end of the last completely written chunk (`durable_offset`), every later
+write() raises the same BagWriteError (it names the file and the errno), and close() writes
+the summary of what is durable (a few kB, often freed by the cut) and then raises it. If even
+that cannot be written, the file stays cut at the last whole chunk without a summary
+(`complete` is False): `bag_reader.read_messages` reads it as is, `bag_reader.repair` (the
+`reindex` command) completes it once there is space.
+
 Chunks are zstd-compressed when `zstandard` is installed, else lz4, else stored: ros2 bag
 (Jazzy's mcap_vendor is built with both codecs), Foxglove, mcap and rosbags read all three.
 """
 
 from __future__ import annotations
 
+import copy
+from dataclasses import dataclass
+import errno as errno_codes
 import os
 from pathlib import Path
 import threading
@@ -144,14 +155,133 @@ def dump_metadata_yaml(metadata: Dict[str, object]) -> str:
 
 
 def write_text_atomic(path: Path, text: str, *, fsync: bool = False) -> None:
-    """Write `text` to `path` through a temporary file and a rename."""
+    """Write `text` to `path` through a temporary file and a rename (no temp file left)."""
     tmp = path.with_name(path.name + '.tmp')
-    with open(tmp, 'w', encoding='utf-8') as stream:
-        stream.write(text)
-        if fsync:
-            stream.flush()
-            os.fsync(stream.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, 'w', encoding='utf-8') as stream:
+            stream.write(text)
+            if fsync:
+                stream.flush()
+                os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+
+
+class BagWriteError(OSError):
+    """
+    A write to a recording failed (disk full, I/O error); the recording stopped there.
+
+    errno and filename are those of the failed write; str() is one line:
+    'cannot write PATH: [Errno 28 ENOSPC] No space left on device'.
+    """
+
+    def __init__(self, path: Union[str, os.PathLike], cause: OSError) -> None:
+        code = cause.errno
+        name = errno_codes.errorcode.get(code, '?') if code is not None else '?'
+        reason = cause.strerror or (os.strerror(code) if code is not None else str(cause))
+        super().__init__(code, f'[Errno {code} {name}] {reason}', str(path))
+
+    def __str__(self) -> str:
+        """Return the one-line description."""
+        return f'cannot write {self.filename}: {self.strerror}'
+
+
+class _FileSink:
+    """
+    The MCAP writer's output: an unbuffered stream over one file descriptor.
+
+    Every write() reaches the OS whole (short writes are continued) or raises OSError, so the
+    file offset of the last complete write is always known; truncate() cuts the file back.
+    """
+
+    def __init__(self, path: Path) -> None:
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, 'O_CLOEXEC', 0)
+        self.path = path
+        self.fd = os.open(path, flags, 0o644)
+        self.position = 0
+
+    def _write_raw(self, view: memoryview) -> int:
+        return os.write(self.fd, view)
+
+    def write(self, data: bytes) -> int:
+        """Write all of `data` at the current position; return its length."""
+        view = memoryview(data).cast('B')
+        total = len(view)
+        while view:
+            written = self._write_raw(view)
+            if written <= 0:  # a regular file never does this; do not loop forever
+                raise OSError(errno_codes.EIO, os.strerror(errno_codes.EIO))
+            self.position += written
+            view = view[written:]
+        return total
+
+    def tell(self) -> int:
+        """Return the file offset of the next write."""
+        return self.position
+
+    def flush(self) -> None:
+        """Do nothing: nothing is buffered here."""
+
+    def fileno(self) -> int:
+        """Return the file descriptor."""
+        return self.fd
+
+    def truncate(self, size: int) -> None:
+        """Cut the file to `size` bytes and continue writing there."""
+        os.ftruncate(self.fd, size)
+        os.lseek(self.fd, size, os.SEEK_SET)
+        self.position = size
+
+    def close(self) -> None:
+        """Close the descriptor (once)."""
+        if self.fd >= 0:
+            fd, self.fd = self.fd, -1
+            os.close(fd)
+
+
+# The mcap 1.x Writer's private state restored to a checkpoint after a failed write
+# (name-mangled attributes; _McapCheckpoint.supported says whether this mcap has them).
+_MCAP_STATE = ('_Writer__chunk_indices', '_Writer__attachment_indexes',
+               '_Writer__metadata_indexes', '_Writer__statistics', '_Writer__chunk_builder',
+               '_Writer__record_builder', '_Writer__summary_offsets')
+
+
+@dataclass
+class _McapCheckpoint:
+    """What the MCAP writer had written when the file last ended on a complete record."""
+
+    offset: int
+    chunk_indices: int
+    attachment_indexes: int
+    metadata_indexes: int
+    statistics: object
+
+    @staticmethod
+    def supported(writer: McapWriter) -> bool:
+        return all(hasattr(writer, name) for name in _MCAP_STATE)
+
+    @classmethod
+    def take(cls, writer: McapWriter, offset: int) -> '_McapCheckpoint':
+        return cls(offset=offset,
+                   chunk_indices=len(writer._Writer__chunk_indices),
+                   attachment_indexes=len(writer._Writer__attachment_indexes),
+                   metadata_indexes=len(writer._Writer__metadata_indexes),
+                   statistics=copy.deepcopy(writer._Writer__statistics))
+
+    def restore(self, writer: McapWriter) -> None:
+        """Make the writer describe only what was complete at the checkpoint."""
+        del writer._Writer__chunk_indices[self.chunk_indices:]
+        del writer._Writer__attachment_indexes[self.attachment_indexes:]
+        del writer._Writer__metadata_indexes[self.metadata_indexes:]
+        writer._Writer__statistics = copy.deepcopy(self.statistics)
+        writer._Writer__chunk_builder.reset()
+        writer._Writer__record_builder.end()  # drop a record that was not written
+        writer._Writer__summary_offsets.clear()
 
 
 class _Topic:
@@ -178,6 +308,11 @@ class BagWriter:
     time as log time (= publish time); `close()` writes the summary (schemas, channels,
     Statistics, chunk and metadata indexes) and the rosbag2 metadata record, and returns the
     per-topic written counts. Thread-safe. Usable as a context manager.
+
+    Write errors: the first OSError of a write stops the recording (see the module docstring);
+    write(), flush(), add_topic() and add_attachment() raise BagWriteError from then on,
+    maybe_flush() returns False, close() finishes what it can and raises it. `error`,
+    `complete`, `durable_counts` and `durable_offset` tell the caller what is on disk.
     """
 
     def __init__(self, path: Union[str, os.PathLike], *,
@@ -226,8 +361,10 @@ class BagWriter:
         self._durable_start_ns: Optional[int] = None
         self._durable_end_ns = 0
         self._closed = False
+        self._complete = False
+        self._error: Optional[BagWriteError] = None
         self._last_flush = clock()
-        self._stream = open(self.mcap_path, 'xb')
+        self._stream = _FileSink(self.mcap_path)
         self._mcap = McapWriter(
             self._stream,
             # chunks are closed here (size and time), never by the mcap writer itself
@@ -241,9 +378,27 @@ class BagWriter:
             use_summary_offsets=True,
             enable_crcs=True,
         )
-        self._mcap.start(profile=PROFILE, library=LIBRARY)
-        self._stream.flush()
-        self._write_metadata_yaml()
+        self._checkpoint: Optional[_McapCheckpoint] = None
+        try:
+            self._mcap.start(profile=PROFILE, library=LIBRARY)
+            self._checkpoint_now()
+            self._write_metadata_yaml()
+        except OSError as exc:
+            # not even the header could be written: leave no file behind
+            self._stream.close()
+            for leftover in (self.mcap_path, ) + ((self.bag_dir / METADATA_FILE, )
+                                                  if self.bag_dir is not None else ()):
+                try:
+                    leftover.unlink()
+                except OSError:
+                    pass
+            if self.bag_dir is not None:
+                try:
+                    self.bag_dir.rmdir()
+                except OSError:
+                    pass
+            raise (exc if isinstance(exc, BagWriteError)
+                   else BagWriteError(self.mcap_path, exc)) from exc
 
     # -- topics ---------------------------------------------------------------------------
     def add_topic(self, topic: str, type_name: str, *, qos: QosLike = None,
@@ -297,9 +452,12 @@ class BagWriter:
             if entry is None:
                 raise KeyError(f'topic {topic} was not added (add_topic) before write')
             entry.sequence = entry.sequence + 1 if sequence is None else int(sequence)
-            self._mcap.add_message(channel_id=entry.channel_id, log_time=log_time_ns,
-                                   data=data, publish_time=publish,
-                                   sequence=entry.sequence & 0xFFFFFFFF)
+            try:
+                self._mcap.add_message(channel_id=entry.channel_id, log_time=log_time_ns,
+                                       data=data, publish_time=publish,
+                                       sequence=entry.sequence & 0xFFFFFFFF)
+            except OSError as exc:  # an mcap without the chunk hook writes chunks here
+                raise self._fail(exc) from exc
             entry.count += 1
             if self._start_ns is None or log_time_ns < self._start_ns:
                 self._start_ns = log_time_ns
@@ -308,7 +466,7 @@ class BagWriter:
             self._pending_bytes += len(data) + _MESSAGE_RECORD_OVERHEAD
             if (self._pending_bytes >= self._chunk_size
                     or self._clock() - self._last_flush >= self._flush_period_s):
-                self._flush_locked()
+                self._flush_checked()
 
     def add_attachment(self, name: str, data: bytes, media_type: str = 'text/plain',
                        log_time_ns: int = 0) -> None:
@@ -319,22 +477,54 @@ class BagWriter:
         """
         with self._lock:
             self._check_open()
-            self._mcap.add_attachment(log_time=int(log_time_ns), create_time=int(log_time_ns),
-                                      name=name, media_type=media_type, data=bytes(data))
+            try:
+                self._mcap.add_attachment(log_time=int(log_time_ns),
+                                          create_time=int(log_time_ns), name=name,
+                                          media_type=media_type, data=bytes(data))
+                self._checkpoint_now()
+            except OSError as exc:
+                raise self._fail(exc) from exc
 
     def maybe_flush(self) -> bool:
         """Flush if the flush period has passed (call from a timer when traffic stops)."""
         with self._lock:
-            if self._closed or self._clock() - self._last_flush < self._flush_period_s:
+            if (self._closed or self._error is not None
+                    or self._clock() - self._last_flush < self._flush_period_s):
                 return False
-            self._flush_locked()
+            self._flush_checked()
             return True
 
     def flush(self) -> None:
         """Close the open chunk, hand it to the OS (fsync if asked), update metadata.yaml."""
         with self._lock:
             self._check_open()
+            self._flush_checked()
+
+    def _flush_checked(self) -> None:
+        try:
             self._flush_locked()
+        except OSError as exc:
+            raise self._fail(exc) from exc
+
+    def _checkpoint_now(self) -> None:
+        """Remember the file as complete up to here (called after every complete write)."""
+        if _McapCheckpoint.supported(self._mcap):
+            self._checkpoint = _McapCheckpoint.take(self._mcap, self._stream.tell())
+
+    def _fail(self, exc: OSError) -> BagWriteError:
+        """Stop at the first write error: cut the file back to its last complete write."""
+        if self._error is None:
+            self._error = (exc if isinstance(exc, BagWriteError)
+                           else BagWriteError(self.mcap_path, exc))
+            self._cut_to_checkpoint()
+        return self._error
+
+    def _cut_to_checkpoint(self) -> None:
+        if self._checkpoint is not None:
+            try:
+                self._stream.truncate(self._checkpoint.offset)
+            except OSError:
+                pass  # readers stop at the garbage after the last complete chunk anyway
 
     def _flush_locked(self) -> None:
         self._last_flush = self._clock()
@@ -347,6 +537,7 @@ class BagWriter:
         self._stream.flush()
         if self._fsync:
             os.fsync(self._stream.fileno())
+        self._checkpoint_now()
         self._pending_messages = 0
         self._pending_bytes = 0
         for entry in self._topics.values():
@@ -369,9 +560,30 @@ class BagWriter:
             return sum(t.count for t in self._topics.values())
 
     @property
+    def durable_counts(self) -> Dict[str, int]:
+        """Return the messages per topic in complete chunks (what a reader finds)."""
+        with self._lock:
+            return {name: t.durable for name, t in self._topics.items()}
+
+    @property
     def closed(self) -> bool:
         """Return True once close() has run."""
         return self._closed
+
+    @property
+    def error(self) -> Optional[BagWriteError]:
+        """Return the write error that stopped the recording, or None."""
+        return self._error
+
+    @property
+    def complete(self) -> bool:
+        """Return True once close() wrote the summary and footer (every reader opens it)."""
+        return self._complete
+
+    @property
+    def durable_offset(self) -> int:
+        """Return the file size up to the last complete write (chunk, attachment, header)."""
+        return self._checkpoint.offset if self._checkpoint is not None else 0
 
     def metadata(self, *, durable_only: bool = False) -> Dict[str, object]:
         """Return rosbag2's BagMetadata for what is written (or only flushed) so far."""
@@ -392,45 +604,93 @@ class BagWriter:
 
     def _write_metadata_yaml(self) -> None:
         if self.bag_dir is not None:
-            write_text_atomic(self.bag_dir / METADATA_FILE,
-                              dump_metadata_yaml(self._metadata(True)),
-                              fsync=self._fsync)
+            path = self.bag_dir / METADATA_FILE
+            try:
+                write_text_atomic(path, dump_metadata_yaml(self._metadata(True)),
+                                  fsync=self._fsync)
+            except OSError as exc:
+                raise BagWriteError(path, exc) from exc
 
     def _check_open(self) -> None:
+        if self._error is not None:
+            raise self._error
         if self._closed:
             raise ValueError(f'BagWriter for {self.mcap_path} is closed')
 
     # -- end ------------------------------------------------------------------------------
     def close(self) -> Dict[str, int]:
-        """Finish the file (summary, rosbag2 metadata record, footer); return per-topic counts."""
+        """
+        Finish the file (summary, rosbag2 metadata record, footer); return per-topic counts.
+
+        After a write error (earlier, or now while finishing) the summary describes the
+        complete chunks only; close() then raises the BagWriteError (see `complete`).
+        """
         with self._lock:
             if not self._closed:
-                if self._pending_messages:
-                    self._flush_locked()
-                final = self._metadata(False)
-                self._mcap.add_metadata(METADATA_RECORD_NAME, {
-                    METADATA_RECORD_KEY: yaml.safe_dump(final, sort_keys=False, width=1 << 16),
-                })
-                self._mcap.finish()
-                self._stream.flush()
-                if self._fsync:
-                    os.fsync(self._stream.fileno())
-                self._stream.close()
+                if self._error is None:
+                    try:
+                        self._finish()
+                    except OSError as exc:
+                        self._fail(exc)
+                if self._error is not None:
+                    self._finish_after_error()
                 self._closed = True
-                for entry in self._topics.values():
-                    entry.durable = entry.count
-                self._durable_start_ns = self._start_ns
-                self._durable_end_ns = self._end_ns
-                self._write_metadata_yaml()
+            if self._error is not None:
+                raise self._error
             return {name: t.count for name, t in self._topics.items()}
+
+    def _finish(self) -> None:
+        if self._pending_messages:
+            self._flush_locked()
+        self._write_summary(self._metadata(False))
+        self._stream.close()
+        self._complete = True
+        for entry in self._topics.values():
+            entry.durable = entry.count
+        self._durable_start_ns = self._start_ns
+        self._durable_end_ns = self._end_ns
+        self._write_metadata_yaml()
+
+    def _write_summary(self, metadata: Dict[str, object]) -> None:
+        self._mcap.add_metadata(METADATA_RECORD_NAME, {
+            METADATA_RECORD_KEY: yaml.safe_dump(metadata, sort_keys=False, width=1 << 16),
+        })
+        self._mcap.finish()
+        self._stream.flush()
+        if self._fsync:
+            os.fsync(self._stream.fileno())
+
+    def _finish_after_error(self) -> None:
+        """Write the summary of the complete chunks only, if the disk takes it."""
+        if self._stream.fd >= 0:
+            if self._checkpoint is not None:
+                try:
+                    self._cut_to_checkpoint()
+                    self._checkpoint.restore(self._mcap)
+                    self._write_summary(self._metadata(True))
+                    self._complete = True
+                except OSError:
+                    self._cut_to_checkpoint()
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+        try:
+            self._write_metadata_yaml()
+        except OSError:
+            pass  # the previous metadata.yaml (written at the last flush) stays
 
     def __enter__(self) -> 'BagWriter':
         """Return self."""
         return self
 
-    def __exit__(self, *exc_info: object) -> None:
-        """Close the recording, also when the block raised."""
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        """Close the recording, also when the block raised (its exception then wins)."""
+        try:
+            self.close()
+        except BagWriteError:
+            if exc_type is None:
+                raise
 
     def topics(self) -> List[str]:
         """Return the registered topic names in registration order."""

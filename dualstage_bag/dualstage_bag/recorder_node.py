@@ -24,7 +24,7 @@ from rclpy.serialization import deserialize_message
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_support import qos_for
-from dualstage_bag.bag_writer import BagWriter
+from dualstage_bag.bag_writer import BagWriteError, BagWriter
 from dualstage_bag.msg_definitions import full_definition
 from dualstage_bag.qos_profiles import QosProfile
 
@@ -42,6 +42,9 @@ COUNTS_SUFFIX = '.counts.json'
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
+# A write to the recording failed (disk full, I/O error): the recording stopped at the first
+# failed write, the bag was closed with what was durable (README "What bad input gets").
+EXIT_WRITE_FAILED = 3
 
 # Files of the run stored in the MCAP (attachments; rosbag2 ignores them, `report` reads them
 # to rebuild the scenario): --params FILE -> params.yaml, --pattern FILE -> pattern.csv.
@@ -145,6 +148,7 @@ class RecorderNode(Node):
         self._matched: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self._counts: Optional[Dict[str, int]] = None
         self._last_stamp: Optional[int] = None
+        self.write_failure: Optional[BagWriteError] = None
         self.writer = BagWriter(self.out, flush_period_s=flush_period_s,
                                 compression=compression,
                                 custom_data={'recorder': 'dualstage_bag recorder'})
@@ -191,6 +195,10 @@ class RecorderNode(Node):
                 self._last_stamp = stamp
             try:
                 write(topic, data, stamp)
+            except BagWriteError as exc:
+                self.write_errors[topic] += 1
+                self._on_write_failed(exc)
+                return
             except (ValueError, KeyError, OSError) as exc:
                 self.write_errors[topic] += 1
                 self.get_logger().error(f'{topic}: message not written: {exc}')
@@ -220,9 +228,19 @@ class RecorderNode(Node):
     def _on_lost(self, topic: str, status) -> None:
         self.lost[topic] = int(status.total_count)
 
+    def _on_write_failed(self, exc: BagWriteError) -> None:
+        """Stop at the first write error: one error line; main() closes the bag and exits 3."""
+        if self.write_failure is not None:
+            return
+        self.write_failure = exc
+        self.get_logger().error(f'recording stopped: {exc}')
+
     def _on_timer(self) -> None:
         if not self.writer.closed:
-            self.writer.maybe_flush()
+            try:
+                self.writer.maybe_flush()
+            except BagWriteError as exc:
+                self._on_write_failed(exc)
         if self.announce:
             for topic, sub in zip(topics.TOPIC_TYPES, self.subs):
                 count = sub.get_publisher_count()
@@ -241,12 +259,17 @@ class RecorderNode(Node):
         """Close the recording (summary, footer) once; write and return the counts report."""
         if self._counts is None:
             self.flush_timer.cancel()
-            self._counts = self.writer.close()
+            try:
+                self._counts = self.writer.close()
+            except BagWriteError as exc:
+                self._on_write_failed(exc)
+                self._counts = self.writer.durable_counts
         written = self._counts
         report = {
             'bag': str(self.out),
             'mcap': str(self.writer.mcap_path),
-            'complete': True,
+            'complete': self.writer.complete,
+            'write_error': None if self.write_failure is None else str(self.write_failure),
             'finished': END_KIND_NAMES.get(self.finished_kind),
             'wall_time_s': round(time.monotonic() - self._started, 3),
             'received_total': sum(self.received.values()),
@@ -262,9 +285,24 @@ class RecorderNode(Node):
         }
         path = counts_path(self.out)
         tmp = path.with_name(path.name + '.tmp')
-        tmp.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            self.get_logger().warning(f'counts not written: {BagWriteError(path, exc)}')
         return report
+
+
+def node_write_failure_note(writer: BagWriter) -> str:
+    """Return the line that says what a recording stopped by a write error holds."""
+    kept = sum(writer.durable_counts.values())
+    if writer.complete:
+        return (f'recorder: {writer.mcap_path} is closed with the {kept} messages of its '
+                f'complete chunks (exit {EXIT_WRITE_FAILED}: write error)')
+    return (f'recorder: {writer.mcap_path} holds {kept} messages in complete chunks but no '
+            f'summary (no space for it): `ros2 run dualstage_bag reindex {writer.mcap_path}` '
+            f'completes it once there is space (exit {EXIT_WRITE_FAILED}: write error)')
 
 
 def format_counts(report: Dict[str, object]) -> str:
@@ -346,14 +384,19 @@ def main(args: Sequence[str] | None = None) -> int:
                                 grace_s=options.grace, queue_depth=options.queue_depth,
                                 compression=options.compression, announce=True,
                                 attachments=_attachments(options), context=context)
+        except BagWriteError as exc:
+            print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
+            return EXIT_WRITE_FAILED
         except (ValueError, FileExistsError, OSError, LookupError) as exc:
             print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
             return EXIT_USAGE
         executor = make_executor(options.executor, context)
         executor.add_node(node)
-        while stop['signal'] is None and not node.done and context.ok():
+        while (stop['signal'] is None and not node.done and node.write_failure is None
+               and context.ok()):
             executor.spin_once(timeout_sec=TIMER_PERIOD_S)
         reason = ('end of run' if node.done else
+                  'write error' if node.write_failure is not None else
                   f'signal {signal.Signals(stop["signal"]).name}' if stop['signal'] else
                   'ROS shutdown')
         print(f'recorder: stopping ({reason})', flush=True)
@@ -366,6 +409,9 @@ def main(args: Sequence[str] | None = None) -> int:
             print(format_counts(report), flush=True)
             print(f'recorder: wrote {node.writer.mcap_path} and {counts_path(node.out)}',
                   flush=True)
+            if node.write_failure is not None:
+                status = EXIT_WRITE_FAILED
+                print(node_write_failure_note(node.writer), flush=True)
             if executor is not None:
                 executor.remove_node(node)
                 executor.shutdown()

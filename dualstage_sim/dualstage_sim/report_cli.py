@@ -7,14 +7,19 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
+from dualstage_common.output_files import check_output_dir, OutputError, OutputFiles
+
 EXIT_OK = 0
-EXIT_USAGE = 2
+EXIT_USAGE = 2    # bad arguments, an unreadable run, or --out not writable
+EXIT_OUTPUT = 3   # the metrics were printed, but a file of --out was not written
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='report', description='Compute the metrics and draw the plots of a run from '
-        'the output folder of `simulate` (trajectory.npz) or from a recording (MCAP).')
+        'the output folder of `simulate` (trajectory.npz) or from a recording (MCAP); '
+        'metrics.json and the PNGs are written all or none. Exit status: 0 written, 2 bad '
+        'input or --out not writable (checked before reading the run), 3 a file not written.')
     p.add_argument('run', help='output folder of simulate (or its trajectory.npz), or a '
                    'recording: a bag folder or its .mcap file')
     p.add_argument('--params', default=None,
@@ -69,7 +74,17 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     run_path = Path(args.run)
     from dualstage_sim.closed_loop import load_trajectory, METRICS_FILE, metrics_json
     from dualstage_sim.metrics import compute_metrics, fine_plant_peak_ratios
-    from dualstage_sim.report_plots import write_plots
+    from dualstage_sim.report_plots import plot_writers
+    if not run_path.exists():
+        print(f'report: cannot read a trajectory from {run_path}: no such file or folder',
+              file=sys.stderr)
+        return EXIT_USAGE
+    out = Path(args.out) if args.out else (run_path if run_path.is_dir() else run_path.parent)
+    try:
+        check_output_dir(out)
+    except OutputError as exc:
+        print(f'report: --out: {exc}', file=sys.stderr)
+        return EXIT_USAGE
     try:
         if is_recording(run_path):
             traj, misses = trajectory_from_recording(run_path, args.params, args.pattern)
@@ -78,19 +93,32 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError, KeyError) as exc:
         print(f'report: cannot read a trajectory from {run_path}: {exc}', file=sys.stderr)
         return EXIT_USAGE
-    out = Path(args.out) if args.out else (run_path if run_path.is_dir() else run_path.parent)
-    out.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(traj)
     if misses is not None:
         metrics['deadline_misses'] = misses
-    (out / METRICS_FILE).write_text(metrics_json(metrics) + '\n')
-    for f in write_plots(traj, out):
-        print(f'report: wrote {f}', file=sys.stderr)
+    output_error = None
+    try:
+        with OutputFiles(out) as files:
+            files.write_text(METRICS_FILE, metrics_json(metrics) + '\n')
+            for name, draw in plot_writers(traj):
+                files.write(name, draw)
+        for f in files.written:
+            print(f'report: wrote {f}', file=sys.stderr)
+    except OutputError as exc:
+        output_error = exc
     speed, accel = fine_plant_peak_ratios(traj)
     print(f'report: fine stage plant peaks (inside ticks, ZOH of the command included): '
           f'speed {speed:.3f} of v_max,f, acceleration {accel:.3f} of a_max,f',
           file=sys.stderr)
-    print(metrics_json(metrics))
+    try:
+        print(metrics_json(metrics), flush=True)
+    except OSError as exc:
+        print(f'report: cannot write the metrics to stdout: {exc}', file=sys.stderr)
+        return EXIT_OUTPUT
+    if output_error is not None:
+        print(f'report: {output_error}; nothing was written to {out} (the metrics are on '
+              f'stdout)', file=sys.stderr)
+        return EXIT_OUTPUT
     return EXIT_OK
 
 

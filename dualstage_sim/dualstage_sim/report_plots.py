@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 import matplotlib
 matplotlib.use('Agg')
@@ -167,14 +167,22 @@ def plot_fine_stroke(traj: Mapping[str, np.ndarray], path: Path) -> Path:
     return path
 
 
+def plot_writers(traj: Mapping[str, np.ndarray]) -> list[tuple[str, Callable[[Path], Path]]]:
+    """Return (file name, draw(path) -> path) for every plot of a run, in write_plots order."""
+    writers: list[tuple[str, Callable[[Path], Path]]] = [
+        ('xy_path.png', lambda path: plot_xy_path(traj, path))]
+    for i, name in enumerate(AXIS_NAMES):
+        writers.append((f'tracking_{name}.png',
+                        lambda path, i=i: plot_axis_tracking(traj, i, path)))
+    for i, name in enumerate(AXIS_NAMES):
+        writers.append((f'coarse_limits_{name}.png',
+                        lambda path, i=i: plot_coarse_limits(traj, i, path)))
+    writers.append(('fine_stroke.png', lambda path: plot_fine_stroke(traj, path)))
+    return writers
+
+
 def write_plots(traj: Mapping[str, np.ndarray], out_dir: str | Path) -> list[Path]:
     """Write every plot of a run into out_dir (created); return the files."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files = [plot_xy_path(traj, out / 'xy_path.png')]
-    for i, name in enumerate(AXIS_NAMES):
-        files.append(plot_axis_tracking(traj, i, out / f'tracking_{name}.png'))
-    for i, name in enumerate(AXIS_NAMES):
-        files.append(plot_coarse_limits(traj, i, out / f'coarse_limits_{name}.png'))
-    files.append(plot_fine_stroke(traj, out / 'fine_stroke.png'))
-    return files
+    return [draw(out / name) for name, draw in plot_writers(traj)]

@@ -8,26 +8,32 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
+from dualstage_common.output_files import check_output_dir, OutputError, OutputFiles
 from dualstage_common.params import ParamError
 from dualstage_common.pattern import PatternError
 from dualstage_sim.metrics import RATIO_KEYS
 
 EXIT_OK = 0
 EXIT_LIMITS = 1      # the run ended unfinished, missed a target or violated a limit
-EXIT_USAGE = 2       # bad arguments, parameters or pattern
+EXIT_USAGE = 2       # bad arguments, parameters or pattern, or --out not writable
+EXIT_OUTPUT = 3      # the run's metrics were printed, but a file of --out was not written
+PARAMS_RECORD_FILE = 'params.json'
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='simulate', description='Run the dual-stage closed loop (governor -> MPC -> '
         'fine PID -> plants) in one process without ROS; print the metrics JSON and save '
-        'metrics.json and trajectory.npz into --out.')
+        'metrics.json, trajectory.npz and params.json into --out (all or none). Exit status: 0 '
+        'limits met, 1 a limit broken, a target missed or the run unfinished, 2 bad input or '
+        '--out not writable (checked before the run), 3 a file of --out not written.')
     p.add_argument('--params', default='config/default.yaml',
                    help='ROS 2 params YAML holding every parameter (default: %(default)s)')
     p.add_argument('--pattern', default='config/patterns/grid.csv',
                    help='pattern CSV x,y[,dwell_s] in metres (default: %(default)s)')
     p.add_argument('--out', default='out/run',
-                   help='output folder, created if missing (default: %(default)s)')
+                   help='output folder, created if missing and checked writable before the run '
+                   '(default: %(default)s)')
     group = p.add_mutually_exclusive_group()
     group.add_argument('--progress', dest='progress', action='store_true', default=None,
                        help='always print progress lines on stderr')
@@ -54,18 +60,52 @@ def simulate_main(argv: Sequence[str] | None = None) -> int:
     except (ParamError, PatternError) as exc:
         print(f'simulate: {exc}', file=sys.stderr)
         return EXIT_USAGE
+    try:
+        out = check_output_dir(args.out)
+    except OutputError as exc:
+        print(f'simulate: --out: {exc}', file=sys.stderr)
+        return EXIT_USAGE
     result = run(scenario, pattern, progress=args.progress)
-    out = result.save(args.out)
-    (Path(out) / 'params.json').write_text(json.dumps(
-        {'params_file': str(args.params), 'pattern_file': str(args.pattern),
-         'parameters': scenario.to_params()}, indent=2) + '\n')
-    print(metrics_json(result.metrics))
+    output_error = None
+    try:
+        write_outputs(out, result, {
+            'params_file': str(args.params), 'pattern_file': str(args.pattern),
+            'parameters': scenario.to_params()})
+    except OutputError as exc:
+        output_error = exc
+    try:
+        print(metrics_json(result.metrics), flush=True)
+    except OSError as exc:
+        print(f'simulate: cannot write the metrics to stdout: {exc}', file=sys.stderr)
+        return EXIT_OUTPUT
     if not result.finished:
         print('simulate: the run did not finish'
               + (' (governor STALLED)' if result.stalled else ' (sim.max_run_time_s)'),
               file=sys.stderr)
+    if output_error is not None:
+        print(f'simulate: {output_error}; nothing of this run was saved in {out} '
+              f'(its metrics are on stdout)', file=sys.stderr)
+        return EXIT_OUTPUT
     ok = result.finished and limits_met(result.metrics)
     return EXIT_OK if ok else EXIT_LIMITS
+
+
+def write_outputs(out: Path, result, params_record: dict) -> list[Path]:
+    """
+    Write trajectory.npz, metrics.json and params.json into `out`, all or none.
+
+    Raises OutputError naming the file that could not be written; `out` then holds what it
+    held before (output_files.OutputFiles).
+    """
+    import numpy as np
+
+    from dualstage_sim.closed_loop import METRICS_FILE, metrics_json, TRAJECTORY_FILE
+    with OutputFiles(out) as files:
+        files.write(TRAJECTORY_FILE, lambda path: np.savez_compressed(
+            path, **result.trajectory))
+        files.write_text(METRICS_FILE, metrics_json(result.metrics) + '\n')
+        files.write_text(PARAMS_RECORD_FILE, json.dumps(params_record, indent=2) + '\n')
+    return files.written
 
 
 def main(args: Sequence[str] | None = None) -> None:

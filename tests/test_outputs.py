@@ -1,0 +1,527 @@
+"""
+Outputs that cannot be written (issue 14.4): a full disk while recording, --out of simulate and
+report not writable before the run or full after it.
+
+Two kinds of full disk:
+- a fake one, filesystem-free: the BagWriter's file sink (`_FileSink._write_raw`) takes bytes
+  only up to a capacity of the file, then raises OSError(ENOSPC), as a write(2) on a full
+  filesystem does (a short write first, then ENOSPC); cutting the file frees the space again;
+- a real one, a small tmpfs mounted for the test (needs root and mount; skipped otherwise).
+"""
+
+import errno
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+import uuid
+
+import numpy as np
+import pytest
+
+from dualstage_bag import bag_reader
+from dualstage_bag import bag_writer
+from dualstage_bag.bag_writer import BagWriteError, BagWriter
+from dualstage_common.output_files import check_output_dir, OutputError, OutputFiles
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT = ROOT / 'config' / 'default.yaml'
+MSGS = {
+    'builtin_interfaces/Time': 'int32 sec\nuint32 nanosec\n',
+    'std_msgs/Header': 'builtin_interfaces/Time stamp\nstring frame_id\n',
+    'demo_msgs/Blob': 'std_msgs/Header header\nfloat64[] values\n',
+}
+BLOB_T = 'demo_msgs/msg/Blob'
+PER_CHUNK = 20       # messages per chunk: CHUNK_SIZE / (payload + record overhead)
+CHUNK_SIZE = 20_000  # bytes; payload ~1 kB, compression none: chunks of a known size
+
+
+@pytest.fixture
+def prefix(tmp_path):
+    """Return an install prefix holding the test message under share/."""
+    root = tmp_path / 'install'
+    for name, text in MSGS.items():
+        package, type_name = name.split('/')
+        path = root / 'share' / package / 'msg' / f'{type_name}.msg'
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return str(root)
+
+
+def blob(prefix, i):
+    """Return the CDR bytes of Blob i (stamp i ms, 120 values)."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from dualstage_bag.msg_definitions import full_definition
+    enc = serialize_dynamic(BLOB_T, full_definition(BLOB_T, [prefix]))[BLOB_T]
+    stamp = {'sec': i // 1000, 'nanosec': (i % 1000) * 1_000_000}
+    return enc({'header': {'stamp': stamp, 'frame_id': 'f'}, 'values': [float(i)] * 120})
+
+
+def open_writer(path, prefix):
+    writer = BagWriter(path, search_paths=[prefix], chunk_size=CHUNK_SIZE,
+                       compression='none', flush_period_s=1.0, clock=lambda: 0.0)
+    writer.add_topic('/blob', BLOB_T)
+    return writer
+
+
+def fill(writer, prefix, n):
+    """Write n blobs; return how many were accepted before a BagWriteError (or n)."""
+    payload = [blob(prefix, 0)]
+    for i in range(n):
+        try:
+            writer.write('/blob', payload[0], i * 1_000_000)
+        except BagWriteError:
+            return i
+    return n
+
+
+class FakeDisk:
+    """A disk holding `capacity` bytes of recordings (None: unlimited), all files together."""
+
+    def __init__(self, capacity=None):
+        self.capacity = capacity
+        self.refusals = 0
+        self.files = set()
+
+    def used(self):
+        return sum(path.stat().st_size for path in self.files if path.exists())
+
+    def install(self, monkeypatch):
+        disk = self
+
+        def write_raw(sink, view):
+            disk.files.add(Path(sink.path))
+            room = len(view) if disk.capacity is None else disk.capacity - disk.used()
+            if room <= 0:
+                disk.refusals += 1
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            return os.write(sink.fd, view[:room])
+
+        monkeypatch.setattr(bag_writer._FileSink, '_write_raw', write_raw)
+        return self
+
+
+def chunk_offsets(tmp_path, prefix, chunks):
+    """Return the file size after each of `chunks` complete chunks (an unlimited dry run)."""
+    writer = open_writer(tmp_path / 'dry', prefix)
+    offsets = []
+    for k in range(chunks):
+        fill(writer, prefix, PER_CHUNK)
+        offsets.append(writer.durable_offset)
+    writer.close()
+    assert len(set(offsets)) == chunks  # every PER_CHUNK messages closed one chunk
+    return offsets
+
+
+def rosbags_count(bag_dir):
+    from rosbags.highlevel import AnyReader
+    with AnyReader([Path(bag_dir)]) as reader:
+        return sum(1 for _ in reader.messages())
+
+
+def test_full_disk_stops_the_recording_and_leaves_a_complete_bag(tmp_path, prefix,
+                                                                 monkeypatch):
+    # room for two chunks and half of the third: the cut frees enough for the summary
+    offsets = chunk_offsets(tmp_path, prefix, 2)
+    disk = FakeDisk(offsets[1] + CHUNK_SIZE // 2).install(monkeypatch)
+    bag = tmp_path / 'run'
+    writer = open_writer(bag, prefix)
+    accepted = fill(writer, prefix, 10 * PER_CHUNK)
+    assert accepted == 3 * PER_CHUNK - 1  # the message that closed chunk 3 raised
+    error = writer.error
+    assert isinstance(error, BagWriteError) and error.errno == errno.ENOSPC
+    assert error.filename == str(writer.mcap_path)
+    assert str(error) == (f'cannot write {writer.mcap_path}: [Errno 28 ENOSPC] '
+                          f'No space left on device')
+    # the file was cut back to the end of chunk 2 at once
+    assert writer.mcap_path.stat().st_size == writer.durable_offset == offsets[1]
+    refusals = disk.refusals
+    with pytest.raises(BagWriteError) as again:
+        writer.write('/blob', blob(prefix, 1), 10**9)
+    assert again.value is error and disk.refusals == refusals  # no new write was tried
+    assert writer.maybe_flush() is False
+    with pytest.raises(BagWriteError):
+        writer.close()
+    assert writer.closed and writer.complete
+    assert writer.durable_counts == {'/blob': 2 * PER_CHUNK}
+    summary = bag_reader.bag_summary(bag)
+    assert summary.complete and summary.counts == {'/blob': 2 * PER_CHUNK}
+    assert rosbags_count(bag) == 2 * PER_CHUNK
+    meta = bag_reader.safe_load_no_aliases((bag / 'metadata.yaml').read_text())
+    assert meta['rosbag2_bagfile_information']['message_count'] == 2 * PER_CHUNK
+    assert sorted(p.name for p in bag.iterdir()) == ['metadata.yaml', 'run_0.mcap']
+
+
+def test_no_room_for_the_summary_leaves_whole_chunks_that_reindex_completes(
+        tmp_path, prefix, monkeypatch):
+    offsets = chunk_offsets(tmp_path, prefix, 2)
+    disk = FakeDisk(offsets[1] + 40).install(monkeypatch)  # 40 bytes: no summary fits
+    bag = tmp_path / 'run'
+    writer = open_writer(bag, prefix)
+    fill(writer, prefix, 10 * PER_CHUNK)
+    with pytest.raises(BagWriteError, match='ENOSPC'):
+        writer.close()
+    assert not writer.complete
+    assert writer.mcap_path.stat().st_size == offsets[1]  # ends on the last whole chunk
+    report = bag_reader.ReadReport()
+    assert sum(1 for _ in bag_reader.read_messages(bag, report=report)) == 2 * PER_CHUNK
+    # the scan ends at the end of the file, not at a cut record
+    assert report.complete is False and report.error.startswith('EndOfFile')
+    with pytest.raises(BagWriteError):
+        bag_reader.repair(bag)  # still full: the repair copy fails, the original is kept
+    assert writer.mcap_path.stat().st_size == offsets[1]
+    assert sorted(p.name for p in bag.iterdir()) == ['metadata.yaml', 'run_0.mcap']
+    disk.capacity = None  # space freed
+    assert bag_reader.repair(bag).messages == 2 * PER_CHUNK
+    assert rosbags_count(bag) == 2 * PER_CHUNK
+
+
+def test_error_while_closing_is_reported_too(tmp_path, prefix, monkeypatch):
+    offsets = chunk_offsets(tmp_path, prefix, 1)
+    FakeDisk(offsets[0] + 10).install(monkeypatch)
+    writer = open_writer(tmp_path / 'run.mcap', prefix)
+    assert fill(writer, prefix, PER_CHUNK + 5) == PER_CHUNK + 5  # 5 still pending
+    assert writer.error is None
+    with pytest.raises(BagWriteError, match='ENOSPC'):
+        writer.close()  # the last chunk and the summary do not fit
+    assert writer.durable_counts == {'/blob': PER_CHUNK}
+    assert sum(1 for _ in bag_reader.read_messages(tmp_path / 'run.mcap')) == PER_CHUNK
+
+
+def test_metadata_yaml_that_cannot_be_written_stops_the_recording(tmp_path, prefix,
+                                                                  monkeypatch):
+    writer = open_writer(tmp_path / 'run', prefix)
+    fill(writer, prefix, PER_CHUNK - 1)
+    real = bag_writer.write_text_atomic
+
+    def full(path, text, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(bag_writer, 'write_text_atomic', full)
+    assert fill(writer, prefix, 5) == 0
+    assert writer.error.filename == str(tmp_path / 'run' / 'metadata.yaml')
+    monkeypatch.setattr(bag_writer, 'write_text_atomic', real)
+    with pytest.raises(BagWriteError, match='metadata.yaml'):
+        writer.close()
+    assert writer.complete  # the chunk itself was written: the summary holds it
+    assert bag_reader.bag_summary(tmp_path / 'run').counts == {'/blob': PER_CHUNK}
+
+
+def test_no_room_for_the_header_leaves_nothing(tmp_path, prefix, monkeypatch):
+    FakeDisk(0).install(monkeypatch)
+    with pytest.raises(BagWriteError, match='ENOSPC'):
+        BagWriter(tmp_path / 'run', search_paths=[prefix])
+    with pytest.raises(BagWriteError):
+        BagWriter(tmp_path / 'one.mcap', search_paths=[prefix])
+    assert list(tmp_path.iterdir()) == [tmp_path / 'install']
+
+
+def test_write_text_atomic_leaves_no_temp_file(tmp_path):
+    with pytest.raises(OSError):
+        bag_writer.write_text_atomic(tmp_path / 'missing' / 'x.yaml', 'a')
+    target = tmp_path / 'x.yaml'
+    target.write_text('old')
+    with pytest.raises(TypeError):
+        bag_writer.write_text_atomic(target, b'not text')
+    assert target.read_text() == 'old' and sorted(tmp_path.iterdir()) == [target]
+
+
+# -- a real full filesystem ---------------------------------------------------------------
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """Mount a 256 kB tmpfs for the test (root and mount needed), unmount after."""
+    mount = tmp_path / 'tiny'
+    mount.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip('mounting a tmpfs needs root')
+    done = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=256k', 'tmpfs', str(mount)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f'cannot mount a tmpfs here: {done.stderr.strip()}')
+    try:
+        yield mount
+    finally:
+        subprocess.run(['umount', '-l', str(mount)], check=False)
+
+
+def test_full_tmpfs_while_recording(tiny_fs, prefix):
+    bag = tiny_fs / 'run'
+    writer = open_writer(bag, prefix)
+    accepted = fill(writer, prefix, 1000)  # 1 MB into 256 kB
+    assert 0 < accepted < 300
+    assert writer.error.errno == errno.ENOSPC and writer.error.filename.startswith(str(bag))
+    with pytest.raises(BagWriteError):
+        writer.close()
+    kept = writer.durable_counts['/blob']
+    assert kept > 0 and kept % PER_CHUNK == 0
+    assert sum(1 for _ in bag_reader.read_messages(bag)) == kept
+    if writer.complete:
+        assert rosbags_count(bag) == kept
+
+
+# -- output folders -------------------------------------------------------------------------
+def test_check_output_dir(tmp_path):
+    assert check_output_dir(tmp_path / 'a' / 'b') == tmp_path / 'a' / 'b'
+    assert list((tmp_path / 'a' / 'b').iterdir()) == []  # the probe is gone
+    regular = tmp_path / 'file'
+    regular.write_text('x')
+    with pytest.raises(OutputError) as refused:
+        check_output_dir(regular / 'out')
+    assert str(regular / 'out') in str(refused.value)
+    assert 'cannot create the output folder' in str(refused.value)
+    with pytest.raises(OutputError, match='cannot create the output folder'):
+        check_output_dir(regular)
+
+
+def test_output_files_all_or_nothing(tmp_path):
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'a.txt').write_text('old a')
+    with pytest.raises(OutputError) as failed:
+        with OutputFiles(out) as files:
+            files.write_text('a.txt', 'new a')
+
+            def full(path):
+                path.write_bytes(b'half')
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+            files.write('b.bin', full)
+    assert str(failed.value) == (f'cannot write {out / "b.bin"}: [Errno 28 ENOSPC] '
+                                 f'No space left on device')
+    assert sorted(p.name for p in out.iterdir()) == ['a.txt']
+    assert (out / 'a.txt').read_text() == 'old a'
+    with OutputFiles(out) as files:
+        files.write_text('a.txt', 'new a')
+        files.write('b.bin', lambda path: path.write_bytes(b'b'))
+    assert files.written == [out / 'a.txt', out / 'b.bin']
+    assert sorted(p.name for p in out.iterdir()) == ['a.txt', 'b.bin']
+    assert (out / 'a.txt').read_text() == 'new a'
+
+
+@pytest.fixture(scope='module')
+def short_run_files(tmp_path_factory):
+    """Return (params, pattern) of a two-target run of the default scenario."""
+    folder = tmp_path_factory.mktemp('short')
+    pattern = folder / 'two.csv'
+    pattern.write_text('x,y\n0.0,0.0\n0.004,0.003\n')
+    return DEFAULT, pattern
+
+
+def test_simulate_refuses_an_unwritable_out_before_the_run(tmp_path, capsys, monkeypatch,
+                                                          short_run_files):
+    from dualstage_sim import closed_loop, simulate_cli
+    params, pattern = short_run_files
+    regular = tmp_path / 'file'
+    regular.write_text('x')
+
+    def no_run(*args, **kwargs):
+        raise AssertionError('the run started although --out is not writable')
+
+    monkeypatch.setattr(closed_loop, 'run', no_run)
+    status = simulate_cli.simulate_main(['--params', str(params), '--pattern', str(pattern),
+                                         '--out', str(regular / 'out'), '--no-progress'])
+    captured = capsys.readouterr()
+    assert status == simulate_cli.EXIT_USAGE == 2
+    assert captured.out == ''
+    assert f'--out: cannot create the output folder {regular / "out"}' in captured.err
+
+
+def test_simulate_prints_the_metrics_when_out_is_full_after_the_run(tmp_path, capsys,
+                                                                   monkeypatch,
+                                                                   short_run_files):
+    from dualstage_common import output_files
+    from dualstage_sim import simulate_cli
+    params, pattern = short_run_files
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'metrics.json').write_text('{"old": 1}\n')
+    real_write = output_files.OutputFiles.write
+
+    def write_fails_on_npz(self, name, fill):
+        if name == 'trajectory.npz':
+            def full(path):
+                path.write_bytes(b'PK\x03\x04 half a zip')
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            return real_write(self, name, full)
+        return real_write(self, name, fill)
+
+    monkeypatch.setattr(output_files.OutputFiles, 'write', write_fails_on_npz)
+    status = simulate_cli.simulate_main(['--params', str(params), '--pattern', str(pattern),
+                                         '--out', str(out), '--no-progress'])
+    captured = capsys.readouterr()
+    assert status == simulate_cli.EXIT_OUTPUT == 3
+    metrics = json.loads(captured.out)
+    assert metrics['points_total'] == 2 and metrics['points_reached'] == 2
+    assert f'cannot write {out / "trajectory.npz"}: [Errno 28 ENOSPC]' in captured.err
+    # nothing of this run is in --out, the old file is untouched, no temp file left
+    assert sorted(p.name for p in out.iterdir()) == ['metrics.json']
+    assert json.loads((out / 'metrics.json').read_text()) == {'old': 1}
+    # the same run with a writable --out: every file, exit 0
+    monkeypatch.setattr(output_files.OutputFiles, 'write', real_write)
+    status = simulate_cli.simulate_main(['--params', str(params), '--pattern', str(pattern),
+                                         '--out', str(out), '--no-progress'])
+    assert status == 0
+    assert sorted(p.name for p in out.iterdir()) == ['metrics.json', 'params.json',
+                                                     'trajectory.npz']
+    assert json.loads((out / 'metrics.json').read_text()) == json.loads(
+        capsys.readouterr().out)
+
+
+def test_simulate_metrics_to_a_full_stdout(tmp_path, short_run_files):
+    params, pattern = short_run_files
+    with open('/dev/full', 'w') as full:
+        done = subprocess.run(
+            [sys.executable, '-m', 'dualstage_sim.simulate_cli', '--params', str(params),
+             '--pattern', str(pattern), '--out', str(tmp_path / 'o'), '--no-progress'],
+            stdout=full, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+            env={**os.environ, 'PYTHONPATH': os.pathsep.join(
+                [str(ROOT / p) for p in ('dualstage_common', 'dualstage_governor',
+                                          'dualstage_mpc', 'dualstage_fine', 'dualstage_sim')]
+                + [os.environ.get('PYTHONPATH', '')])})
+    assert done.returncode == 3, done.stderr
+    assert 'cannot write the metrics to stdout: [Errno 28]' in done.stderr
+    assert 'Traceback' not in done.stderr
+    assert (tmp_path / 'o' / 'metrics.json').is_file()  # the files were written first
+
+
+def fill_up(folder):
+    """Fill the filesystem of `folder` with one file; return it."""
+    filler = folder / 'filler'
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    try:
+        while True:
+            os.write(fd, bytes(4096))
+    except OSError as exc:
+        assert exc.errno == errno.ENOSPC
+    finally:
+        os.close(fd)
+    return filler
+
+
+def test_simulate_refuses_a_full_tmpfs_before_the_run(tiny_fs, capsys, short_run_files):
+    from dualstage_sim import simulate_cli
+    params, pattern = short_run_files
+    fill_up(tiny_fs)
+    out = tiny_fs / 'out'
+    status = simulate_cli.simulate_main(['--params', str(params), '--pattern', str(pattern),
+                                         '--out', str(out), '--no-progress'])
+    captured = capsys.readouterr()
+    assert status == simulate_cli.EXIT_USAGE
+    assert f'--out: cannot write into the output folder {out}: [Errno 28 ENOSPC]' in \
+        captured.err
+    assert captured.out == '' and list(out.iterdir()) == []
+
+
+def test_simulate_on_a_tmpfs_filled_during_the_run(tiny_fs, capsys, monkeypatch,
+                                                   short_run_files):
+    from dualstage_sim import closed_loop, simulate_cli
+    params, pattern = short_run_files
+    real_run = closed_loop.run
+
+    def run_then_fill(*args, **kwargs):
+        result = real_run(*args, **kwargs)
+        fill_up(tiny_fs)  # another process took the space while the run ran
+        return result
+
+    monkeypatch.setattr(closed_loop, 'run', run_then_fill)
+    out = tiny_fs / 'out'
+    status = simulate_cli.simulate_main(['--params', str(params), '--pattern', str(pattern),
+                                         '--out', str(out), '--no-progress'])
+    captured = capsys.readouterr()
+    assert status == simulate_cli.EXIT_OUTPUT
+    assert json.loads(captured.out)['points_reached'] == 2
+    assert f'cannot write {out / "trajectory.npz"}: [Errno 28 ENOSPC]' in captured.err
+    assert list(out.iterdir()) == []
+
+
+def test_report_out_refused_before_reading_and_full_after(tmp_path, capsys, monkeypatch,
+                                                         short_run_files):
+    from dualstage_common import output_files
+    from dualstage_sim import report_cli, simulate_cli
+    params, pattern = short_run_files
+    run = tmp_path / 'run'
+    assert simulate_cli.simulate_main(['--params', str(params), '--pattern', str(pattern),
+                                       '--out', str(run), '--no-progress']) == 0
+    capsys.readouterr()
+    regular = tmp_path / 'file'
+    regular.write_text('x')
+    assert report_cli.report_main([str(run), '--out', str(regular / 'rep')]) == 2
+    assert f'--out: cannot create the output folder {regular / "rep"}' in \
+        capsys.readouterr().err
+    assert report_cli.report_main([str(tmp_path / 'missing')]) == 2
+    assert not (tmp_path / 'missing').exists()  # a bad run path creates no folder
+    capsys.readouterr()
+    real_write = output_files.OutputFiles.write
+
+    def full_on_fine_stroke(self, name, fill):
+        if name == 'fine_stroke.png':
+            def full(path):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            return real_write(self, name, full)
+        return real_write(self, name, fill)
+
+    monkeypatch.setattr(output_files.OutputFiles, 'write', full_on_fine_stroke)
+    rep = tmp_path / 'rep'
+    assert report_cli.report_main([str(run), '--out', str(rep)]) == report_cli.EXIT_OUTPUT
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)['points_total'] == 2
+    assert f'cannot write {rep / "fine_stroke.png"}: [Errno 28 ENOSPC]' in captured.err
+    assert list(rep.iterdir()) == []  # metrics.json and the other PNGs were not kept
+
+
+# -- the recorder process on a full disk ------------------------------------------------------
+@pytest.mark.ros
+@pytest.mark.slow
+def test_recorder_stops_at_a_full_disk(tiny_fs, tmp_path):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualstage_bag.recorder_node import EXIT_WRITE_FAILED
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_msgs.msg import StageState
+
+    bag = tiny_fs / 'run'
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(1 + (int(os.environ.get('ROS_DOMAIN_ID', '0')) + 50) % 101)
+    recorder = subprocess.Popen(
+        [sys.executable, '-m', 'dualstage_bag.recorder_node', '--out', str(bag),
+         '--compression', 'none'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    context = Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node(f'full_disk_{uuid.uuid4().hex[:6]}', context=context)
+    publisher = node.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    msg = StageState()
+    sent = 0
+    try:
+        for _ in range(20000):  # ~200 B each: 4 MB for a 256 kB disk
+            if recorder.poll() is not None:
+                break
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(sent, 1000)
+            msg.header.stamp.nanosec *= 1_000_000
+            publisher.publish(msg)
+            sent += 1
+            executor.spin_once(timeout_sec=0.0005)
+        out, err = recorder.communicate(timeout=30)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.communicate()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert recorder.returncode == EXIT_WRITE_FAILED, err + out
+    lines = [line for line in err.splitlines() if 'ERROR' in line or 'error' in line]
+    assert len(lines) == 1, err
+    assert 'recording stopped: cannot write' in lines[0] and '[Errno 28 ENOSPC]' in lines[0]
+    assert 'recorder: stopping (write error)' in out
+    kept = sum(1 for _ in bag_reader.read_messages(bag))
+    assert kept > 0
+    assert str(bag / 'run_0.mcap') in out
+    np.testing.assert_array_less(0, kept)
