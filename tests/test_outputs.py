@@ -9,6 +9,7 @@ Two kinds of full disk:
 - a real one, a small tmpfs mounted for the test (needs root and mount; skipped otherwise).
 """
 
+import contextlib
 import errno
 import json
 import os
@@ -17,7 +18,6 @@ import subprocess
 import sys
 import uuid
 
-import numpy as np
 import pytest
 
 from dualstage_bag import bag_reader
@@ -229,14 +229,13 @@ def test_write_text_atomic_leaves_no_temp_file(tmp_path):
 
 
 # -- a real full filesystem ---------------------------------------------------------------
-@pytest.fixture
-def tiny_fs(tmp_path):
-    """Mount a 256 kB tmpfs for the test (root and mount needed), unmount after."""
-    mount = tmp_path / 'tiny'
+@contextlib.contextmanager
+def mounted_tmpfs(mount, size):
+    """Mount a tmpfs of `size` (mount -o size=) at `mount` (root and mount needed)."""
     mount.mkdir()
     if os.geteuid() != 0:
         pytest.skip('mounting a tmpfs needs root')
-    done = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=256k', 'tmpfs', str(mount)],
+    done = subprocess.run(['mount', '-t', 'tmpfs', '-o', f'size={size}', 'tmpfs', str(mount)],
                           capture_output=True, text=True)
     if done.returncode != 0:
         pytest.skip(f'cannot mount a tmpfs here: {done.stderr.strip()}')
@@ -244,6 +243,13 @@ def tiny_fs(tmp_path):
         yield mount
     finally:
         subprocess.run(['umount', '-l', str(mount)], check=False)
+
+
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """Return a 256 kB tmpfs mounted for the test."""
+    with mounted_tmpfs(tmp_path / 'tiny', '256k') as mount:
+        yield mount
 
 
 def test_full_tmpfs_while_recording(tiny_fs, prefix):
@@ -472,27 +478,40 @@ def test_report_out_refused_before_reading_and_full_after(tmp_path, capsys, monk
 
 
 # -- the recorder process on a full disk ------------------------------------------------------
+SOURCE_PATHS = [str(ROOT / pkg) for pkg in ('dualstage_common', 'dualstage_bag')]
+
+
 @pytest.mark.ros
 @pytest.mark.slow
-def test_recorder_stops_at_a_full_disk(tiny_fs, tmp_path):
+def test_recorder_stops_at_a_full_disk(tmp_path):
+    """
+    A recorder on a 1 MB tmpfs: one error line, exit 3, a bag that opens.
+
+    Chunks close at 256 kB at most, so the first one fits whatever the publishing speed.
+    """
+    with mounted_tmpfs(tmp_path / 'disk', '1m') as mount:
+        bag = mount / 'run'
+        check_recorder_stopped(bag, *record_until_full(bag))
+
+
+def record_until_full(bag):
+    """Run a recorder into `bag`, publish StageStates until it exits; return its outcome."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
-    from dualstage_bag.recorder_node import EXIT_WRITE_FAILED
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
     from dualstage_msgs.msg import StageState
 
-    bag = tiny_fs / 'run'
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(1 + (int(os.environ.get('ROS_DOMAIN_ID', '0')) + 50) % 101)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [*SOURCE_PATHS, *filter(None, [os.environ.get('PYTHONPATH')])]))
     recorder = subprocess.Popen(
         [sys.executable, '-m', 'dualstage_bag.recorder_node', '--out', str(bag),
          '--compression', 'none'],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     context = Context()
-    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    rclpy.init(context=context)
     node = rclpy.create_node(f'full_disk_{uuid.uuid4().hex[:6]}', context=context)
     publisher = node.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
     executor = SingleThreadedExecutor(context=context)
@@ -500,15 +519,20 @@ def test_recorder_stops_at_a_full_disk(tiny_fs, tmp_path):
     msg = StageState()
     sent = 0
     try:
-        for _ in range(20000):  # ~200 B each: 4 MB for a 256 kB disk
-            if recorder.poll() is not None:
+        for _ in range(3000):  # wait for the recorder's subscription (not a timing check)
+            if publisher.get_subscription_count() or recorder.poll() is not None:
                 break
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(sent, 1000)
-            msg.header.stamp.nanosec *= 1_000_000
-            publisher.publish(msg)
-            sent += 1
-            executor.spin_once(timeout_sec=0.0005)
-        out, err = recorder.communicate(timeout=30)
+            executor.spin_once(timeout_sec=0.01)
+        assert publisher.get_subscription_count() == 1, 'the recorder did not subscribe'
+        while recorder.poll() is None and sent < 200_000:  # far more than 256 kB
+            for _ in range(50):
+                msg.step = sent
+                msg.header.stamp.sec, ms = divmod(sent, 1000)
+                msg.header.stamp.nanosec = ms * 1_000_000
+                publisher.publish(msg)
+                sent += 1
+            executor.spin_once(timeout_sec=0.005)
+        out, err = recorder.communicate(timeout=60)
     finally:
         if recorder.poll() is None:
             recorder.kill()
@@ -516,12 +540,22 @@ def test_recorder_stops_at_a_full_disk(tiny_fs, tmp_path):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    assert recorder.returncode == EXIT_WRITE_FAILED, err + out
-    lines = [line for line in err.splitlines() if 'ERROR' in line or 'error' in line]
-    assert len(lines) == 1, err
-    assert 'recording stopped: cannot write' in lines[0] and '[Errno 28 ENOSPC]' in lines[0]
+    return recorder.returncode, out, err, sent
+
+
+def check_recorder_stopped(bag, returncode, out, err, sent):
+    from dualstage_bag.recorder_node import EXIT_WRITE_FAILED
+    assert returncode == EXIT_WRITE_FAILED, err + out
+    errors = [line for line in err.splitlines() if 'ERROR' in line or 'error' in line]
+    assert len(errors) == 1, err
+    assert f'recording stopped: cannot write {bag}' in errors[0]
+    assert '[Errno 28 ENOSPC] No space left on device' in errors[0]
     assert 'recorder: stopping (write error)' in out
-    kept = sum(1 for _ in bag_reader.read_messages(bag))
-    assert kept > 0
-    assert str(bag / 'run_0.mcap') in out
-    np.testing.assert_array_less(0, kept)
+    assert f'exit {EXIT_WRITE_FAILED}: write error' in out
+    report = bag_reader.ReadReport()
+    kept = sum(1 for _ in bag_reader.read_messages(bag, report=report))
+    assert 0 < kept < sent
+    assert f'with the {kept} messages of its complete chunks' in out or \
+        f'holds {kept} messages in complete chunks but no summary' in out
+    if report.complete:
+        assert rosbags_count(bag) == kept
