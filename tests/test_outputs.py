@@ -420,6 +420,21 @@ def test_simulate_refuses_a_full_tmpfs_before_the_run(tiny_fs, capsys, short_run
     assert captured.out == '' and list(out.iterdir()) == []
 
 
+def test_simulate_refuses_a_read_only_out(tmp_path, capsys, short_run_files):
+    from dualstage_sim import simulate_cli
+    params, pattern = short_run_files
+    with mounted_tmpfs(tmp_path / 'ro', '64k') as mount:
+        (mount / 'out').mkdir()
+        subprocess.run(['mount', '-o', 'remount,ro', str(mount)], check=True)
+        status = simulate_cli.simulate_main(['--params', str(params), '--pattern',
+                                             str(pattern), '--out', str(mount / 'out'),
+                                             '--no-progress'])
+        captured = capsys.readouterr()
+        assert status == simulate_cli.EXIT_USAGE and captured.out == ''
+        assert (f'--out: cannot write into the output folder {mount / "out"}: '
+                f'[Errno 30 EROFS] Read-only file system') in captured.err
+
+
 def test_simulate_on_a_tmpfs_filled_during_the_run(tiny_fs, capsys, monkeypatch,
                                                    short_run_files):
     from dualstage_sim import closed_loop, simulate_cli
