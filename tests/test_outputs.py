@@ -16,8 +16,10 @@ import os
 from pathlib import Path
 import subprocess
 import sys
+import tempfile
 import uuid
 
+from hypothesis import given, HealthCheck, settings, strategies as st
 import pytest
 
 from dualstage_bag import bag_reader
@@ -176,6 +178,60 @@ def test_no_room_for_the_summary_leaves_whole_chunks_that_reindex_completes(
     disk.capacity = None  # space freed
     assert bag_reader.repair(bag).messages == 2 * PER_CHUNK
     assert rosbags_count(bag) == 2 * PER_CHUNK
+
+
+def test_pinned_mcap_has_the_state_a_checkpoint_restores():
+    from mcap.writer import Writer
+    # without it a full disk still leaves whole chunks, but never a summary
+    writer = Writer(open(os.devnull, 'wb'))
+    assert bag_writer._McapCheckpoint.supported(writer)
+
+
+@settings(derandomize=True, max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(capacity=st.integers(0, 60_000), sizes=st.lists(st.integers(0, 3000), min_size=1,
+                                                      max_size=80),
+       period=st.integers(1, 9))
+def test_any_full_disk_keeps_exactly_a_prefix_of_the_messages(prefix, capacity, sizes,
+                                                              period):
+    """Whatever the disk holds: no exception but BagWriteError, a readable prefix, no mix."""
+    with tempfile.TemporaryDirectory() as tmp, pytest.MonkeyPatch.context() as patch:
+        disk = FakeDisk(capacity).install(patch)
+        bag = Path(tmp) / 'run'
+        now = [0.0]
+        try:
+            writer = BagWriter(bag, search_paths=[prefix], chunk_size=8000,
+                               compression='none', flush_period_s=1.0, clock=lambda: now[0])
+        except BagWriteError:
+            assert not bag.exists()
+            return
+        writer.add_topic('/blob', BLOB_T)
+        accepted = 0
+        for i, size in enumerate(sizes):
+            now[0] = i / period  # a time flush every `period` messages
+            try:
+                writer.write('/blob', i.to_bytes(4, 'little') + bytes(size), i)
+            except BagWriteError:
+                break
+            accepted += 1
+        try:
+            writer.close()
+            failed = False
+        except BagWriteError as exc:
+            failed = True
+            assert exc.errno == errno.ENOSPC and exc.filename == str(writer.mcap_path)
+        kept = writer.durable_counts['/blob']
+        assert kept <= accepted and (failed or kept == accepted == len(sizes))
+        report = bag_reader.ReadReport()
+        got = [int.from_bytes(m.data[:4], 'little')
+               for m in bag_reader.read_messages(bag, report=report)]
+        assert got == list(range(kept))  # the first `kept` messages, whole, in order
+        assert report.complete == writer.complete
+        if writer.complete:
+            assert bag_reader.bag_summary(bag).counts == {'/blob': kept}
+        else:
+            assert writer.mcap_path.stat().st_size == writer.durable_offset
+        assert disk.used() <= capacity
 
 
 def test_error_while_closing_is_reported_too(tmp_path, prefix, monkeypatch):

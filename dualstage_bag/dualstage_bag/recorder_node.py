@@ -294,7 +294,7 @@ class RecorderNode(Node):
         return report
 
 
-def node_write_failure_note(writer: BagWriter) -> str:
+def write_failure_note(writer: BagWriter) -> str:
     """Return the line that says what a recording stopped by a write error holds."""
     kept = sum(writer.durable_counts.values())
     if writer.complete:
@@ -363,6 +363,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
     rclpy's own signal handlers are off: the first SIGINT or SIGTERM only sets a flag, the spin
     loop (0.1 s wake-ups) then closes the recording, prints and writes the counts, and exits 0.
+    The first failed write to the bag (disk full) ends the loop the same way, and the status
+    is EXIT_WRITE_FAILED (3).
     """
     options, ros_argv = parse_args(build_parser(), args)
     stop = {'signal': None}
@@ -411,7 +413,7 @@ def main(args: Sequence[str] | None = None) -> int:
                   flush=True)
             if node.write_failure is not None:
                 status = EXIT_WRITE_FAILED
-                print(node_write_failure_note(node.writer), flush=True)
+                print(write_failure_note(node.writer), flush=True)
             if executor is not None:
                 executor.remove_node(node)
                 executor.shutdown()
