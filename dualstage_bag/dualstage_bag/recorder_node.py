@@ -149,6 +149,7 @@ class RecorderNode(Node):
         self._counts: Optional[Dict[str, int]] = None
         self._last_stamp: Optional[int] = None
         self.write_failure: Optional[BagWriteError] = None
+        self.counts_written = True  # False once the counts JSON could not be written
         self.writer = BagWriter(self.out, flush_period_s=flush_period_s,
                                 compression=compression,
                                 custom_data={'recorder': 'dualstage_bag recorder'})
@@ -291,6 +292,7 @@ class RecorderNode(Node):
         except OSError as exc:
             tmp.unlink(missing_ok=True)
             self.get_logger().warning(f'counts not written: {BagWriteError(path, exc)}')
+            self.counts_written = False
         return report
 
 
@@ -409,8 +411,8 @@ def main(args: Sequence[str] | None = None) -> int:
         if node is not None:
             report = node.close()
             print(format_counts(report), flush=True)
-            print(f'recorder: wrote {node.writer.mcap_path} and {counts_path(node.out)}',
-                  flush=True)
+            print(f'recorder: wrote {node.writer.mcap_path}' + (
+                f' and {counts_path(node.out)}' if node.counts_written else ''), flush=True)
             if node.write_failure is not None:
                 status = EXIT_WRITE_FAILED
                 print(write_failure_note(node.writer), flush=True)
