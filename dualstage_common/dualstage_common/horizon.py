@@ -20,7 +20,7 @@ class GovernorStatus(enum.IntEnum):
     NOMINAL = 0       # the step was committed on the nominal (full-speed) profile
     SLOWED = 1        # committed after a slowdown (speed scale < 1)
     FALLBACK = 2      # committed on the verified safe stopping tail
-    FINISHED = 3      # every target reached and held; the reference is at rest
+    FINISHED = 3      # the reference visited every target and rests (the plan is done)
     STALLED = 4       # could not resume within the step budget (run should stop)
 
 

@@ -1,12 +1,13 @@
-"""rclpy helpers shared by the dualstage nodes: QoS profiles and the Jazzy spin idiom."""
+"""rclpy helpers shared by the dualstage nodes: QoS, the run id filter, the spin idiom."""
 
 from __future__ import annotations
 
 import dataclasses
 import os
 from pathlib import Path
+import signal
 import sys
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Dict, Optional, Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor
 
@@ -19,7 +20,69 @@ from dualstage_common import topics
 from dualstage_common.cli import EXECUTOR_ENV, PROFILE_ENV
 from dualstage_common.plant_config import AXES, CoarseAxisConfig, FineAxisConfig, PlantConfig
 from dualstage_common.plant_config import TimingConfig
+from dualstage_common.run_scope import default_run_id, RUN_ID_PARAM, RunScope
 from dualstage_common.scheduling import rt_priority_from_env, set_fifo_priority
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopRequest:
+    """
+    SIGINT/SIGTERM as a flag: the spin loop sees it, ends, and only then is rclpy shut down.
+
+    rclpy's own handlers shut the context down from inside the signal, while a callback may
+    still publish: `[FATAL] Exception in ... callback: publisher's context is invalid`.
+    Here the context stays valid until every node has left its loop and been destroyed.
+    """
+
+    def __init__(self) -> None:
+        self.signal: Optional[int] = None
+        self._previous: Dict[int, Any] = {}
+
+    def install(self) -> 'StopRequest':
+        """Install the handlers (main thread only); return self."""
+        for sig in STOP_SIGNALS:
+            self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.signal = signum
+
+    @property
+    def requested(self) -> bool:
+        """Return True once a stop signal came."""
+        return self.signal is not None
+
+    def restore(self) -> None:
+        """Put the previous handlers back."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+
+def init_rclpy(args: Sequence[str], context=None) -> StopRequest:
+    """rclpy.init without rclpy's signal handlers; return the StopRequest that replaces them."""
+    from rclpy.signals import SignalHandlerOptions
+    stop = StopRequest().install()
+    rclpy.init(args=list(args), context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    return stop
+
+
+def declare_run_scope(node: Node) -> RunScope:
+    """
+    Declare parameter run_id (default $DUALSTAGE_RUN_ID or '') and return the node's RunScope.
+
+    The first foreign message of each topic is logged once (a second graph on the domain).
+    """
+    run_id = node.declare_parameter(RUN_ID_PARAM, default_run_id(), ParameterDescriptor(
+        description='run this node belongs to: it publishes with this id and ignores (counts) '
+        'messages of any other run; bringup sets a new one per run', read_only=True,
+        dynamic_typing=True)).value
+    logger = node.get_logger()
+    return RunScope(str(run_id), lambda topic, theirs: logger.warning(
+        f'{topic}: ignoring messages of run {theirs!r} (this run: {run_id!r}); another '
+        'dualstage graph shares this ROS domain'))
 
 
 def qos_for(topic: str) -> QoSProfile:
@@ -40,18 +103,20 @@ def spin_node(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> int:
     A configuration error while building the node (ValueError) is one line on stderr and
     exit code 2: no node publishes with an invalid configuration.
     """
-    return _run_node(make_node, ros_argv, lambda node, executor: spin_until_shutdown(executor))
+    return _run_node(make_node, ros_argv,
+                     lambda node, executor, stop: spin_until_shutdown(executor, stop=stop))
 
 
-def spin_until_shutdown(executor, period_s: float = 0.1) -> None:
+def spin_until_shutdown(executor, period_s: float = 0.1,
+                        stop: Optional[StopRequest] = None) -> None:
     """
-    Serve callbacks until rclpy shuts down (Ctrl-C, SIGTERM, rclpy.shutdown()).
+    Serve callbacks until rclpy shuts down or `stop` is requested (SIGINT, SIGTERM).
 
     spin_once with a timeout rather than spin(): rclpy 7.1's EventsExecutor.spin() polls at
     100 % CPU even with nothing to do (measured: 2.0 s CPU in 2 s idle), which on a 2-core
     machine starves the rest of the graph; its spin_once(timeout) sleeps until work arrives.
     """
-    while rclpy.ok(context=executor.context):
+    while rclpy.ok(context=executor.context) and not (stop is not None and stop.requested):
         executor.spin_once(timeout_sec=period_s)
 
 
@@ -61,13 +126,19 @@ def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> in
 
     The exit code is the node's `exit_code` once its run ended (0 when it has none).
     """
-    return _run_node(make_node, ros_argv,
-                     lambda node, executor: node.spin(executor, lambda: not rclpy.ok()))
+    return _run_node(make_node, ros_argv, lambda node, executor, stop: node.spin(
+        executor, lambda: stop.requested or not rclpy.ok()))
 
 
 def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
-              body: Callable[[Node, SingleThreadedExecutor], None]) -> int:
-    rclpy.init(args=list(ros_argv))
+              body: Callable[[Node, SingleThreadedExecutor, StopRequest], None]) -> int:
+    """
+    Init (own signal handling), build, run `body`, then destroy and shut down in that order.
+
+    A node with an `on_stop_signal(signal_name)` method gets it after its loop ended on
+    SIGINT/SIGTERM, with the context still valid (e.g. to publish a last event).
+    """
+    stop = init_rclpy(ros_argv)
     node = None
     try:
         try:
@@ -82,9 +153,13 @@ def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
             node.get_logger().warning(f'SCHED_FIFO not set: {problems[0]}')
         profile_dir = os.environ.get(PROFILE_ENV)
         if profile_dir:
-            _profiled(body, node, executor, Path(profile_dir) / f'{node.get_name()}.prof')
+            _profiled(body, node, executor, Path(profile_dir) / f'{node.get_name()}.prof',
+                      stop)
         else:
-            body(node, executor)
+            body(node, executor, stop)
+        if stop.requested and hasattr(node, 'on_stop_signal'):
+            node.on_stop_signal(signal.Signals(stop.signal).name)
+            executor.spin_once(timeout_sec=0.05)
         return int(getattr(node, 'exit_code', 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
@@ -92,6 +167,7 @@ def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
 
 
 def make_executor(kind: str = 'single', context=None):
@@ -104,14 +180,14 @@ def make_executor(kind: str = 'single', context=None):
     return SingleThreadedExecutor(context=context)
 
 
-def _profiled(body: Callable[[Node, SingleThreadedExecutor], None], node: Node,
-              executor: SingleThreadedExecutor, out: Path) -> None:
+def _profiled(body: Callable[[Node, SingleThreadedExecutor, StopRequest], None], node: Node,
+              executor: SingleThreadedExecutor, out: Path, stop: StopRequest) -> None:
     """Run body under cProfile and dump the statistics to out (also on Ctrl-C)."""
     import cProfile
     profiler = cProfile.Profile()
     profiler.enable()
     try:
-        body(node, executor)
+        body(node, executor, stop)
     finally:
         profiler.disable()
         out.parent.mkdir(parents=True, exist_ok=True)

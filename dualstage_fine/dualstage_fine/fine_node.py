@@ -11,7 +11,8 @@ from rclpy.node import Node
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
-from dualstage_common.ros_support import declare_config, declare_plant, qos_for, spin_node
+from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
+from dualstage_common.ros_support import qos_for, spin_node
 from dualstage_fine.config import FinePidConfig
 from dualstage_fine.reference_hold import ReferenceHold
 from dualstage_fine.tracker import FineTracker
@@ -64,12 +65,16 @@ class FineNode(Node):
         self.last_torque = (0.0, 0.0)
         self.ignored = 0
         self.skipped = 0
-        self.cmd_pub = self.create_publisher(
-            FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
-        self.create_subscription(FineReference, topics.REF, self.on_ref, qos_for(topics.REF))
-        self.create_subscription(StageState, topics.STATE, self.on_state,
+        self.run = declare_run_scope(self)
+        self.cmd_pub = self.run.publisher(self.create_publisher(
+            FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD)))
+        self.create_subscription(FineReference, topics.REF,
+                                 self.run.accept(topics.REF, self.on_ref), qos_for(topics.REF))
+        self.create_subscription(StageState, topics.STATE,
+                                 self.run.accept(topics.STATE, self.on_state),
                                  qos_for(topics.STATE))
-        self.create_subscription(CoarseCommand, topics.COARSE_CMD, self.on_coarse_cmd,
+        self.create_subscription(CoarseCommand, topics.COARSE_CMD,
+                                 self.run.accept(topics.COARSE_CMD, self.on_coarse_cmd),
                                  qos_for(topics.COARSE_CMD))
         if not self.realtime:
             self.create_timer(0.02, self.check_lost_refs,

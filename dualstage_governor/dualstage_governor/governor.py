@@ -489,7 +489,9 @@ class Governor:
                 self._finished = True
                 status = GovernorStatus.FINISHED
                 events.append(GovernorEvent(EventKind.FINISHED, k, self.route.last, scale,
-                                            'every target reached and held; ys_bar at rest'))
+                                            'the reference visited every target and is at '
+                                            'rest, ys_bar too; the stages\' arrival is judged '
+                                            'on their measured states'))
         ref = self._ref.view(k * nf, (k + 1) * nf)
         boxes = self._boxes.view(k + 1, k + n + 2)
         axes = []

@@ -13,7 +13,8 @@ from dualstage_common.horizon import EventKind, GovernorEvent as CoreEvent, Gove
 from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import coarse_reference_msg, fine_reference_msgs
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
-from dualstage_common.ros_support import declare_config, declare_plant, qos_for, spin_node
+from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
+from dualstage_common.ros_support import qos_for, spin_node
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.governor import Governor, pattern_reach_m
 from dualstage_msgs.msg import CoarseReference, FineReference, GovernorEvent, StageState
@@ -56,18 +57,23 @@ class GovernorNode(Node):
         self.ignored = 0
         self.halted = False
         self.pending_refs: deque[FineReference] = deque()
-        self.ref_pub = self.create_publisher(FineReference, topics.REF, qos_for(topics.REF))
-        self.coarse_ref_pub = self.create_publisher(
-            CoarseReference, topics.COARSE_REF, qos_for(topics.COARSE_REF))
-        self.events_pub = self.create_publisher(
-            GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS))
-        self.create_subscription(StageState, topics.STATE, self.on_state,
+        self.last_state: StageState | None = None
+        self.run = declare_run_scope(self)
+        self.ref_pub = self.run.publisher(
+            self.create_publisher(FineReference, topics.REF, qos_for(topics.REF)))
+        self.coarse_ref_pub = self.run.publisher(self.create_publisher(
+            CoarseReference, topics.COARSE_REF, qos_for(topics.COARSE_REF)))
+        self.events_pub = self.run.publisher(self.create_publisher(
+            GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS)))
+        self.create_subscription(StageState, topics.STATE,
+                                 self.run.accept(topics.STATE, self.on_state),
                                  qos_for(topics.STATE))
         self.get_logger().info(f'{len(pattern)} targets from {pattern_file}')
 
     def on_state(self, msg: StageState) -> None:
         """Commit and publish every coarse step up to the one this tick starts."""
         i = int(msg.step)
+        self.last_state = msg
         if msg.fault != StageState.FAULT_NONE:
             self.halt(msg)
             return
@@ -104,12 +110,19 @@ class GovernorNode(Node):
             self.ref_pub.publish(pending.popleft())
             sent += 1
 
-    def halt(self, msg: StageState) -> None:
-        """Stop committing once the sim reports a safe stop; say so once."""
+    def on_stop_signal(self, signal_name: str) -> None:
+        """On SIGINT/SIGTERM: say in a HALTED event that the governor stops (the sim brakes)."""
+        if self.last_state is not None and not self.governor.finished:
+            self.halt(self.last_state, f'{signal_name}: the governor stops committing (the sim '
+                      'brakes both stages to rest when the references stop)')
+
+    def halt(self, msg: StageState, cause: str | None = None) -> None:
+        """Stop committing once the sim reports a safe stop (or on a signal); say so once."""
         if self.halted:
             return
         self.halted = True
-        cause = f'state {int(msg.step)} reports fault {int(msg.fault)}: no more commits'
+        if cause is None:
+            cause = f'state {int(msg.step)} reports fault {int(msg.fault)}: no more commits'
         self.events_pub.publish(governor_event_msg(
             CoreEvent(EventKind.HALTED, int(msg.step) // self.nf, speed_scale=0.0, cause=cause),
             msg.header.stamp))

@@ -12,7 +12,8 @@ from rclpy.node import Node
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_convert import coarse_horizon_of
-from dualstage_common.ros_support import declare_config, declare_plant, qos_for, spin_node
+from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
+from dualstage_common.ros_support import qos_for, spin_node
 from dualstage_mpc.config import MpcConfig
 from dualstage_mpc.mpc import applied_torques_nm, DualAxisMpc
 from dualstage_msgs.msg import CoarseCommand, CoarseReference, StageState
@@ -54,11 +55,14 @@ class MpcNode(Node):
         self.waiting_since: dict[int, float] = {}   # step -> wall time its state arrived
         self.last_state_step = -1
         self.last_cmd: CoarseCommand | None = None
-        self.cmd_pub = self.create_publisher(
-            CoarseCommand, topics.COARSE_CMD, qos_for(topics.COARSE_CMD))
-        self.create_subscription(StageState, topics.STATE, self.on_state,
+        self.run = declare_run_scope(self)
+        self.cmd_pub = self.run.publisher(self.create_publisher(
+            CoarseCommand, topics.COARSE_CMD, qos_for(topics.COARSE_CMD)))
+        self.create_subscription(StageState, topics.STATE,
+                                 self.run.accept(topics.STATE, self.on_state),
                                  qos_for(topics.STATE))
-        self.create_subscription(CoarseReference, topics.COARSE_REF, self.on_coarse_ref,
+        self.create_subscription(CoarseReference, topics.COARSE_REF,
+                                 self.run.accept(topics.COARSE_REF, self.on_coarse_ref),
                                  qos_for(topics.COARSE_REF))
         self.create_timer(0.02, self.check_lost_refs,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -8,6 +8,7 @@ uint8 STATUS_ERROR=4            # solver error or non-finite data; safe action a
 uint8 STATUS_NO_REFERENCE=5     # this step's coarse_ref never came: previous plan shifted
 
 std_msgs/Header header          # stamp: that of the StageState the command was computed from
+string run_id                   # the run it belongs to (dualstage_common.run_scope); others ignored
 uint64 step                     # coarse step k
 
 float64 torque_x_nm             # motor torque applied over [k Ts, (k+1) Ts), x axis [N m]

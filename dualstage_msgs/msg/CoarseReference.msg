@@ -5,10 +5,11 @@
 uint8 STATUS_NOMINAL=0          # committed on the nominal (full-speed) profile
 uint8 STATUS_SLOWED=1           # committed after a slowdown (speed_scale < 1)
 uint8 STATUS_FALLBACK=2         # committed on the verified safe stopping tail
-uint8 STATUS_FINISHED=3         # every target reached and held; reference at rest
+uint8 STATUS_FINISHED=3         # the reference visited every target and rests
 uint8 STATUS_STALLED=4          # could not resume within the step budget; the run stops
 
 std_msgs/Header header          # stamp: sim time of coarse step k, t = k * Ts
+string run_id                   # the run it belongs to (dualstage_common.run_scope); others ignored
 uint64 step                     # coarse step k
 uint32 horizon_n                # N
 

@@ -2,6 +2,7 @@
 # Index order of every [2] array: (x, y). Units SI (REP-103).
 
 std_msgs/Header header          # stamp: sim time of this sample, t = step * Tf
+string run_id                   # the run it belongs to (dualstage_common.run_scope); others ignored
 uint64 step                     # fine tick index i
 uint64 coarse_step              # coarse step k of the period [k Ts, (k+1) Ts] holding tick i
 

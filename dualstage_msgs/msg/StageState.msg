@@ -5,6 +5,7 @@ uint8 FAULT_FINE_CMD=2          # safe stop: no fine_cmd within the watchdog (fi
 uint8 FAULT_GOVERNOR=3          # safe stop: no coarse_ref within the watchdog (governor silent)
 
 std_msgs/Header header          # stamp: sim time of the sample, t = step * Tf
+string run_id                   # the run it belongs to (dualstage_common.run_scope); others ignored
 uint64 step                     # fine tick index i
 
 float64 coarse_pos_x_m          # coarse-stage position y_s, x axis [m]

@@ -15,7 +15,8 @@ from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.horizon import EventKind, GovernorEvent as CoreEvent
 from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
-from dualstage_common.ros_support import declare_config, declare_plant, qos_for, run_until_done
+from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
+from dualstage_common.ros_support import qos_for, run_until_done
 from dualstage_msgs.msg import CoarseCommand, CoarseReference, FineCommand, GovernorEvent
 from dualstage_msgs.msg import StageState
 from dualstage_sim.config import SimConfig
@@ -91,18 +92,24 @@ class SimNode(Node):
         self.done = False
         self.end_tick: int | None = None
         self.status = 'running'
+        self.run = declare_run_scope(self)  # run id: publish with it, drop other runs'
+        accept = self.run.accept
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, 10)
-        self.state_pub = self.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
-        self.create_subscription(CoarseCommand, topics.COARSE_CMD, self.on_coarse_cmd,
+        self.state_pub = self.run.publisher(
+            self.create_publisher(StageState, topics.STATE, qos_for(topics.STATE)))
+        self.create_subscription(CoarseCommand, topics.COARSE_CMD,
+                                 accept(topics.COARSE_CMD, self.on_coarse_cmd),
                                  qos_for(topics.COARSE_CMD))
-        self.create_subscription(FineCommand, topics.FINE_CMD, self.on_fine_cmd,
+        self.create_subscription(FineCommand, topics.FINE_CMD,
+                                 accept(topics.FINE_CMD, self.on_fine_cmd),
                                  qos_for(topics.FINE_CMD))
-        self.create_subscription(GovernorEvent, topics.EVENTS, self.on_event,
-                                 qos_for(topics.EVENTS))
-        self.create_subscription(CoarseReference, topics.COARSE_REF, self.on_coarse_ref,
+        self.create_subscription(GovernorEvent, topics.EVENTS,
+                                 accept(topics.EVENTS, self.on_event), qos_for(topics.EVENTS))
+        self.create_subscription(CoarseReference, topics.COARSE_REF,
+                                 accept(topics.COARSE_REF, self.on_coarse_ref),
                                  qos_for(topics.COARSE_REF))
-        self.events_pub = self.create_publisher(GovernorEvent, topics.EVENTS,
-                                                qos_for(topics.EVENTS))
+        self.events_pub = self.run.publisher(self.create_publisher(
+            GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS)))
         self.steady = Clock(clock_type=STEADY)
         self.created_s: float | None = None
         self.start_timer = self.create_timer(0.02, self.try_start, clock=self.steady)
