@@ -19,12 +19,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_support import qos_for
-from dualstage_bag.bag_writer import BagWriter
+from dualstage_common.run_scope import cdr_run_id, validate_run_id
+from dualstage_bag.bag_writer import BagWriter, write_text_atomic
 from dualstage_bag.msg_definitions import full_definition
 from dualstage_bag.qos_profiles import QosProfile
 
@@ -39,6 +40,11 @@ TIMER_PERIOD_S = 0.1
 DEFAULT_QUEUE_DEPTH = 1000
 DEFAULT_GRACE_S = 1.0
 COUNTS_SUFFIX = '.counts.json'
+# --status FILE: a small JSON the recorder replaces (atomically) every STATUS_PERIOD_S while
+# anything changed: ready, publishers matched per topic, messages per topic, the run's sim
+# time (last /dualstage/state stamp), targets reached, the end event. bringup reads it
+# instead of the recorder's log lines.
+STATUS_PERIOD_S = 0.25
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
@@ -50,6 +56,7 @@ PATTERN_ATTACHMENT = 'pattern.csv'
 ATTACHMENT_MEDIA_TYPES = {'.yaml': 'application/yaml', '.csv': 'text/csv'}
 
 # GovernorEvent kinds that end a run (dualstage_common.horizon.EventKind).
+KIND_TARGET_REACHED = 2
 KIND_FINISHED = 3
 KIND_STALLED = 4
 KIND_ABORTED = 6          # published by the sim after a safe stop
@@ -122,7 +129,9 @@ class RecorderNode(Node):
                  grace_s: float = DEFAULT_GRACE_S, queue_depth: int = DEFAULT_QUEUE_DEPTH,
                  flush_period_s: float = FLUSH_PERIOD_S, compression: str = 'auto',
                  attachments: Optional[Dict[str, str]] = None,
-                 announce: bool = False, **kwargs):
+                 announce: bool = False, run_id: Optional[str] = None,
+                 status_file: Optional[str] = None, end_note: Optional[str] = None,
+                 **kwargs):
         super().__init__('recorder', **kwargs)
         self.declare_parameter('output', 'out/run', ParameterDescriptor(
             description='recording to write: a bag directory (DIR/DIR_0.mcap + metadata.yaml) '
@@ -133,6 +142,16 @@ class RecorderNode(Node):
         if queue_depth < 1:
             raise ValueError(f'queue_depth must be >= 1, got {queue_depth}')
         self.stop_on_finished = bool(stop_on_finished)
+        self.run_id = validate_run_id(run_id) if run_id is not None else None
+        self.foreign: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.status_file = Path(status_file) if status_file else None
+        self.end_note = Path(end_note) if end_note else None
+        self.end_event: Optional[Dict[str, object]] = None
+        self.targets_reached = 0
+        self.last_state_ns: Optional[int] = None
+        self.write_failure: Optional[str] = None   # first OSError of the writer: stop
+        self._status_dirty = True
+        self._status_at = 0.0
         self.grace_s = float(grace_s)
         self.announce = bool(announce)
         self.received: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
@@ -169,6 +188,7 @@ class RecorderNode(Node):
         # Wall-clock timers: under use_sim_time a ROS-time timer stops with /clock.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.flush_timer = self.create_timer(TIMER_PERIOD_S, self._on_timer, clock=steady)
+        self._write_status()
         if self.announce:
             print(f'recorder: recording to {self.writer.mcap_path}', flush=True)
             print('recorder: ready', flush=True)
@@ -179,8 +199,13 @@ class RecorderNode(Node):
         write = self._write
         clock_now = self.get_clock().now
         is_events = topic == topics.EVENTS
+        is_state = topic == topics.STATE
+        run_id = self.run_id
 
         def on_message(data: bytes) -> None:
+            if run_id is not None and cdr_run_id(data) != run_id:
+                self.foreign[topic] += 1   # another graph on this domain: not this run's bag
+                return
             received[topic] += 1
             stamp = header_stamp_ns(data)
             if stamp is None:
@@ -189,29 +214,46 @@ class RecorderNode(Node):
                     0, clock_now().nanoseconds)
             else:
                 self._last_stamp = stamp
+            if self.write_failure is not None:
+                self.write_errors[topic] += 1
+                return
             try:
                 write(topic, data, stamp)
-            except (ValueError, KeyError, OSError) as exc:
+            except OSError as exc:   # disk full, I/O error: stop (bringup ends the run)
+                self.write_errors[topic] += 1
+                self.write_failure = f'{topic}: {exc}'
+                self.get_logger().error(f'cannot write the recording: {self.write_failure}; '
+                                        'stopping')
+                return
+            except (ValueError, KeyError) as exc:
                 self.write_errors[topic] += 1
                 self.get_logger().error(f'{topic}: message not written: {exc}')
                 return
+            if is_state:
+                self.last_state_ns = stamp
             if is_events:
                 self._on_event(data)
 
         return on_message
 
     def _on_event(self, data: bytes) -> None:
-        if self.finished_kind is not None:
-            return
+        self._status_dirty = True
         try:
             event = deserialize_message(data, message_class(topics.TOPIC_TYPES[topics.EVENTS]))
         except Exception as exc:  # noqa: BLE001 - a bad event must not stop the recording
             self.get_logger().warning(f'cannot decode a GovernorEvent: {exc}')
             return
+        if event.kind == KIND_TARGET_REACHED:
+            self.targets_reached += 1
+        if self.finished_kind is not None:
+            return
         if event.kind in END_KIND_NAMES:
             self.finished_kind = int(event.kind)
             self._finished_at = time.monotonic()
             name = END_KIND_NAMES[event.kind]
+            self.end_event = {
+                'kind': name, 'step': int(event.step), 'cause': event.cause,
+                'sim_time_s': event.header.stamp.sec + event.header.stamp.nanosec * 1e-9}
             if self.announce:
                 print(f'recorder: run {name} at sim time '
                       f'{event.header.stamp.sec + event.header.stamp.nanosec * 1e-9:.6f} s',
@@ -221,14 +263,91 @@ class RecorderNode(Node):
         self.lost[topic] = int(status.total_count)
 
     def _on_timer(self) -> None:
-        if not self.writer.closed:
-            self.writer.maybe_flush()
-        if self.announce:
-            for topic, sub in zip(topics.TOPIC_TYPES, self.subs):
-                count = sub.get_publisher_count()
-                if count != self._matched[topic]:
-                    self._matched[topic] = count
+        if not self.writer.closed and self.write_failure is None:
+            try:
+                self.writer.maybe_flush()
+            except OSError as exc:
+                self.write_failure = f'flush: {exc}'
+                self.get_logger().error(f'cannot write the recording: {exc}; stopping')
+        for topic, sub in zip(topics.TOPIC_TYPES, self.subs):
+            count = sub.get_publisher_count()
+            if count != self._matched[topic]:
+                self._matched[topic] = count
+                self._status_dirty = True
+                if self.announce:
                     print(f'recorder: matched {topic} ({count} publishers)', flush=True)
+        now = time.monotonic()
+        if now - self._status_at >= STATUS_PERIOD_S:
+            self._status_at = now
+            self._write_status()
+
+    def status(self) -> Dict[str, object]:
+        """Return what the status file says (see STATUS_PERIOD_S)."""
+        return {
+            'ready': True,
+            'run_id': self.run_id,
+            'matched': dict(self._matched),
+            'received': dict(self.received),
+            'foreign': dict(self.foreign),
+            'sim_time_s': None if self.last_state_ns is None else self.last_state_ns * 1e-9,
+            'targets_reached': self.targets_reached,
+            'end': self.end_event,
+            'write_failure': self.write_failure,
+            'closed': self._counts is not None,
+        }
+
+    def _write_status(self, force: bool = False) -> None:
+        """Replace the status file if anything changed (every call when forced)."""
+        if self.status_file is None:
+            return
+        received = sum(self.received.values())
+        if not (force or self._status_dirty or received != getattr(self, '_status_n', -1)):
+            return
+        self._status_n = received
+        self._status_dirty = False
+        try:
+            write_text_atomic(self.status_file, json.dumps(self.status()) + '\n')
+        except OSError as exc:
+            self.get_logger().warning(f'cannot write {self.status_file}: {exc}')
+
+    def write_end_note(self) -> Optional[str]:
+        """
+        If bringup left an end note (the sim died without an end event), record it as ABORTED.
+
+        The note (JSON: cause, optional step) is written by bringup before it stops the
+        recorder; the event goes into the bag only (stamped at the last state), never onto
+        the topic. Return the cause written, or None.
+        """
+        if self.end_note is None or self.finished_kind is not None or \
+                not self.end_note.is_file() or self.write_failure is not None:
+            return None
+        try:
+            note = json.loads(self.end_note.read_text(encoding='utf-8'))
+            cause = str(note['cause'])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            self.get_logger().warning(f'unreadable end note {self.end_note}: {exc}')
+            return None
+        event_type = message_class(topics.TOPIC_TYPES[topics.EVENTS])
+        event = event_type()
+        stamp_ns = self.last_state_ns if self.last_state_ns is not None else (
+            self._last_stamp or 0)
+        event.header.stamp.sec, event.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        event.run_id = self.run_id or ''
+        event.step = int(note.get('step', 0))
+        event.kind = KIND_ABORTED
+        event.target_index = -1
+        event.speed_scale = 0.0
+        event.cause = cause
+        data = serialize_message(event)
+        self.received[topics.EVENTS] += 1
+        try:
+            self._write(topics.EVENTS, data, stamp_ns)
+        except (OSError, ValueError) as exc:
+            self.write_errors[topics.EVENTS] += 1
+            self.get_logger().error(f'end note not written: {exc}')
+            return None
+        self._on_event(data)
+        return cause
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -238,16 +357,30 @@ class RecorderNode(Node):
                 and time.monotonic() - self._finished_at >= self.grace_s)
 
     def close(self) -> Dict[str, object]:
-        """Close the recording (summary, footer) once; write and return the counts report."""
+        """
+        Close the recording (summary, footer) once; write and return the counts report.
+
+        If the writer cannot close it (disk full), the report says complete: false and the
+        error; the bag is then one for `reindex` (bringup runs it).
+        """
+        close_error = None
         if self._counts is None:
             self.flush_timer.cancel()
-            self._counts = self.writer.close()
+            self.write_end_note()
+            try:
+                self._counts = self.writer.close()
+            except OSError as exc:
+                close_error = str(exc)
+                self._counts = {}
         written = self._counts
         report = {
             'bag': str(self.out),
             'mcap': str(self.writer.mcap_path),
-            'complete': True,
+            'complete': close_error is None and self.write_failure is None,
+            'write_failure': self.write_failure or close_error,
+            'run_id': self.run_id,
             'finished': END_KIND_NAMES.get(self.finished_kind),
+            'end': self.end_event,
             'wall_time_s': round(time.monotonic() - self._started, 3),
             'received_total': sum(self.received.values()),
             'written_total': sum(written.values()),
@@ -258,12 +391,14 @@ class RecorderNode(Node):
                     'write_errors': self.write_errors[topic],
                     'stamp_fallbacks': self.stamp_fallbacks[topic],
                     'lost_reported': self.lost[topic],
+                    'foreign': self.foreign[topic],
                 } for topic in topics.TOPIC_TYPES},
         }
-        path = counts_path(self.out)
-        tmp = path.with_name(path.name + '.tmp')
-        tmp.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
-        os.replace(tmp, path)
+        try:
+            write_text_atomic(counts_path(self.out), json.dumps(report, indent=2) + '\n')
+        except OSError as exc:
+            self.get_logger().error(f'cannot write {counts_path(self.out)}: {exc}')
+        self._write_status(force=True)
         return report
 
 
@@ -296,6 +431,15 @@ def build_parser() -> argparse.ArgumentParser:
                         f'{PARAMS_ATTACHMENT} (for report)')
     parser.add_argument('--pattern', default=None, metavar='FILE',
                         help=f'pattern CSV of the run, stored as attachment {PATTERN_ATTACHMENT}')
+    parser.add_argument('--run-id', default=None, metavar='ID',
+                        help='record only the messages of this run (their run_id field); '
+                        'others are counted as foreign (default: record every run)')
+    parser.add_argument('--status', default=None, metavar='FILE',
+                        help=f'keep a small status JSON there, replaced every '
+                        f'{STATUS_PERIOD_S} s (ready, matched, counts, sim time, end event)')
+    parser.add_argument('--end-note', default=None, metavar='FILE',
+                        help='at the end, if this JSON file exists ({"cause": ...}) and no end '
+                        'event was recorded, record an ABORTED event with that cause')
     parser.add_argument('--compression', choices=('auto', 'zstd', 'lz4', 'none'),
                         default='auto', help='MCAP chunk compression (default: %(default)s)')
     parser.add_argument('--executor', choices=('events', 'single'), default='events',
@@ -345,17 +489,23 @@ def main(args: Sequence[str] | None = None) -> int:
             node = RecorderNode(options.out, stop_on_finished=options.stop_on_finished,
                                 grace_s=options.grace, queue_depth=options.queue_depth,
                                 compression=options.compression, announce=True,
-                                attachments=_attachments(options), context=context)
+                                attachments=_attachments(options), run_id=options.run_id,
+                                status_file=options.status, end_note=options.end_note,
+                                context=context)
         except (ValueError, FileExistsError, OSError, LookupError) as exc:
             print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
             return EXIT_USAGE
         executor = make_executor(options.executor, context)
         executor.add_node(node)
-        while stop['signal'] is None and not node.done and context.ok():
+        while stop['signal'] is None and not node.done and context.ok() and \
+                node.write_failure is None:
             executor.spin_once(timeout_sec=TIMER_PERIOD_S)
         reason = ('end of run' if node.done else
                   f'signal {signal.Signals(stop["signal"]).name}' if stop['signal'] else
+                  f'write error: {node.write_failure}' if node.write_failure else
                   'ROS shutdown')
+        if node.write_failure:
+            status = EXIT_ERROR
         print(f'recorder: stopping ({reason})', flush=True)
     except Exception as exc:  # noqa: BLE001 - report, then still close the recording
         print(f'recorder: error: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
@@ -363,6 +513,10 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         if node is not None:
             report = node.close()
+            if not report['complete']:
+                status = EXIT_ERROR
+                print(f'recorder: error: the recording is incomplete ({report["write_failure"]})'
+                      '; `reindex` makes it readable', file=sys.stderr, flush=True)
             print(format_counts(report), flush=True)
             print(f'recorder: wrote {node.writer.mcap_path} and {counts_path(node.out)}',
                   flush=True)
