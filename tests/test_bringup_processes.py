@@ -1,5 +1,6 @@
-"""Bringup's process handling with dummy children (ROS-free): escalation, order, no orphans."""
+"""Bringup's supervision with dummy children (ROS-free): outcomes, order, stops, no orphans."""
 
+import json
 import os
 from pathlib import Path
 import signal
@@ -8,17 +9,42 @@ import sys
 import textwrap
 import time
 
+import pytest
+
 from dualstage_bringup import bringup_cli
 from dualstage_bringup.bringup_cli import ChildCommand, GraphPlan, Supervisor, Timeouts
 from dualstage_bringup.process_group import ProcessGroup
+from dualstage_bringup.supervisor import sim_outcome
+from dualstage_common.run_outcome import RunEnd
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
 
-# A dummy child: writes its pid to PIDDIR/<name>, then behaves as asked.
+# A dummy child: writes its pid to PIDDIR/<name>, then behaves as asked. The dummy recorder
+# keeps PIDDIR/status.json as the real one does (ready, matched, sim time, end event: the
+# event a dummy sim "publishes" by writing PIDDIR/event.json) and, when stopped, copies the
+# end note bringup left (PIDDIR/end-note.json) to PIDDIR/recorded-note.json.
 CHILD = textwrap.dedent("""
-    import os, signal, sys, time
+    import json, os, signal, sys, time
     name, piddir, behaviour = sys.argv[1], sys.argv[2], sys.argv[3]
+    path = lambda n: os.path.join(piddir, n)
+
+    def alive(n):
+        try:
+            pid = int(open(path(n)).read())
+            with open(f'/proc/{pid}/stat') as s:
+                return s.read().rsplit(')', 1)[1].split()[0] != 'Z'
+        except (OSError, ValueError):
+            return False
+
+    def write_json(n, data):
+        open(path(n + '.tmp'), 'w').write(json.dumps(data))
+        os.replace(path(n + '.tmp'), path(n))
+
+    def event(kind, cause):
+        write_json('event.json', {'kind': kind, 'step': 40, 'cause': cause,
+                                  'sim_time_s': 1.0})
+
     if 'ignore_int' in behaviour or 'ignore_all' in behaviour:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     if 'ignore_all' in behaviour:
@@ -27,24 +53,62 @@ CHILD = textwrap.dedent("""
         import subprocess
         grand = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(300)'],
                                  stdin=subprocess.DEVNULL)
-        open(os.path.join(piddir, name + '.grandchild'), 'w').write(str(grand.pid))
-    open(os.path.join(piddir, name), 'w').write(str(os.getpid()))
+        open(path(name + '.grandchild'), 'w').write(str(grand.pid))
+    open(path(name), 'w').write(str(os.getpid()))
     print(name, 'up', flush=True)
     if behaviour.startswith('fail'):
+        if 'late' in behaviour:
+            while not os.path.exists(path('sim')):
+                time.sleep(0.02)
         time.sleep(0.3)
         print(name, 'cannot go on: simulated failure', file=sys.stderr, flush=True)
         sys.exit(3)
     if behaviour.startswith('recorder'):
-        print('recorder: ready', flush=True)
+        status = {'ready': True, 'matched': {}, 'received': {'/a': 0}, 'sim_time_s': None,
+                  'targets_reached': 0, 'end': None}
+        write_json('status.json', status)
         for topic in ('/a', '/b'):
-            time.sleep(0.1)
-            print(f'recorder: matched {topic} (1 publishers)', flush=True)
-        if 'finish' in behaviour:
-            while not os.path.exists(os.path.join(piddir, 'sim')):
-                time.sleep(0.02)
-            time.sleep(0.3)
-            print('recorder: run FINISHED', flush=True)
-            sys.exit(0)
+            time.sleep(2.0 if 'slow' in behaviour else 0.1)
+            status['matched'][topic] = 1
+            write_json('status.json', status)
+        stop = []
+        signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+        while not stop:
+            if 'die' in behaviour and os.path.exists(path('sim')):
+                time.sleep(0.3)
+                os.kill(os.getpid(), signal.SIGKILL)
+            if alive('sim'):
+                status['sim_time_s'], status['targets_reached'] = 1.0, 2
+                status['received']['/a'] = 1000
+            if os.path.exists(path('event.json')) and status['end'] is None:
+                status['end'] = json.load(open(path('event.json')))
+            write_json('status.json', status)
+            time.sleep(0.05)
+        governor_alive = alive('governor')
+        if os.path.exists(path('end-note.json')):
+            os.replace(path('end-note.json'), path('recorded-note.json'))
+        print(name, 'stopped; governor alive:', governor_alive, flush=True)
+        sys.exit(0)
+    if behaviour == 'sim_finish':
+        time.sleep(0.5)
+        event('FINISHED', 'the reference visited every target')
+        sys.exit(0)
+    if behaviour == 'sim_safe_stop':
+        time.sleep(0.3)
+        event('ABORTED', 'safe stop: no fine_cmd for tick 7 within 2.0 s (fine silent)')
+        sys.exit(5)
+    if behaviour == 'sim_die':
+        time.sleep(0.3)
+        os.kill(os.getpid(), signal.SIGKILL)
+    if behaviour.startswith('sim_brake_when'):
+        # the sim's watchdog: a controller gone -> brake to rest, ABORTED, exit SAFE_STOP
+        gone = behaviour.rsplit('_', 1)[1]
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        while alive(gone):
+            time.sleep(0.05)
+        time.sleep(0.2)
+        event('ABORTED', f'safe stop: no coarse_ref for step 9 within 2.0 s ({gone} silent)')
+        sys.exit(5)
     try:
         while True:
             time.sleep(0.05)
@@ -123,53 +187,65 @@ def test_stages_stop_in_order(tmp_path):
     assert group.child('recorder').signals_sent == ['SIGINT']
 
 
-def dummy_plan(piddir, recorder='recorder finish', nodes=None):
-    """Return a GraphPlan of dummy children."""
+def dummy_plan(piddir, recorder='recorder', nodes=None, sim='sim_finish'):
+    """Return a GraphPlan of dummy children (status file and end note in piddir)."""
     nodes = nodes or {'governor': 'plain', 'mpc': 'plain', 'fine': 'plain'}
     return GraphPlan(
         recorder=ChildCommand('recorder', child_argv('recorder', piddir, recorder)),
         nodes=[ChildCommand(n, child_argv(n, piddir, b)) for n, b in nodes.items()],
-        last=ChildCommand('sim', child_argv('sim', piddir, 'plain')),
-        match_topics=('/a', '/b'))
+        last=ChildCommand('sim', child_argv('sim', piddir, sim)),
+        match_topics=('/a', '/b'), status_file=piddir / 'status.json',
+        end_note=piddir / 'end-note.json', targets_total=5)
 
 
-FAST = Timeouts(ready_s=10.0, match_s=10.0, run_s=15.0, int_s=0.5, term_s=0.5)
+FAST = Timeouts(ready_s=10.0, match_s=10.0, run_s=15.0, brake_s=10.0, int_s=0.5, term_s=0.5,
+                drain_s=1.0)
 
 
-def test_supervisor_runs_until_the_recorder_finishes(tmp_path):
-    """Recorder ready and matched -> sim started -> recorder exits 0 -> all stopped."""
+def supervised(tmp_path, **plan):
+    """Run a dummy plan under a Supervisor; return (outcome, lines said, piddir)."""
     piddir = tmp_path / 'pids'
     piddir.mkdir()
     said = []
-    sup = Supervisor(dummy_plan(piddir), tmp_path / 'logs', timeouts=FAST, say=said.append)
-    outcome = sup.run()
+    sup = Supervisor(dummy_plan(piddir, **plan), tmp_path / 'logs', timeouts=FAST,
+                     say=said.append)
+    return sup.run(), said, piddir
+
+
+def test_supervisor_runs_until_the_sim_finishes_then_stops_the_recorder_last(tmp_path):
+    """Recorder ready and matched -> sim started -> sim ends -> controllers, then recorder."""
+    outcome, said, piddir = supervised(tmp_path)
     assert outcome.ok and outcome.finished, outcome
-    assert outcome.exits['recorder'] == 0
-    assert all(outcome.exits[n] == 0 for n in ('governor', 'mpc', 'fine', 'sim'))
+    assert outcome.end_event['kind'] == 'FINISHED' and outcome.sim_exit == 0
+    assert all(outcome.exits[n] == 0 for n in ('recorder', 'governor', 'mpc', 'fine', 'sim'))
     started = [s.split()[1] for s in said if s.startswith('started')]
     assert started == ['recorder', 'governor', 'mpc', 'fine', 'sim']
-    # the sim was started only after the recorder reported both topics matched
+    # the recorder was stopped once the controllers were gone, and got no end note
     log = (tmp_path / 'logs' / 'recorder.log').read_text()
-    assert 'matched /b' in log
+    assert 'stopped; governor alive: False' in log, log
+    assert not (piddir / 'recorded-note.json').exists()
+    # the progress line: sim time, targets reached of the pattern, x real time
+    progress = [s for s in said if s.startswith('run: sim time 1.00 s')]
+    assert progress and 'targets reached (ref) 2/5' in progress[-1], said
+    assert 'x real time' in progress[-1]
     assert wait_gone(wait_for_files(piddir, ['recorder', 'sim']).values()) == []
 
 
 def test_a_node_failing_early_is_an_error_with_its_name_and_last_lines(tmp_path):
-    """A node exiting non-zero ends the run: its name and the end of its log are reported."""
-    piddir = tmp_path / 'pids'
-    piddir.mkdir()
-    plan = dummy_plan(piddir, recorder='recorder',
-                      nodes={'governor': 'plain', 'mpc': 'fail', 'fine': 'plain'})
-    outcome = Supervisor(plan, tmp_path / 'logs', timeouts=FAST, say=lambda _: None).run()
-    assert not outcome.ok
+    """A node exiting non-zero before the sim starts ends the run: its name and log tail."""
+    outcome, _, piddir = supervised(
+        tmp_path, recorder='recorder slow', nodes={'governor': 'plain', 'mpc': 'fail',
+                                                   'fine': 'plain'}, sim='plain')
+    assert not outcome.ok and not outcome.started
     assert outcome.failed_child == 'mpc' and 'exit 3' in outcome.message
     assert any('simulated failure' in line for line in outcome.failed_tail)
+    assert 'sim' not in outcome.exits
     pids = wait_for_files(piddir, ['recorder', 'governor', 'mpc', 'fine'])
     assert wait_gone(pids.values()) == []
 
 
 def test_recorder_not_ready_times_out(tmp_path):
-    """A recorder that never says ready is a clear error, and nothing else is started."""
+    """A recorder that never writes its status is a clear error, and nothing else starts."""
     piddir = tmp_path / 'pids'
     piddir.mkdir()
     plan = dummy_plan(piddir, recorder='plain')
@@ -177,6 +253,76 @@ def test_recorder_not_ready_times_out(tmp_path):
     outcome = Supervisor(plan, tmp_path / 'logs', timeouts=timeouts, say=lambda _: None).run()
     assert not outcome.ok and 'not ready' in outcome.message
     assert outcome.exits == {'recorder': 0}
+
+
+def test_safe_stop_is_learnt_from_the_exit_status_and_the_aborted_event(tmp_path):
+    """The sim exits SAFE_STOP after an ABORTED event: the outcome carries its cause."""
+    outcome, _, _ = supervised(tmp_path, sim='sim_safe_stop')
+    assert not outcome.ok and outcome.safe_stop and outcome.sim_exit == RunEnd.SAFE_STOP
+    assert outcome.message == ('the run ended in a safe stop: no fine_cmd for tick 7 within '
+                               '2.0 s (fine silent)')
+
+
+def test_a_killed_sim_leaves_an_end_note_that_the_recorder_records(tmp_path):
+    """No end event from a SIGKILLed sim: bringup writes why, before it stops the recorder."""
+    outcome, _, piddir = supervised(tmp_path, sim='sim_die')
+    assert not outcome.ok and not outcome.safe_stop and outcome.sim_exit == -signal.SIGKILL
+    assert 'killed by SIGKILL' in outcome.message
+    note = json.loads((piddir / 'recorded-note.json').read_text())
+    assert 'killed by SIGKILL' in note['cause'] and 'without an end event' in note['cause']
+
+
+def test_the_run_ends_with_the_sim_even_if_other_nodes_linger(tmp_path):
+    """The sim finished; a governor deaf to SIGINT/SIGTERM is killed, bringup returns."""
+    outcome, _, piddir = supervised(
+        tmp_path, nodes={'governor': 'ignore_all', 'mpc': 'ignore_int', 'fine': 'plain'})
+    assert outcome.ok and outcome.finished
+    assert outcome.exits['governor'] == -signal.SIGKILL
+    assert outcome.exits['mpc'] == -signal.SIGTERM
+    assert outcome.wall_s < 60.0   # bounded (generous: the stop itself takes about 2 s)
+    assert wait_gone(wait_for_files(piddir, ['governor', 'mpc']).values()) == []
+
+
+def test_a_controller_dying_mid_run_is_the_sims_to_handle(tmp_path):
+    """fine exits during the run: supervision goes on, the sim's safe stop ends the run."""
+    outcome, said, _ = supervised(
+        tmp_path, nodes={'governor': 'plain', 'mpc': 'plain', 'fine': 'fail_late'},
+        sim='sim_brake_when_fine')
+    assert outcome.died == ['fine'] and outcome.safe_stop, outcome
+    assert any(s.startswith('fine ended during the run (exit 3)') for s in said), said
+    assert '(fine silent)' in outcome.message
+
+
+def test_a_recorder_lost_mid_run_brakes_the_stages_first(tmp_path):
+    """The recording is gone: the governor is stopped first, the sim brakes and ends."""
+    outcome, said, _ = supervised(tmp_path, recorder='recorder_die',
+                                  sim='sim_brake_when_governor')
+    assert not outcome.ok and outcome.recorder_failed and outcome.safe_stop, outcome
+    assert outcome.message.startswith('recorder failed (killed by SIGKILL)')
+    # the sim's ABORTED event went to a dead recorder: the exit status alone says safe stop
+    assert 'the run ended in a safe stop (sim exit 5' in outcome.message, outcome.message
+    assert outcome.exits['sim'] == RunEnd.SAFE_STOP
+    assert any('stopping governor first' in s for s in said)
+
+
+@pytest.mark.parametrize('code, end, ok, safe_stop, text', [
+    (0, {'kind': 'FINISHED', 'cause': 'done'}, True, False, 'the run finished'),
+    (5, {'kind': 'ABORTED', 'cause': 'safe stop: x (mpc silent)'}, False, True,
+     'the run ended in a safe stop: x (mpc silent)'),
+    (1, {'kind': 'ABORTED', 'cause': 'safe stop: y'}, False, True, 'safe stop: y'),
+    (3, {'kind': 'STALLED', 'cause': 'stuck at 4'}, False, False, 'STALLED: stuck at 4'),
+    (4, None, False, False, 'sim.max_run_time_s'),
+    (6, None, False, False, 'never started'),
+    (-9, None, False, False, 'sim killed by SIGKILL without ending the run'),
+    (2, None, False, False, 'refused its parameters'),
+    (1, None, False, False, 'sim failed (exit 1)'),
+    (0, {'kind': 'STALLED', 'cause': 'z'}, False, False, 'STALLED: z'),
+])
+def test_sim_outcome_from_exit_status_and_end_event(code, end, ok, safe_stop, text):
+    """Each RunEnd status and end event gives its own outcome, never one read from a log."""
+    outcome = sim_outcome(code, end, 'killed by SIGKILL' if code == -9 else f'exit {code}')
+    assert (outcome.ok, outcome.finished, outcome.safe_stop) == (ok, ok, safe_stop)
+    assert text in outcome.message
 
 
 DRIVER = textwrap.dedent("""
@@ -193,45 +339,67 @@ DRIVER = textwrap.dedent("""
     plan = GraphPlan(recorder=cmd('recorder', 'recorder'),
                      nodes=[cmd('governor', 'ignore_int'), cmd('mpc', 'ignore_all'),
                             cmd('fine', 'plain')],
-                     last=cmd('sim', 'plain'), match_topics=('/a', '/b'))
-    timeouts = bringup_cli.Timeouts(ready_s=10, match_s=10, run_s=60, int_s=0.5, term_s=0.5)
+                     last=cmd('sim', sys.argv[-1]), match_topics=('/a', '/b'),
+                     status_file=piddir / 'status.json', end_note=piddir / 'end-note.json')
+    timeouts = bringup_cli.Timeouts(ready_s=10, match_s=10, run_s=60, brake_s=10, int_s=0.5,
+                                    term_s=0.5, drain_s=1.0)
     outcome = bringup_cli.supervise(plan, piddir.parent / 'logs', timeouts=timeouts)
+    print('outcome', outcome.message, flush=True)
     print('exits', outcome.exits, flush=True)
     sys.exit(bringup_cli.EXIT_INTERRUPTED if outcome.interrupted else 1)
 """)
 
 
-def start_driver(tmp_path):
+def start_driver(tmp_path, sim='sim_brake_when_governor'):
     """Start a bringup-like driver process running a dummy graph; return (proc, piddir)."""
     piddir = tmp_path / 'pids'
     piddir.mkdir()
     child = tmp_path / 'child.py'
     child.write_text(CHILD)
     proc = subprocess.Popen(
-        [sys.executable, '-c', DRIVER, str(child), str(piddir), *SIM_PATHS],
+        [sys.executable, '-c', DRIVER, str(child), str(piddir), *SIM_PATHS, sim],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     return proc, piddir
 
 
-def test_ctrl_c_of_bringup_leaves_no_orphans(tmp_path):
-    """SIGINT to the supervising process stops every child, stubborn ones included."""
+def test_ctrl_c_brakes_through_the_governor_first_and_leaves_no_orphans(tmp_path):
+    """SIGINT: the governor goes first, the sim brakes to rest and ends, then the rest."""
     proc, piddir = start_driver(tmp_path)
     try:
         pids = wait_for_files(piddir, ['recorder', 'governor', 'mpc', 'fine', 'sim'])
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=15)
+        out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == bringup_cli.EXIT_INTERRUPTED, out
-    assert 'interrupted (SIGINT)' in out
-    assert "'mpc': -9" in out and "'governor': -15" in out, out
+    assert 'interrupted (SIGINT): the sim braked both stages to rest' in out, out
+    assert '(governor silent)' in out
+    # governor ignores SIGINT: SIGTERM; the sim ended by itself (SAFE_STOP); mpc needed SIGKILL
+    assert "'governor': -15" in out and "'sim': 5" in out and "'mpc': -9" in out, out
+    assert wait_gone(pids.values()) == []
+
+
+def test_ctrl_c_of_a_sim_that_cannot_brake_is_bounded_and_noted(tmp_path):
+    """A sim that never ends by itself is stopped after brake_s; the bag gets a note."""
+    proc, piddir = start_driver(tmp_path, sim='plain')
+    try:
+        pids = wait_for_files(piddir, ['recorder', 'governor', 'mpc', 'fine', 'sim'])
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == bringup_cli.EXIT_INTERRUPTED, out
+    assert 'interrupted (SIGINT); every process stopped' in out, out
+    note = json.loads((piddir / 'recorded-note.json').read_text())
+    assert 'interrupted (SIGINT)' in note['cause']
     assert wait_gone(pids.values()) == []
 
 
 def test_sigkill_of_bringup_leaves_no_orphans(tmp_path):
     """Even a SIGKILLed bringup (no cleanup code runs) leaves none: PDEATHSIG SIGTERM."""
-    proc, piddir = start_driver(tmp_path)
+    proc, piddir = start_driver(tmp_path, sim='plain')
     try:
         pids = wait_for_files(piddir, ['recorder', 'governor', 'fine', 'sim'])
         proc.kill()
@@ -248,8 +416,10 @@ def test_sigkill_of_bringup_leaves_no_orphans(tmp_path):
 
 
 def test_graph_plan_command_lines(tmp_path):
-    """The nodes get the params file, use_sim_time, the pattern and the mode."""
+    """The nodes get the params file, use_sim_time, the pattern, the mode and the run id."""
     plan = bringup_cli.graph_plan(Path('/p.yaml'), Path('/g.csv'), tmp_path / 'run', 'realtime',
+                                  run_id='run_a-0123abcd', status_file=tmp_path / 's.json',
+                                  end_note=tmp_path / 'n.json',
                                   find=lambda pkg, exe: Path(f'/x/lib/{pkg}/{exe}'))
     by_name = {c.name: c.argv for c in [plan.recorder, *plan.nodes, plan.last]}
     assert list(by_name) == ['recorder', 'governor', 'mpc', 'fine', 'sim']
@@ -258,15 +428,20 @@ def test_graph_plan_command_lines(tmp_path):
     for name in ('governor', 'mpc', 'fine', 'sim'):
         argv = by_name[name]
         assert argv[argv.index('--params-file') + 1] == '/p.yaml'
+        assert 'run_id:=run_a-0123abcd' in argv
     assert 'use_sim_time:=true' in by_name['mpc']
     assert 'sim.mode:=realtime' in by_name['sim'] and 'use_sim_time:=false' in by_name['sim']
     assert 'pattern_file:=/g.csv' in by_name['sim'] and 'sim.start_subscribers:=4' in \
         by_name['sim']
-    assert '--stop-on-finished' in by_name['recorder']
     recorder = by_name['recorder']
+    assert '--stop-on-finished' not in recorder   # bringup ends the run, on the sim's exit
     assert recorder[recorder.index('--out') + 1] == str(tmp_path / 'run')
     assert recorder[recorder.index('--params') + 1] == '/p.yaml'
     assert recorder[recorder.index('--pattern') + 1] == '/g.csv'
+    assert recorder[recorder.index('--run-id') + 1] == 'run_a-0123abcd'
+    assert recorder[recorder.index('--status') + 1] == str(tmp_path / 's.json')
+    assert recorder[recorder.index('--end-note') + 1] == str(tmp_path / 'n.json')
+    assert plan.brake_first == 'governor' and plan.status_file == tmp_path / 's.json'
 
 
 def test_bringup_refuses_missing_inputs(tmp_path, capsys):
@@ -276,16 +451,13 @@ def test_bringup_refuses_missing_inputs(tmp_path, capsys):
     assert 'no such file' in capsys.readouterr().err
 
 
-def test_nodes_all_gone_without_the_end_event_is_an_error(tmp_path, monkeypatch):
-    """Every node exiting 0 while the recorder waits for FINISHED ends the run as failed."""
-    monkeypatch.setattr(bringup_cli, 'NODES_GONE_GRACE_S', 0.3)
-    piddir = tmp_path / 'pids'
-    piddir.mkdir()
-    quick = [sys.executable, '-c', 'print("done")']
-    plan = dummy_plan(piddir, recorder='recorder', nodes={'mpc': 'plain'})
-    plan.nodes = [ChildCommand('mpc', quick)]
-    plan.last = ChildCommand('sim', quick)
-    plan.match_topics = ()
-    outcome = Supervisor(plan, tmp_path / 'logs', timeouts=FAST, say=lambda _: None).run()
-    assert not outcome.ok and 'saw no FINISHED' in outcome.message, outcome
-    assert outcome.exits['recorder'] == 0  # stopped by SIGINT, cleanly
+def test_bringup_refuses_an_out_it_cannot_write_before_the_run(tmp_path, capsys):
+    """--out is checked before any process starts (here: a file stands where it should be)."""
+    blocker = tmp_path / 'file'
+    blocker.write_text('x')
+    code = bringup_cli.main(['--params', str(ROOT / 'config' / 'default.yaml'),
+                             '--pattern', str(ROOT / 'config' / 'patterns' / 'grid.csv'),
+                             '--out', str(blocker / 'runs'), '--domain-id', 'auto'])
+    assert code == bringup_cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f'--out {blocker / "runs"}: cannot create it' in err, err

@@ -3,21 +3,23 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, field
-import datetime
 import json
 import os
 from pathlib import Path
-import re
 import signal
 import sys
-import time
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import Callable, Dict, Optional, Sequence
 
+from dualstage_bringup.domain import current_domain, DomainBusy, parse_domain, take_domain
+from dualstage_bringup.supervisor import ChildCommand, GraphPlan, Interrupted, RunOutcome
+from dualstage_bringup.supervisor import Supervisor, Timeouts
 from dualstage_common import topics
 from dualstage_common.cli import EXECUTOR_ENV, make_parser, parse_args
-from dualstage_common.scheduling import RT_PRIORITY_ENV
-from dualstage_bringup.process_group import LogFollower, ProcessGroup
+from dualstage_common.run_folder import new_run_folder, RunFolderError
+from dualstage_common.run_scope import new_run_id
+
+__all__ = ['ChildCommand', 'GraphPlan', 'Interrupted', 'RunOutcome', 'Supervisor', 'Timeouts',
+           'graph_plan', 'main', 'supervise']
 
 # (package, executable) started by bringup, in start order: the recorder first so that it
 # sees every message, the sim last since it owns /clock and starts the run.
@@ -41,71 +43,19 @@ STATE_SUBSCRIBERS = 4  # governor, mpc, fine, recorder
 EXECUTORS = ('events', 'single')
 
 EXIT_OK = 0
-EXIT_RUN_FAILED = 1      # a node failed, the run timed out or did not finish
-EXIT_USAGE = 2           # bad arguments, parameters, pattern or missing executables
+EXIT_RUN_FAILED = 1      # the run did not finish, broke a limit, missed a target, a node failed
+EXIT_USAGE = 2           # bad arguments, parameters, pattern, --out or missing executables
 EXIT_REPORT_FAILED = 3   # the run completed and was recorded, but the report failed
-EXIT_INTERRUPTED = 130   # Ctrl-C / SIGTERM: everything was stopped
+EXIT_DOMAIN_BUSY = 4     # the ROS domain already holds a dualstage graph
+EXIT_INTERRUPTED = 130   # Ctrl-C / SIGTERM: the stages braked, everything was stopped
 
-TICKS_SUFFIX = '.ticks.json'  # the sim's realtime timing report, next to the bag
-CPU_SUFFIX = '.cpu.json'      # CPU time per process, next to the bag
-READY_RE = re.compile(r'^recorder: ready\b')
-SIM_END_RE = re.compile(r'\[sim\]: run (.*) at tick (\d+)')
-MATCHED_RE = re.compile(r'^recorder: matched (\S+) \((\d+) publishers?\)')
-TAIL_LINES = 15
-NODES_GONE_GRACE_S = 5.0  # every node exited 0 and the recorder still waits: give up after
-
-
-class Interrupted(Exception):
-    """Bringup got SIGINT, SIGTERM or SIGHUP."""
-
-
-@dataclass
-class ChildCommand:
-    """One process of the graph: its name (log file name) and full command line."""
-
-    name: str
-    argv: List[str]
-    nice: int = 0  # scheduling niceness of the process (bringup --nice)
-    rt_priority: int = 0  # > 0: SCHED_FIFO at this priority (bringup --rt-priority)
-
-
-@dataclass
-class GraphPlan:
-    """The graph to start: the recorder, the nodes started before the sim, the sim."""
-
-    recorder: ChildCommand
-    nodes: List[ChildCommand]
-    last: ChildCommand
-    match_topics: Sequence[str] = PRE_SIM_TOPICS
-
-
-@dataclass
-class Timeouts:
-    """Wall-clock limits of a bringup run [s]."""
-
-    ready_s: float = 30.0     # recorder up and subscribed
-    match_s: float = 30.0     # recorder matched the publishers of the nodes started before sim
-    run_s: float = 600.0      # sim started -> recorder finished
-    int_s: float = 5.0        # SIGINT -> SIGTERM
-    term_s: float = 3.0       # SIGTERM -> SIGKILL
-
-
-@dataclass
-class RunOutcome:
-    """How a supervised run ended."""
-
-    ok: bool
-    message: str
-    finished: bool = False
-    wall_s: float = 0.0
-    exits: Dict[str, Optional[int]] = field(default_factory=dict)
-    failed_child: Optional[str] = None
-    failed_tail: List[str] = field(default_factory=list)
-    interrupted: bool = False
-    safe_stop: bool = False          # the sim ended the run in a safe stop (a node was gone)
-    died: List[str] = field(default_factory=list)   # controllers that died during the run
-    cpu: Dict[str, Dict[str, Optional[float]]] = field(default_factory=dict)
-    run_wall_s: Optional[float] = None  # sim started -> recorder done
+# Inside the run folder OUT/<name>/ (dualstage_common.run_folder; OUT/latest points at it):
+BAG_NAME = 'bag'                    # the recording: bag/bag_0.mcap + bag/metadata.yaml
+TICKS_SUFFIX = '.ticks.json'        # the sim's realtime timing report, next to the bag
+CPU_SUFFIX = '.cpu.json'            # CPU time per process, next to the bag
+STATUS_FILE = 'recorder.status.json'  # the recorder's status (ready, matched, progress, end)
+END_NOTE_FILE = 'end-note.json'     # why the run ended when the sim could not say it
+RUN_FILE = 'run.json'               # run id, domain, outcome, verdict
 
 
 def find_executable(package: str, executable: str) -> Path:
@@ -123,11 +73,15 @@ def find_executable(package: str, executable: str) -> Path:
 
 
 def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
-               grace_s: float = 1.0, tick_log: Optional[Path] = None, composed: str = 'none',
+               run_id: str = '', tick_log: Optional[Path] = None, composed: str = 'none',
                nice: int = 0, rt_priority: int = 0, clock_period_ticks: Optional[int] = None,
+               status_file: Optional[Path] = None, end_note: Optional[Path] = None,
                find: Callable[[str, str], Path] = find_executable) -> GraphPlan:
     """
     Return the command lines of the five processes (see the README, bringup).
+
+    run_id: every node gets `-p run_id:=...` and the recorder `--run-id`: they take only this
+    run's messages (dualstage_common.run_scope).
 
     tick_log: where the sim writes its realtime timing report (dualstage_sim.tick_stats).
     composed: 'none' (a process per node), 'all' (governor, mpc, fine and sim in one
@@ -138,8 +92,9 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
     clock_period_ticks: overrides sim.clock_period_ticks (/clock every that many ticks).
     """
     # sim.mode goes to every node: the fine node computes only the newest state in realtime
+    run_arg = ['-p', f'run_id:={run_id}'] if run_id else []
     common = ['--ros-args', '--params-file', str(params), '-p', 'use_sim_time:=true',
-              '-p', f'sim.mode:={mode}']
+              '-p', f'sim.mode:={mode}', *run_arg]
     tick_arg = ['-p', f'tick_log_file:={tick_log}'] if tick_log else []
     if clock_period_ticks is not None:
         tick_arg += ['-p', f'sim.clock_period_ticks:={clock_period_ticks}']
@@ -147,16 +102,24 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         raise ValueError(f'composed: one of {COMPOSITIONS}, got {composed!r}')
     exe = {name: str(find(pkg, name))
            for pkg, name in (GRAPH if composed == 'none' else COMPOSED_GRAPH)}
-    recorder = ChildCommand('recorder', [
-        # no use_sim_time: stamps come from the headers; no /clock subscription needed
-        exe['recorder'], '--out', str(bag), '--stop-on-finished', '--grace', str(grace_s),
-        '--params', str(params), '--pattern', str(pattern)])
+    # no use_sim_time: stamps come from the headers; no /clock subscription needed. bringup,
+    # not the recorder, decides when the run is over (the sim's exit), so no --stop-on-finished
+    recorder_argv = [exe['recorder'], '--out', str(bag), '--params', str(params),
+                     '--pattern', str(pattern)] + (['--run-id', run_id] if run_id else [])
+    if status_file is not None:
+        recorder_argv += ['--status', str(status_file)]
+    if end_note is not None:
+        recorder_argv += ['--end-note', str(end_note)]
+    recorder = ChildCommand('recorder', recorder_argv)
+    files = {'status_file': status_file, 'end_note': end_note}
     if composed == 'all':
         # one process; graph_cli gives the sim use_sim_time false and waits for the
-        # recorder's subscriptions itself, so the supervisor matches nothing first
-        return GraphPlan(recorder=recorder, nodes=[], match_topics=(), last=ChildCommand(
-            'graph', [exe['graph'], *common, '-p', f'pattern_file:={pattern}', *tick_arg],
-            nice=nice, rt_priority=rt_priority))
+        # recorder's subscriptions itself, so the supervisor matches nothing first. The
+        # governor shares the sim's process: Ctrl-C cannot stop it alone (no safe stop).
+        return GraphPlan(recorder=recorder, nodes=[], match_topics=(), brake_first=None,
+                         last=ChildCommand('graph', [exe['graph'], *common, '-p',
+                                                     f'pattern_file:={pattern}', *tick_arg],
+                                           nice=nice, rt_priority=rt_priority), **files)
     # the 40 Hz controllers below the 1 kHz loop but above the normal class: their commands
     # and the fine reference are due within a period, and under load a solve or a governor
     # step must not wait behind other work for that long
@@ -170,7 +133,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
                             nice=nice, rt_priority=rt_priority)
         return GraphPlan(recorder=recorder, nodes=[slow], last=fast,
                          match_topics=(topics.REF, topics.COARSE_REF, topics.EVENTS,
-                                       topics.COARSE_CMD))
+                                       topics.COARSE_CMD), brake_first='governor_mpc', **files)
     return GraphPlan(
         recorder=recorder,
         nodes=[
@@ -184,218 +147,11 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         # mpc, fine and the recorder.
         last=ChildCommand('sim', [exe['sim'], '--ros-args', '--params-file', str(params),
                                   '-p', 'use_sim_time:=false', '-p', f'sim.mode:={mode}',
-                                  '-p', f'pattern_file:={pattern}',
+                                  *run_arg, '-p', f'pattern_file:={pattern}',
                                   '-p', f'sim.start_subscribers:={STATE_SUBSCRIBERS}',
                                   *tick_arg], nice=nice, rt_priority=rt_priority),
+        match_topics=PRE_SIM_TOPICS, brake_first='governor', **files,
     )
-
-
-class Supervisor:
-    """Start a GraphPlan in a ProcessGroup, wait for the end of the run, stop everything."""
-
-    def __init__(self, plan: GraphPlan, log_dir: Path, *, timeouts: Timeouts = Timeouts(),
-                 env: Optional[Dict[str, str]] = None,
-                 say: Callable[[str], None] = lambda text: print(f'bringup: {text}',
-                                                                 flush=True)) -> None:
-        self.plan = plan
-        self.timeouts = timeouts
-        self.group = ProcessGroup(log_dir)
-        self.env = env
-        self.say = say
-        self.hurry = False
-        self.stopping = False
-        self._matched: Dict[str, int] = {}
-        self._ready = False
-        self._follower: Optional[LogFollower] = None
-        self._died: List[str] = []
-        self._sim_outcome: Optional[RunOutcome] = None
-        self._cpu_at_start: Dict[str, Optional[float]] = {}
-        self.run_started_at: Optional[float] = None
-        self.run_ended_at: Optional[float] = None
-
-    # -- helpers ----------------------------------------------------------------------------
-    def _start(self, command: ChildCommand) -> None:
-        env = self.env
-        if command.rt_priority > 0:  # the node process switches itself once it is set up
-            env = dict(os.environ if env is None else env)
-            env[RT_PRIORITY_ENV] = str(command.rt_priority)
-        child = self.group.start(command.name, command.argv, env=env, nice=command.nice)
-        self.say(f'started {command.name} (pid {child.pid}), log {child.log_path}')
-
-    def _read_recorder(self) -> None:
-        for line in self._follower.new_lines():
-            if READY_RE.match(line):
-                self._ready = True
-            match = MATCHED_RE.match(line)
-            if match:
-                self._matched[match.group(1)] = int(match.group(2))
-
-    def _failure(self, *, running_phase: bool) -> Optional[RunOutcome]:
-        """
-        Return a failed outcome if a child exited when it should not have, else None.
-
-        Before the sim is started any exit is a failure. While the run goes on, the recorder
-        ending with 0 is the normal end (the caller's condition) and a node ending with 0 is
-        accepted (e.g. a sim that stops after the end of the run). A controller (governor,
-        mpc, fine) killed by a signal is the sim's to handle: its watchdog stops the plants
-        safely and ends the run (README, "What happens when"), so supervision goes on. A
-        node that exits with an error status said why: that ends the run, as does the sim
-        or the recorder ending non-zero.
-        """
-        recorder = self.plan.recorder.name
-        for child in self.group.exited():
-            if running_phase and child.returncode == 0:
-                continue
-            if running_phase and child.name not in (recorder, self.plan.last.name) and \
-                    child.returncode is not None and child.returncode < 0:
-                if child.name not in self._died:
-                    self._died.append(child.name)
-                    self.say(f'{child.name} died ({child.describe_exit()}); the sim\'s '
-                             'watchdog takes over')
-                continue
-            if running_phase and child.name == self.plan.last.name:
-                if self._sim_outcome is None:
-                    self._sim_outcome = self._sim_ended(child)
-                if self._sim_outcome.safe_stop:
-                    continue        # the recorder ends by itself on the sim's ABORTED event
-                return self._sim_outcome
-            what = 'exited early' if child.name != recorder or not running_phase else 'failed'
-            return RunOutcome(False, f'{child.name} {what} ({child.describe_exit()})',
-                              failed_child=child.name, failed_tail=child.tail(TAIL_LINES))
-        if running_phase:
-            nodes = [c for c in self.group.children if c.name != recorder]
-            if nodes and not any(c.running for c in nodes):
-                last_exit = max(c.exited_at for c in nodes)
-                if time.monotonic() - last_exit > NODES_GONE_GRACE_S:
-                    return RunOutcome(
-                        False, 'every node exited but the recorder saw no FINISHED or STALLED '
-                        'event', failed_child=recorder, failed_tail=self.group.child(
-                            recorder).tail(TAIL_LINES))
-        return None
-
-    def _sim_ended(self, sim) -> RunOutcome:
-        """Return the outcome of a sim that exited non-zero: a safe stop, or a failure."""
-        status = None
-        for line in reversed(sim.tail(TAIL_LINES)):
-            match = SIM_END_RE.search(line)
-            if match:
-                status = match.group(1)
-                break
-        if status is not None and status.startswith('safe stop'):
-            return RunOutcome(False, f'the run ended in a {status}', failed_child=sim.name,
-                              failed_tail=sim.tail(TAIL_LINES), safe_stop=True,
-                              died=list(self._died))
-        what = f'the run ended {status}' if status else f'sim failed ({sim.describe_exit()})'
-        return RunOutcome(False, what, failed_child=sim.name, failed_tail=sim.tail(TAIL_LINES),
-                          died=list(self._died))
-
-    def sample_cpu(self) -> None:
-        """Read every running child's CPU time (kept per child after its exit)."""
-        for child in self.group.children:
-            if child.exited_at is None:
-                child.read_cpu_s()
-
-    def cpu_report(self) -> Dict[str, Dict[str, Optional[float]]]:
-        """
-        Return per child: CPU time in total and during the run (since the sim started) [s].
-
-        Sampled every 50 ms: the CPU a child spends after its last sample is not counted.
-        """
-        report = {}
-        for child in self.group.children:
-            base = self._cpu_at_start.get(child.name)
-            total = child.cpu_s
-            run = None if total is None or base is None else total - base
-            report[child.name] = {'pid': child.pid, 'cpu_s': total, 'cpu_run_s': run}
-        return report
-
-    def _wait_until(self, condition: Callable[[], bool], timeout_s: float,
-                    *, running_phase: bool) -> Optional[RunOutcome]:
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            self.sample_cpu()
-            failure = self._failure(running_phase=running_phase)
-            if failure is not None:
-                return failure
-            if time.monotonic() >= deadline:
-                return RunOutcome(False, 'timeout')
-            time.sleep(0.05)
-            self._read_recorder()
-        return None
-
-    # -- run --------------------------------------------------------------------------------
-    def run(self) -> RunOutcome:
-        """Start, supervise and stop the graph; Ctrl-C/SIGTERM end it cleanly."""
-        start = time.monotonic()
-        outcome: RunOutcome
-        try:
-            outcome = self._run()
-        except Interrupted as exc:
-            outcome = RunOutcome(False, f'interrupted ({exc}); every process stopped',
-                                 interrupted=True)
-            self.say(f'interrupted ({exc}): stopping every process')
-        finally:
-            self.stopping = True  # a signal from now on only hurries the stop
-            # the sim first (no new data), the controllers, the recorder last (it closes
-            # the recording with everything that was published)
-            names = [c.name for c in [self.plan.last, *reversed(self.plan.nodes)]]
-            self.group.stop([names, [self.plan.recorder.name]],
-                            int_timeout_s=self.timeouts.int_s,
-                            term_timeout_s=self.timeouts.term_s,
-                            hurry=lambda: self.hurry)
-        outcome.exits = {c.name: c.returncode for c in self.group.children}
-        outcome.cpu = self.cpu_report()
-        if self.run_started_at is not None and self.run_ended_at is not None:
-            outcome.run_wall_s = self.run_ended_at - self.run_started_at
-        outcome.wall_s = time.monotonic() - start
-        for child in self.group.children:
-            if child.stopped_by in ('SIGTERM', 'SIGKILL'):
-                self.say(f'{child.name} needed {child.stopped_by} ({child.describe_exit()})')
-        return outcome
-
-    def _run(self) -> RunOutcome:
-        plan = self.plan
-        self._start(plan.recorder)
-        self._follower = LogFollower(self.group.child(plan.recorder.name).log_path)
-        failure = self._wait_until(lambda: self._ready, self.timeouts.ready_s,
-                                   running_phase=False)
-        if failure is not None:
-            if failure.message == 'timeout':
-                child = self.group.child(plan.recorder.name)
-                return RunOutcome(False, f'recorder not ready after {self.timeouts.ready_s} s',
-                                  failed_child=child.name, failed_tail=child.tail(TAIL_LINES))
-            return failure
-        for command in plan.nodes:
-            self._start(command)
-        wanted = list(plan.match_topics)
-        failure = self._wait_until(
-            lambda: all(self._matched.get(t, 0) > 0 for t in wanted), self.timeouts.match_s,
-            running_phase=False)
-        if failure is not None and failure.message != 'timeout':
-            return failure
-        if failure is not None:
-            missing = [t for t in wanted if self._matched.get(t, 0) == 0]
-            self.say(f'warning: recorder has no publisher on {", ".join(missing)} after '
-                     f'{self.timeouts.match_s} s; starting {plan.last.name} anyway')
-        self.sample_cpu()
-        self._cpu_at_start = {c.name: c.cpu_s for c in self.group.children}
-        self.run_started_at = time.monotonic()
-        self._start(plan.last)
-        self._cpu_at_start[plan.last.name] = None  # its run-time CPU: its own tick report
-        recorder = self.group.child(plan.recorder.name)
-        failure = self._wait_until(lambda: not recorder.running, self.timeouts.run_s,
-                                   running_phase=True)
-        self.run_ended_at = time.monotonic()
-        if failure is not None and failure.message == 'timeout':
-            return RunOutcome(False, f'the run did not finish within {self.timeouts.run_s} s')
-        if failure is not None:
-            return failure
-        if recorder.returncode != 0:
-            return RunOutcome(False, f'recorder failed ({recorder.describe_exit()})',
-                              failed_child=recorder.name, failed_tail=recorder.tail(TAIL_LINES))
-        if self._sim_outcome is not None:
-            return self._sim_outcome
-        return RunOutcome(True, 'the run finished', finished=True, died=list(self._died))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -405,14 +161,19 @@ def build_parser() -> argparse.ArgumentParser:
                         help='ROS 2 params YAML for every node (default: %(default)s)')
     parser.add_argument('--pattern', default='config/patterns/grid.csv',
                         help='target pattern CSV (default: %(default)s)')
-    parser.add_argument('--out', default='out',
-                        help='folder for the recording, logs/, metrics and plots '
-                        '(default: %(default)s)')
+    parser.add_argument('--out', default='out/runs',
+                        help='each run writes its own folder OUT/NAME (recording bag/, logs/, '
+                        'metrics, plots); OUT/latest points at the newest (default: '
+                        '%(default)s)')
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep',
                         help='sim time mode (default: %(default)s)')
-    parser.add_argument('--bag', default=None, metavar='NAME',
-                        help='name of the bag directory inside --out (default: '
+    parser.add_argument('--name', '--bag', dest='name', default=None, metavar='NAME',
+                        help='name of the run folder inside --out (default: '
                         'run_YYYYmmdd-HHMMSS; an existing one is refused)')
+    parser.add_argument('--domain-id', default=None, metavar='N|auto',
+                        help='ROS_DOMAIN_ID of the run: N (0-101), or auto (a free one); a '
+                        'domain that already holds a dualstage graph is refused (default: '
+                        '$ROS_DOMAIN_ID, else 0)')
     parser.add_argument('--timeout', type=float, default=600.0, metavar='S',
                         help='wall seconds from the sim start to the end of the run '
                         '(default: %(default)s)')
@@ -443,22 +204,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _validate_inputs(params: Path, pattern: Path) -> Optional[str]:
-    """Return an error message if the params file or pattern is refused (offline check)."""
+def _validate_inputs(params: Path, pattern: Path):
+    """Return (error message or None, scenario, targets) for the params file and pattern."""
     for path, what in ((params, '--params'), (pattern, '--pattern')):
         if not path.is_file():
-            return f'{what}: no such file: {path}'
+            return f'{what}: no such file: {path}', None, None
+    from dualstage_common.params import ParamError
+    from dualstage_common.pattern import PatternError
+    from dualstage_sim.scenario import Scenario
     try:
-        from dualstage_common.params import ParamError
-        from dualstage_common.pattern import PatternError
-        from dualstage_sim.scenario import Scenario
-    except ImportError:  # cores not there: the nodes will check at start
-        return None
-    try:
-        Scenario.from_yaml(params).load_pattern(pattern)
+        scenario = Scenario.from_yaml(params)
+        targets = len(scenario.load_pattern(pattern))
     except (ParamError, PatternError) as exc:
-        return str(exc)
-    return None
+        return str(exc), None, None
+    return None, scenario, targets
+
+
+def timeouts_for(scenario, run_s: float) -> Timeouts:
+    """
+    Return the wall-clock limits of a run of `scenario`.
+
+    brake_s: once the governor is stopped, the sim needs its watchdog (lockstep_timeout_s,
+    realtime governor_watchdog_s) plus the safe stop (<= safe_stop_time_s of sim time, run
+    here at no less than a tenth of real time) to end the run; 5 s on top for the start-up of
+    a loaded machine.
+    """
+    if scenario is None:
+        return Timeouts(run_s=run_s)
+    sim = scenario.sim
+    watchdog_s = sim.lockstep_timeout_s if sim.mode == 'lockstep' else sim.governor_watchdog_s
+    return Timeouts(run_s=run_s, brake_s=watchdog_s + 10.0 * sim.safe_stop_time_s + 5.0)
 
 
 def run_report(bag: Path, out: Path, params: Path, pattern: Path) -> int:
@@ -499,8 +274,10 @@ def supervise(plan: GraphPlan, log_dir: Path, *, timeouts: Timeouts = Timeouts()
     """
     Run `plan` under a Supervisor with bringup's signal handling; return the outcome.
 
-    SIGINT, SIGTERM or SIGHUP end the run: every child is stopped (SIGINT, SIGTERM, SIGKILL)
-    and the outcome says interrupted; another signal during the stop goes straight to SIGKILL.
+    SIGINT, SIGTERM or SIGHUP end the run: a moving run is first brought to rest (the
+    governor stops, the sim's safe stop brakes both stages), then every child is stopped
+    (SIGINT, SIGTERM, SIGKILL) and the outcome says interrupted; another signal during the
+    stop goes straight to SIGKILL.
     """
     ref: Dict[str, Supervisor] = {}
     previous = _install_signal_handlers(ref)
@@ -542,6 +319,27 @@ def print_counts(counts_file: Path) -> Optional[dict]:
     return report
 
 
+def reindex_if_cut(bag: Path) -> Optional[str]:
+    """
+    Make a bag whose recorder died (SIGKILL, disk full) readable by every reader (reindex).
+
+    Return a line saying what was done, or None for a complete bag.
+    """
+    from dualstage_bag import bag_reader
+    try:
+        mcap = bag_reader.resolve_mcap(bag)
+    except (OSError, ValueError):
+        return None
+    try:
+        if bag_reader.bag_summary(mcap).complete:
+            return None
+        report = bag_reader.repair(mcap, keep_original=True)
+    except (OSError, ValueError) as exc:
+        return f'reindex of {mcap} failed: {exc}'
+    return (f'the recording was cut (recorder gone); reindexed: {report.messages} messages '
+            f'kept in {mcap}, the cut file kept as {mcap.name}.truncated')
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Run the graph end to end; return the exit status (see the EXIT_* constants)."""
     options, ros_argv = parse_args(build_parser(), args)
@@ -550,62 +348,123 @@ def main(args: Sequence[str] | None = None) -> int:
               file=sys.stderr)
     params = Path(options.params).resolve()
     pattern = Path(options.pattern).resolve()
-    out = Path(options.out).resolve()
-    error = _validate_inputs(params, pattern)
+    error, scenario, targets = _validate_inputs(params, pattern)
+    requested: Optional[int] = None
+    if error is None:
+        try:  # None: auto
+            requested = parse_domain(options.domain_id) if options.domain_id else \
+                current_domain(os.environ)
+        except ValueError as exc:
+            error = str(exc) if options.domain_id else f'ROS_DOMAIN_ID: {exc}'
+    if error is None:
+        try:
+            for pkg, exe in (GRAPH if options.composed == 'none' else COMPOSED_GRAPH):
+                find_executable(pkg, exe)
+        except FileNotFoundError as exc:
+            error = str(exc)
     if error is not None:
         print(f'bringup: error: {error}', file=sys.stderr)
         return EXIT_USAGE
-    name = options.bag or datetime.datetime.now().strftime('run_%Y%m%d-%H%M%S')
-    bag = out / name
-    if bag.exists():
-        print(f'bringup: error: {bag} exists; pass another --bag', file=sys.stderr)
-        return EXIT_USAGE
-    try:
-        plan = graph_plan(params, pattern, bag, options.mode, composed=options.composed,
-                          tick_log=bag.with_name(bag.name + TICKS_SUFFIX),
-                          nice=options.nice, rt_priority=options.rt_priority,
-                          clock_period_ticks=options.clock_period_ticks)
-    except FileNotFoundError as exc:
-        print(f'bringup: error: {exc}', file=sys.stderr)
-        return EXIT_USAGE
-    out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
     env[EXECUTOR_ENV] = options.executor
-    print(f'bringup: {options.mode} run of {pattern.name} with {params.name}; recording {bag}',
-          flush=True)
-    outcome = supervise(plan, out / 'logs', timeouts=Timeouts(run_s=options.timeout), env=env)
+    try:
+        lease = take_domain(requested, env)
+    except DomainBusy as exc:
+        print(f'bringup: error: {exc}', file=sys.stderr)
+        return EXIT_DOMAIN_BUSY
+    try:
+        try:
+            folder = new_run_folder(options.out, prefix='run', name=options.name)
+        except RunFolderError as exc:
+            print(f'bringup: error: {exc}', file=sys.stderr)
+            return EXIT_USAGE
+        env['ROS_DOMAIN_ID'] = str(lease.domain_id)
+        return _run(options, params, pattern, scenario, targets, folder, lease.domain_id, env)
+    finally:
+        lease.release()
+
+
+def _run(options: argparse.Namespace, params: Path, pattern: Path, scenario, targets: int,
+         folder: Path, domain_id: int, env: Dict[str, str]) -> int:
+    """Start, supervise, judge one run in its folder; return the exit status."""
+    run_id = new_run_id(folder.name)
+    bag = folder / BAG_NAME
+    plan = graph_plan(params, pattern, bag, options.mode, composed=options.composed,
+                      run_id=run_id, tick_log=bag.with_name(bag.name + TICKS_SUFFIX),
+                      nice=options.nice, rt_priority=options.rt_priority,
+                      clock_period_ticks=options.clock_period_ticks,
+                      status_file=folder / STATUS_FILE, end_note=folder / END_NOTE_FILE)
+    plan.targets_total = targets
+    print(f'bringup: {options.mode} run of {pattern.name} with {params.name} on ROS_DOMAIN_ID '
+          f'{domain_id}, run id {run_id}; output {folder}', flush=True)
+    outcome = supervise(plan, folder / 'logs', timeouts=timeouts_for(scenario, options.timeout),
+                        env=env)
     write_cpu_report(bag.with_name(bag.name + CPU_SUFFIX), outcome, options.mode)
     exits = ', '.join(f'{n}: {c}' for n, c in outcome.exits.items())
     print(f'bringup: {outcome.message} after {outcome.wall_s:.1f} s wall ({exits})', flush=True)
     if outcome.failed_child:
-        print(f'bringup: last lines of {out / "logs" / (outcome.failed_child + ".log")}:',
+        print(f'bringup: last lines of {folder / "logs" / (outcome.failed_child + ".log")}:',
               file=sys.stderr)
         for line in outcome.failed_tail:
             print(f'  | {line}', file=sys.stderr)
-    return _finish(outcome, bag, out, options)
+    status, reason = _finish(outcome, bag, folder, options, params, pattern)
+    _write_run_file(folder / RUN_FILE, run_id, domain_id, outcome, status, reason)
+    if status == EXIT_OK:
+        print(f'bringup: OK: {outcome.message}; every limit met, every target reached')
+    else:
+        print(f'bringup: FAILED: {reason}', file=sys.stderr, flush=True)
+        print(f'bringup: FAILED: {reason}', flush=True)
+    return status
 
 
-def _finish(outcome: RunOutcome, bag: Path, out: Path, options: argparse.Namespace) -> int:
+def _finish(outcome: RunOutcome, bag: Path, folder: Path, options: argparse.Namespace,
+            params: Path, pattern: Path) -> tuple[int, str]:
+    """Reindex a cut bag, report, judge the metrics; return (exit status, one-line reason)."""
+    repaired = reindex_if_cut(bag)
+    if repaired:
+        print(f'bringup: {repaired}', flush=True)
     counts = print_counts(bag.with_name(bag.name + '.counts.json'))
     mcap = bag / f'{bag.name}_0.mcap'
     if mcap.is_file():
         print(f'bringup: recording {mcap}'
               + (f' ({counts.get("written_total", "?")} messages)' if counts else ''))
-    if outcome.interrupted:
-        return EXIT_INTERRUPTED
-    if not outcome.ok and not (outcome.safe_stop and mcap.is_file()):
-        return EXIT_RUN_FAILED
+    failed = EXIT_INTERRUPTED if outcome.interrupted else EXIT_RUN_FAILED
+    if not outcome.started or not mcap.is_file():
+        return failed, outcome.message
     if options.no_report:
-        return EXIT_RUN_FAILED if outcome.safe_stop else EXIT_OK
-    status = run_report(bag, out, Path(options.params).resolve(),
-                        Path(options.pattern).resolve())
+        return (EXIT_OK, outcome.message) if outcome.ok else (failed, outcome.message)
+    status = run_report(bag, folder, params, pattern)
     if status != 0:
         print(f'bringup: the report failed (exit {status}); the recording is {mcap}',
               file=sys.stderr)
-        return EXIT_REPORT_FAILED
-    print(f'bringup: metrics {out / "metrics.json"}; plots {out}/*.png')
-    # a safe stop is recorded and reported, but it is not a finished run
-    return EXIT_RUN_FAILED if outcome.safe_stop else EXIT_OK
+        return (failed if not outcome.ok else EXIT_REPORT_FAILED,
+                f'{outcome.message}; the report failed (exit {status})')
+    print(f'bringup: metrics {folder / "metrics.json"}; plots {folder}/*.png')
+    from dualstage_sim.verdict import run_problems, verdict_line
+    try:
+        metrics = json.loads((folder / 'metrics.json').read_text(encoding='utf-8'))
+    except (OSError, ValueError) as exc:
+        return failed, f'{outcome.message}; metrics unreadable: {exc}'
+    problems = run_problems(metrics)
+    if not outcome.ok:
+        return failed, '; '.join([outcome.message, *problems])
+    if problems:
+        return EXIT_RUN_FAILED, verdict_line(problems)
+    return EXIT_OK, outcome.message
+
+
+def _write_run_file(path: Path, run_id: str, domain_id: int, outcome: RunOutcome, status: int,
+                    reason: str) -> None:
+    """Write run.json: what identifies the run and how it ended."""
+    report = {'run_id': run_id, 'ros_domain_id': domain_id, 'exit_status': status,
+              'ok': status == EXIT_OK, 'reason': reason, 'message': outcome.message,
+              'end_event': outcome.end_event, 'sim_exit': outcome.sim_exit,
+              'died': outcome.died, 'interrupted': outcome.interrupted,
+              'safe_stop': outcome.safe_stop, 'exits': outcome.exits}
+    try:
+        path.write_text(json.dumps(report, indent=1) + '\n', encoding='utf-8')
+    except OSError as exc:
+        print(f'bringup: cannot write {path}: {exc}', file=sys.stderr)
 
 
 if __name__ == '__main__':

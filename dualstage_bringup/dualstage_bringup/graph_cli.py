@@ -88,13 +88,13 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.parameter import Parameter
 
-    from dualstage_common.ros_support import make_executor, spin_until_shutdown
+    from dualstage_common.ros_support import init_rclpy, make_executor, spin_until_shutdown
     from dualstage_fine.fine_node import FineNode
     from dualstage_governor.governor_node import GovernorNode
     from dualstage_mpc.mpc_node import MpcNode
     from dualstage_sim.sim_node import SimNode
 
-    rclpy.init(args=list(ros_argv))
+    stop = init_rclpy(ros_argv)  # SIGINT/SIGTERM end the loops; then destroy, shutdown
     nodes = []
     try:
         try:
@@ -124,7 +124,7 @@ def main(args: Sequence[str] | None = None) -> int:
         nodes[0].get_logger().info(f'graph: {", ".join(names)} in one {options.executor} '
                                    'executor')
         if sim is None:
-            spin_until_shutdown(executor)
+            spin_until_shutdown(executor, stop=stop)
             return 0
         if recorder:  # the sim's process starts last: every other process is up by now
             short = wait_for_subscribers(executor, sim, EXPECTED_SUBSCRIBERS,
@@ -136,11 +136,11 @@ def main(args: Sequence[str] | None = None) -> int:
         if profile_dir:
             import cProfile
             profiler = cProfile.Profile()
-            profiler.runcall(sim.spin, executor, lambda: not rclpy.ok())
+            profiler.runcall(sim.spin, executor, lambda: stop.requested or not rclpy.ok())
             os.makedirs(profile_dir, exist_ok=True)
             profiler.dump_stats(os.path.join(profile_dir, f'graph_{"_".join(names)}.prof'))
         else:
-            sim.spin(executor, lambda: not rclpy.ok())
+            sim.spin(executor, lambda: stop.requested or not rclpy.ok())
         return sim.exit_code
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
@@ -148,6 +148,7 @@ def main(args: Sequence[str] | None = None) -> int:
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
 
 
 if __name__ == '__main__':

@@ -290,6 +290,23 @@ class ProcessGroup:
                 pass
         return {c.name: c.returncode for c in self.children}
 
+    def stop_some(self, names: Sequence[str], *, int_timeout_s: float = DEFAULT_INT_TIMEOUT_S,
+                  term_timeout_s: float = DEFAULT_TERM_TIMEOUT_S,
+                  kill_timeout_s: float = DEFAULT_KILL_TIMEOUT_S,
+                  hurry: Optional[Callable[[], bool]] = None) -> None:
+        """Stop only the children named (SIGINT, SIGTERM, SIGKILL); the others keep running."""
+        members = [c for c in self.children if c.name in names]
+        for sig, timeout in ((signal.SIGINT, int_timeout_s), (signal.SIGTERM, term_timeout_s),
+                             (signal.SIGKILL, kill_timeout_s)):
+            alive = [c for c in members if c.running]
+            if not alive:
+                return
+            if hurry is not None and hurry() and sig != signal.SIGKILL:
+                continue
+            for c in alive:
+                self._signal(c, sig)
+            self._wait(alive, timeout, None if sig == signal.SIGKILL else hurry)
+
     def kill_groups(self) -> None:
         """Send SIGKILL to every process group the children were started in."""
         for pgid in self.pgids:
