@@ -15,8 +15,8 @@ ENV := source ./env.sh
 .PHONY: help bootstrap rebuild run simulate test bench lock clean distclean
 
 help:
-	@echo 'make run        default scenario through the ROS 2 graph (bringup), output in $(OUT)/'
-	@echo 'make simulate   the same scenario without ROS (one process)'
+	@echo 'make run        default scenario through the ROS 2 graph (bringup), in $(OUT)/runs/latest/'
+	@echo 'make simulate   the same scenario without ROS (one process), in $(OUT)/simulate/'
 	@echo 'make test       bootstrap, then pytest over tests/'
 	@echo 'make bench      bootstrap, then bench/run_all.py: every bench section, written to'
 	@echo '                bench/results.{json,md} (BENCH_ARGS="--quick" or "--only NAME ...")'
@@ -31,11 +31,14 @@ bootstrap:
 rebuild:
 	@tools/bootstrap.sh --force
 
+# each bringup run writes its own folder under $(OUT)/runs ($(OUT)/runs/latest); simulate
+# writes under $(OUT)/simulate: the two never share a file
 run: bootstrap
-	@$(ENV) && mkdir -p $(OUT) && ros2run dualstage_bringup bringup --params $(PARAMS) --out $(OUT)
+	@$(ENV) && ros2run dualstage_bringup bringup --params $(PARAMS) --out $(OUT)/runs
 
 simulate: bootstrap
-	@$(ENV) && mkdir -p $(OUT) && ros2run dualstage_sim simulate --params $(PARAMS) --out $(OUT)
+	@$(ENV) && mkdir -p $(OUT)/simulate && ros2run dualstage_sim simulate --params $(PARAMS) \
+		--out $(OUT)/simulate
 
 test: bootstrap
 	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(PYTEST_ARGS) tests

@@ -17,7 +17,9 @@ from typing import Dict, List, Sequence
 from dualstage_common import topics
 
 PROBE_NODE = 'dualstage_domain_probe'
-DEFAULT_WAIT_S = 1.5   # discovery of live participants on one host takes well under 1 s
+# A participant that joins sees an existing one at the latter's next announcement (Fast DDS:
+# every 3 s; measured here up to 2.7 s on localhost), so the probe listens a little longer.
+DEFAULT_WAIT_S = 3.5
 
 
 def probe(domain_id: int, wait_s: float = DEFAULT_WAIT_S) -> Dict[str, object]:
