@@ -5,6 +5,7 @@ The run must end in the documented safe state with a readable recording (README,
 happens when").
 """
 
+import json
 import os
 from pathlib import Path
 import re
@@ -30,10 +31,11 @@ STARTED_RE = re.compile(r'^bringup: started (\w+) \(pid (\d+)\)')
 class Bringup:
     """A bringup process whose children's pids are read from its output as it goes."""
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, *extra: str, pattern: Path = PATTERN) -> None:
         cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
-               '--pattern', str(PATTERN), '--out', str(out), '--bag', 'run', '--timeout',
-               '300']
+               '--pattern', str(pattern), '--out', str(out), '--name', 'run', '--timeout',
+               '300', *extra]
+        self.folder = out / 'run'
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, cwd=ROOT)
         self.pids: dict[str, int] = {}
@@ -48,30 +50,38 @@ class Bringup:
             if match:
                 self.pids[match.group(1)] = int(match.group(2))
 
+    @property
+    def text(self) -> str:
+        return '\n'.join(self.lines)
+
     def wait_started(self, name: str, timeout_s: float = 60.0) -> int:
         deadline = time.monotonic() + timeout_s
         while name not in self.pids:
-            assert time.monotonic() < deadline, f'{name} not started:\n' + '\n'.join(self.lines)
-            assert self.proc.poll() is None, '\n'.join(self.lines)
+            assert time.monotonic() < deadline, f'{name} not started:\n' + self.text
+            assert self.proc.poll() is None, self.text
             time.sleep(0.05)
         return self.pids[name]
 
     @classmethod
-    def running(cls, out: Path) -> 'Bringup':
+    def running(cls, out: Path, *extra: str) -> 'Bringup':
         """Start a bringup and return once every child is up and the sim has started."""
-        run = cls(out)
+        run = cls(out, *extra)
         for name in ('recorder', 'governor', 'mpc', 'fine', 'sim'):
             run.wait_started(name)
-        run.wait_sim_running(out)
+        run.wait_sim_running()
         return run
 
-    def wait_sim_running(self, out: Path, timeout_s: float = 60.0) -> None:
-        """Wait until the sim logged its start (all its listeners matched)."""
-        sim_log = out / 'logs' / 'sim.log'
+    def wait_sim_running(self, timeout_s: float = 60.0) -> None:
+        """Wait until the recorder's status shows a state of the run (the sim has started)."""
+        status = self.folder / 'recorder.status.json'
         deadline = time.monotonic() + timeout_s
-        while 'starting in' not in (sim_log.read_text() if sim_log.is_file() else ''):
-            assert time.monotonic() < deadline and self.proc.poll() is None, \
-                '\n'.join(self.lines)
+        while True:
+            try:
+                if json.loads(status.read_text()).get('sim_time_s') is not None:
+                    return
+            except (OSError, ValueError):
+                pass
+            assert time.monotonic() < deadline and self.proc.poll() is None, self.text
             time.sleep(0.05)
 
     def finish(self, timeout_s: float = 120.0) -> int:
@@ -129,19 +139,25 @@ class StateProbe:
         self.context.try_shutdown()
 
 
-def decoded(out: Path):
+def decoded(run: Bringup):
     from dualstage_bag import bag_reader
     report = bag_reader.ReadReport()
-    msgs = [(d.topic, d.message) for d in bag_reader.decode(out / 'run', report=report)]
+    msgs = [(d.topic, d.message) for d in bag_reader.decode(run.folder / 'bag', report=report)]
     return msgs, report
+
+
+def last_state_at_rest(msgs) -> bool:
+    """Return True if the last recorded state has both coarse axes at rest."""
+    from dualstage_common import topics
+    last = max((m for t, m in msgs if t == topics.STATE), key=lambda s: s.step)
+    return abs(last.coarse_vel_x_mps) <= 1e-6 and abs(last.coarse_vel_y_mps) <= 1e-6
 
 
 def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     from dualstage_common import topics
     from dualstage_sim.recording import state_limit_ratios
     from dualstage_sim.scenario import Scenario
-    out = tmp_path / 'out'
-    run = Bringup.running(out)
+    run = Bringup.running(tmp_path / 'out')
     probe = StateProbe()
     try:
         probe.wait_tick(KILL_TICK, run)    # both stages moving, the run far from its end
@@ -149,13 +165,14 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
         code = run.finish()
     finally:
         probe.close()
-    text = '\n'.join(run.lines)
+    text = run.text
     assert code == 1, text
-    assert 'mpc died (killed by SIGKILL)' in text or 'mpc died' in text, text
+    assert 'mpc died (killed by SIGKILL)' in text, text
     assert re.search(r'the run ended in a safe stop: no coarse_cmd for step \d+ within '
                      r'[\d.]+ s \(mpc silent\)', text), text
+    assert re.search(r'^bringup: FAILED: the run ended in a safe stop', text, re.M), text
     # the recording is complete (clean close), holds the fault and the report ran on it
-    msgs, report = decoded(out)
+    msgs, report = decoded(run)
     assert report.complete
     events = [m for t, m in msgs if t == topics.EVENTS]
     halted = [e for e in events if e.kind == 5]
@@ -168,18 +185,18 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     ratios = state_limit_ratios(plant, [(t, m) for t, m in msgs if t != topics.STATE
                                         or m.fault == 1])
     assert all(v <= 1.0 for v in ratios.values()), ratios
-    last = max(states, key=lambda s: s.step)
-    assert abs(last.coarse_vel_x_mps) <= 1e-6 and abs(last.coarse_vel_y_mps) <= 1e-6
-    assert (out / 'metrics.json').is_file()
+    assert last_state_at_rest(msgs)
+    assert (run.folder / 'metrics.json').is_file()
+    outcome = json.loads((run.folder / 'run.json').read_text())
+    assert outcome['exit_status'] == 1 and outcome['end_event']['kind'] == 'ABORTED'
 
 
 def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp_path):
     from dualstage_bag.recorder_node import FLUSH_PERIOD_S, TIMER_PERIOD_S
     from dualstage_common import topics
-    out = tmp_path / 'out'
     # the probe joins once the run is on: the sim starts when the graph's own subscribers
     # (recorder included) listen, and must not count the probe as one of them
-    run = Bringup.running(out)
+    run = Bringup.running(tmp_path / 'out')
     probe = StateProbe()
     try:
         probe.wait_tick(KILL_TICK, run)
@@ -188,10 +205,20 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
         code = run.finish()
     finally:
         probe.close()
-    text = '\n'.join(run.lines)
+    text = run.text
     assert code == 1 and 'recorder failed (killed by SIGKILL)' in text, text
-    msgs, report = decoded(out)
-    assert not report.complete
+    # the stages were brought to rest before the graph went down (the governor first)
+    assert 'stopping governor first: the sim brakes both stages to rest' in text, text
+    assert 'the run ended in a safe stop' in text, text
+    # bringup reindexed the cut bag: every reader opens it; the cut file is kept
+    assert 'reindexed' in text, text
+    mcap = run.folder / 'bag' / 'bag_0.mcap'
+    assert (mcap.parent / (mcap.name + '.truncated')).is_file()
+    from rosbags.highlevel import AnyReader
+    with AnyReader([run.folder / 'bag']) as reader:
+        assert sum(1 for _ in reader.messages()) > 0
+    msgs, report = decoded(run)
+    assert report.complete
     # a prefix, nothing missing inside (a state the sim re-sent is recorded twice)
     steps = sorted({int(m.step) for t, m in msgs if t == topics.STATE})
     assert steps and steps == list(range(len(steps)))
@@ -203,3 +230,94 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     durable = [i for i, t in probe.arrivals.items()
                if t <= killed_at - (FLUSH_PERIOD_S + TIMER_PERIOD_S + 0.2)]
     assert durable and max(durable) <= last
+
+
+def test_a_killed_sim_leaves_a_bag_ending_with_an_event_saying_so(tmp_path):
+    from dualstage_common import topics
+    run = Bringup.running(tmp_path / 'out')
+    probe = StateProbe()
+    try:
+        probe.wait_tick(KILL_TICK, run)
+        os.kill(run.pids['sim'], signal.SIGKILL)
+        code = run.finish()
+    finally:
+        probe.close()
+    text = run.text
+    assert code == 1, text
+    assert 'sim killed by SIGKILL without ending the run (no safe stop)' in text, text
+    msgs, report = decoded(run)
+    assert report.complete
+    last_stamp = max(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs)
+    events = [m for t, m in msgs if t == topics.EVENTS]
+    assert events[-1].kind == 6 and 'killed by SIGKILL' in events[-1].cause
+    assert events[-1].header.stamp.sec * 10**9 + events[-1].header.stamp.nanosec == last_stamp
+
+
+def test_ctrl_c_brings_the_stages_to_rest_before_the_graph_goes_down(tmp_path):
+    from dualstage_common import topics
+    run = Bringup.running(tmp_path / 'out')
+    probe = StateProbe()
+    try:
+        probe.wait_tick(KILL_TICK, run)    # both stages moving
+        run.proc.send_signal(signal.SIGINT)
+        code = run.finish()
+    finally:
+        probe.close()
+    text = run.text
+    assert code == 130, text
+    assert 'interrupted (SIGINT): the sim braked both stages to rest' in text, text
+    msgs, report = decoded(run)
+    assert report.complete
+    events = [m for t, m in msgs if t == topics.EVENTS]
+    assert any(e.kind == 5 and e.cause.startswith('SIGINT') for e in events), events[-3:]
+    assert events[-1].kind == 6 and 'governor silent' in events[-1].cause
+    assert last_state_at_rest(msgs)
+    # no FATAL from a node's callback on a shut-down context, in any log
+    for log in (run.folder / 'logs').glob('*.log'):
+        assert 'context is invalid' not in log.read_text(), log
+
+
+def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
+    """
+    A second bringup on the domain is refused (domain, remedy); messages of another run id
+    injected into the running graph are counted and ignored: the run is unharmed.
+    """
+    import rclpy
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_msgs.msg import FineCommand, StageState
+    run = Bringup.running(tmp_path / 'a', pattern=ROOT / 'config' / 'patterns' / 'grid.csv')
+    second = subprocess.run(
+        [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
+         '--pattern', str(PATTERN), '--out', str(tmp_path / 'b')],
+        capture_output=True, text=True, cwd=ROOT, timeout=120)
+    domain = os.environ['ROS_DOMAIN_ID']
+    assert second.returncode == 4, second.stderr
+    assert f'ROS_DOMAIN_ID {domain} is taken by another bringup' in second.stderr or \
+        f'ROS_DOMAIN_ID {domain} already has a dualstage graph' in second.stderr, second.stderr
+    assert '--domain-id auto' in second.stderr and not (tmp_path / 'b').exists()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        rogue = rclpy.create_node('rogue', context=context)
+        states = rogue.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
+        cmds = rogue.create_publisher(FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
+        deadline = time.monotonic() + 30
+        while states.get_subscription_count() < 4 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for i in range(300):
+            states.publish(StageState(run_id='another-run', step=i, coarse_pos_x_m=0.3,
+                                      fault=StageState.FAULT_COARSE_CMD))
+            cmds.publish(FineCommand(run_id='another-run', step=i, u_x_m=0.01))
+            time.sleep(0.002)
+        code = run.finish(timeout_s=300)
+    finally:
+        rogue.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert code == 0, run.text
+    counts = json.loads((run.folder / 'bag.counts.json').read_text())
+    assert counts['topics'][topics.STATE]['foreign'] == 300
+    assert counts['topics'][topics.FINE_CMD]['foreign'] == 300
+    for name in ('governor', 'mpc', 'fine', 'sim'):   # each saw them, and said so once
+        log = (run.folder / 'logs' / f'{name}.log').read_text()
+        assert log.count("ignoring messages of run 'another-run'") == 1, (name, log[-2000:])

@@ -12,12 +12,14 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def bringup(tmp_path, mode, pattern):
+    """Run bringup; return the process and its run folder (OUT/run, OUT/latest -> it)."""
     out = tmp_path / mode
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
            str(ROOT / 'config' / 'default.yaml'), '--pattern', str(pattern), '--out', str(out),
-           '--bag', 'run', '--mode', mode, '--timeout', '300']
+           '--name', 'run', '--mode', mode, '--timeout', '300']
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
-    return proc, out
+    assert (out / 'latest').resolve() == (out / 'run').resolve()
+    return proc, out / 'run'
 
 
 def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tmp_path):
@@ -25,15 +27,16 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
     from dualstage_sim.metrics import RATIO_KEYS
     proc, out = bringup(tmp_path, 'lockstep', ROOT / 'config' / 'patterns' / 'irregular.csv')
     assert proc.returncode == 0, proc.stderr[-2000:]
+    assert 'bringup: OK: the run finished; every limit met, every target reached' in proc.stdout
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['points_reached'] == metrics['points_total']
     for key in RATIO_KEYS:
         assert metrics[key] <= 1.0, key
     assert metrics['mpc_infeasible_steps'] == 0
-    counts = json.loads((out / 'run.counts.json').read_text())
+    counts = json.loads((out / 'bag.counts.json').read_text())
     per_topic = counts['topics'] if 'topics' in counts else counts
     # an independent reader of the bag sees what the recorder received, per topic
-    with AnyReader([out / 'run']) as reader:
+    with AnyReader([out / 'bag']) as reader:
         seen = {}
         for conn, _, _ in reader.messages():
             seen[conn.topic] = seen.get(conn.topic, 0) + 1
@@ -42,12 +45,26 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
         written = c['written'] if isinstance(c, dict) else c
         assert received == written == seen.get(topic, 0), topic
     assert sorted(out.glob('*.png'))
+    # progress lines while it ran; a clean shutdown: no FATAL callback on a dead context
+    assert 'bringup: run: sim time' in proc.stdout
+    for log in (out / 'logs').glob('*.log'):
+        assert 'context is invalid' not in log.read_text(), log
+    run = json.loads((out / 'run.json').read_text())
+    assert run['exit_status'] == 0 and run['end_event']['kind'] == 'FINISHED'
+    assert counts['run_id'] == run['run_id'] and run['run_id'].startswith('run-')
 
 
 def test_realtime_bringup_completes_and_reports_deadline_misses(tmp_path):
+    """Realtime on a busy machine may miss deadlines and break limits: the exit says which."""
+    from dualstage_sim.verdict import run_problems, verdict_line
     proc, out = bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv')
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.returncode in (0, 1), proc.stderr[-2000:]
     metrics = json.loads((out / 'metrics.json').read_text())
     assert isinstance(metrics['deadline_misses'], int) and metrics['deadline_misses'] >= 0
+    problems = run_problems(metrics)
+    if proc.returncode == 0:
+        assert not problems
+    else:   # the exit status tells the truth, with the reason on one line
+        assert f'bringup: FAILED: {verdict_line(problems)}' in proc.stderr, proc.stderr[-2000:]
     sim_log = (out / 'logs' / 'sim.log').read_text()
     assert 'deadline misses fine' in sim_log

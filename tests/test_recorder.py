@@ -181,6 +181,65 @@ def test_stop_on_finished_after_the_grace_period(tmp_path, ros_context):
     talker.destroy_node()
 
 
+def test_only_its_runs_messages_are_recorded_status_and_end_note(tmp_path, ros_context):
+    """
+    --run-id: another run's messages are counted as foreign, never written; the status file
+    follows the run (sim time, targets, end); an end note becomes the bag's last event.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from dualstage_common import topics
+    from dualstage_common.ros_support import qos_for
+    from dualstage_bag.recorder_node import message_class, RecorderNode
+
+    out, status_file, note = tmp_path / 'run', tmp_path / 'status.json', tmp_path / 'note.json'
+    recorder = RecorderNode(str(out), run_id='run_a-1', status_file=str(status_file),
+                            end_note=str(note), context=ros_context)
+    assert json.loads(status_file.read_text())['ready']     # written at once: ready
+    talker = rclpy.create_node('talker', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    executor.add_node(talker)
+    pubs = {t: talker.create_publisher(message_class(ty), t, qos_for(t))
+            for t, ty in topics.TOPIC_TYPES.items()}
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()),
+                      10.0), 'recorder did not match'
+    for i in range(N_PER_TOPIC):
+        for topic, pub in pubs.items():
+            for run_id in ('run_a-1', 'run_b-2'):
+                msg = make_message(topic, i)
+                msg.run_id = run_id
+                pub.publish(msg)
+        executor.spin_once(timeout_sec=0)
+    assert spin_until(executor, lambda: sum(recorder.foreign.values()) >= N_PER_TOPIC * 6 and
+                      sum(recorder.received.values()) >= N_PER_TOPIC * 6, 10.0)
+    assert spin_until(executor, lambda: json.loads(status_file.read_text())['matched'][
+        topics.STATE] == 1 and json.loads(status_file.read_text())['targets_reached'] ==
+        N_PER_TOPIC, 5.0)
+    status = json.loads(status_file.read_text())
+    assert status['received'] == {t: N_PER_TOPIC for t in topics.TOPIC_TYPES}
+    assert status['foreign'] == {t: N_PER_TOPIC for t in topics.TOPIC_TYPES}
+    assert status['sim_time_s'] == pytest.approx(stamp_ns(make_message(
+        topics.STATE, N_PER_TOPIC - 1)) * 1e-9)
+    assert status['end'] is None
+    note.write_text(json.dumps({'cause': 'sim killed by SIGKILL', 'step': 3}))
+    report = recorder.close()
+    executor.shutdown()
+    recorder.destroy_node()
+    talker.destroy_node()
+    assert report['complete'] and report['finished'] == 'ABORTED'
+    assert report['topics'][topics.STATE]['foreign'] == N_PER_TOPIC
+    assert json.loads(status_file.read_text())['end']['cause'] == 'sim killed by SIGKILL'
+    decoded = list(bag_reader.decode(out))
+    assert {m.message.run_id for m in decoded} == {'run_a-1'}
+    assert len(decoded) == N_PER_TOPIC * 6 + 1
+    last = max(decoded, key=lambda m: (m.log_time_ns, m.topic == topics.EVENTS))
+    assert last.topic == topics.EVENTS and last.message.kind == 6 and \
+        last.message.cause == 'sim killed by SIGKILL' and last.message.step == 3
+    assert last.log_time_ns == stamp_ns(make_message(topics.STATE, N_PER_TOPIC - 1))
+
+
 def test_undecodable_stamp_falls_back_to_the_last_stamp(tmp_path, ros_context):
     """A negative stamp is refused; the message is kept with the last good stamp."""
     import rclpy
