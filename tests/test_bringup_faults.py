@@ -63,9 +63,9 @@ class Bringup:
         return self.pids[name]
 
     @classmethod
-    def running(cls, out: Path, *extra: str) -> 'Bringup':
+    def running(cls, out: Path, *extra: str, pattern: Path = PATTERN) -> 'Bringup':
         """Start a bringup and return once every child is up and the sim has started."""
-        run = cls(out, *extra)
+        run = cls(out, *extra, pattern=pattern)
         for name in ('recorder', 'governor', 'mpc', 'fine', 'sim'):
             run.wait_started(name)
         run.wait_sim_running()
@@ -109,10 +109,14 @@ class StateProbe:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('state_probe', context=self.context)
         self.arrivals: dict[int, float] = {}
-        self.node.create_subscription(
-            StageState, topics.STATE,
-            lambda m: self.arrivals.setdefault(int(m.step), time.monotonic()),
-            qos_for(topics.STATE))
+        self.last = None   # the newest state received
+
+        def on_state(msg):
+            self.arrivals.setdefault(int(msg.step), time.monotonic())
+            if self.last is None or msg.step >= self.last.step:
+                self.last = msg
+
+        self.node.create_subscription(StageState, topics.STATE, on_state, qos_for(topics.STATE))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.stop = False
@@ -207,9 +211,11 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
         probe.close()
     text = run.text
     assert code == 1 and 'recorder failed (killed by SIGKILL)' in text, text
-    # the stages were brought to rest before the graph went down (the governor first)
+    # the stages were brought to rest before the graph went down (the governor first): seen
+    # by the probe, since the recording is gone (the sim's exit status says SAFE_STOP)
     assert 'stopping governor first: the sim brakes both stages to rest' in text, text
-    assert 'the run ended in a safe stop' in text, text
+    assert probe.last.fault == 3 and abs(probe.last.coarse_vel_x_mps) <= 1e-6 and \
+        abs(probe.last.coarse_vel_y_mps) <= 1e-6, probe.last
     # bringup reindexed the cut bag: every reader opens it; the cut file is kept
     assert 'reindexed' in text, text
     mcap = run.folder / 'bag' / 'bag_0.mcap'
@@ -225,7 +231,9 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     last = steps[-1]
     # what the recorder had received more than one flush period (plus its timer period and
     # a scheduling allowance of 0.2 s on this shared machine) before the kill is on disk
-    lost_s = killed_at - probe.arrivals[last]
+    # (the probe may itself have missed a state: the one before it arrived no later)
+    seen_last = max(i for i in probe.arrivals if i <= last)
+    lost_s = killed_at - probe.arrivals[seen_last]
     assert lost_s <= FLUSH_PERIOD_S + TIMER_PERIOD_S + 0.2, lost_s
     durable = [i for i, t in probe.arrivals.items()
                if t <= killed_at - (FLUSH_PERIOD_S + TIMER_PERIOD_S + 0.2)]
@@ -247,10 +255,9 @@ def test_a_killed_sim_leaves_a_bag_ending_with_an_event_saying_so(tmp_path):
     assert 'sim killed by SIGKILL without ending the run (no safe stop)' in text, text
     msgs, report = decoded(run)
     assert report.complete
-    last_stamp = max(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs)
-    events = [m for t, m in msgs if t == topics.EVENTS]
-    assert events[-1].kind == 6 and 'killed by SIGKILL' in events[-1].cause
-    assert events[-1].header.stamp.sec * 10**9 + events[-1].header.stamp.nanosec == last_stamp
+    last_topic, last = msgs[-1]   # the bag's last message (log-time order) says so
+    assert last_topic == topics.EVENTS and last.kind == 6, last
+    assert 'killed by SIGKILL' in last.cause
 
 
 def test_ctrl_c_brings_the_stages_to_rest_before_the_graph_goes_down(tmp_path):

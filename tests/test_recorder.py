@@ -234,10 +234,10 @@ def test_only_its_runs_messages_are_recorded_status_and_end_note(tmp_path, ros_c
     decoded = list(bag_reader.decode(out))
     assert {m.message.run_id for m in decoded} == {'run_a-1'}
     assert len(decoded) == N_PER_TOPIC * 6 + 1
-    last = max(decoded, key=lambda m: (m.log_time_ns, m.topic == topics.EVENTS))
+    last = decoded[-1]   # in log-time order: 1 ns after the newest message recorded
     assert last.topic == topics.EVENTS and last.message.kind == 6 and \
         last.message.cause == 'sim killed by SIGKILL' and last.message.step == 3
-    assert last.log_time_ns == stamp_ns(make_message(topics.STATE, N_PER_TOPIC - 1))
+    assert last.log_time_ns == max(m.log_time_ns for m in decoded[:-1]) + 1
 
 
 def test_undecodable_stamp_falls_back_to_the_last_stamp(tmp_path, ros_context):

@@ -149,6 +149,7 @@ class RecorderNode(Node):
         self.end_event: Optional[Dict[str, object]] = None
         self.targets_reached = 0
         self.last_state_ns: Optional[int] = None
+        self.newest_ns: Optional[int] = None     # the latest log time written, any topic
         self.write_failure: Optional[str] = None   # first OSError of the writer: stop
         self._status_dirty = True
         self._status_at = 0.0
@@ -229,6 +230,8 @@ class RecorderNode(Node):
                 self.write_errors[topic] += 1
                 self.get_logger().error(f'{topic}: message not written: {exc}')
                 return
+            if self.newest_ns is None or stamp > self.newest_ns:
+                self.newest_ns = stamp
             if is_state:
                 self.last_state_ns = stamp
             if is_events:
@@ -315,8 +318,9 @@ class RecorderNode(Node):
         If bringup left an end note (the sim died without an end event), record it as ABORTED.
 
         The note (JSON: cause, optional step) is written by bringup before it stops the
-        recorder; the event goes into the bag only (stamped at the last state), never onto
-        the topic. Return the cause written, or None.
+        recorder; the event goes into the bag only, never onto the topic, stamped 1 ns after
+        the newest message recorded (the governor stamps its events a period ahead of the
+        state), so that it is the bag's last message. Return the cause written, or None.
         """
         if self.end_note is None or self.finished_kind is not None or \
                 not self.end_note.is_file() or self.write_failure is not None:
@@ -329,8 +333,7 @@ class RecorderNode(Node):
             return None
         event_type = message_class(topics.TOPIC_TYPES[topics.EVENTS])
         event = event_type()
-        stamp_ns = self.last_state_ns if self.last_state_ns is not None else (
-            self._last_stamp or 0)
+        stamp_ns = 0 if self.newest_ns is None else self.newest_ns + 1
         event.header.stamp.sec, event.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         event.run_id = self.run_id or ''
         event.step = int(note.get('step', 0))

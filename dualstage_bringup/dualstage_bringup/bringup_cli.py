@@ -412,8 +412,8 @@ def _run(options: argparse.Namespace, params: Path, pattern: Path, scenario, tar
     if status == EXIT_OK:
         print(f'bringup: OK: {outcome.message}; every limit met, every target reached')
     else:
+        sys.stdout.flush()
         print(f'bringup: FAILED: {reason}', file=sys.stderr, flush=True)
-        print(f'bringup: FAILED: {reason}', flush=True)
     return status
 
 
