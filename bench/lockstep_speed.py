@@ -191,7 +191,7 @@ def measure_multi_process(params: Path, pattern: Path) -> dict:
         proc = subprocess.run(argv, env=env, cwd=ROOT, stdin=subprocess.DEVNULL,
                               capture_output=True, text=True, timeout=BRINGUP_TIMEOUT_S + 120)
         total = time.perf_counter() - t0
-        log = Path(out) / 'logs' / 'sim.log'
+        log = Path(out) / 'latest' / 'logs' / 'sim.log'   # bringup's run folder
         parsed = parse_sim_log(log.read_text(errors='replace')) if log.is_file() else None
     what = 'multi-process graph (bringup, 5 processes)'
     if proc.returncode != 0:

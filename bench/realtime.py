@@ -4,10 +4,10 @@ Realtime mode at 1/Tf = 1 kHz: deadline misses, tick period, CPU per process, tr
 Each configuration is one `bringup --mode realtime` run of the default scenario (params
 config/default.yaml, pattern grid.csv; quick: irregular.csv, one configuration) in a fresh
 output folder, with its own ROS_DOMAIN_ID on localhost. From the run's files:
-- <bag>.ticks.json (the sim, dualstage_sim.tick_stats): wall period between ticks p50/p99/
+- <run>/bag.ticks.json (the sim, dualstage_sim.tick_stats): wall period between ticks p50/p99/
   max, fine-command round trip (start of the tick that produced the state -> command at the
   sim; due within one Tf), fine and coarse deadline misses, sim overruns, load average;
-- <bag>.cpu.json (bringup): user + system CPU seconds per process during the run (from the
+- <run>/bag.cpu.json (bringup): user + system CPU seconds per process during the run (from the
   sim's start; the sim's own process from its tick report);
 - metrics.json (report): beam error and the limit ratios (above 1: a violated limit).
 The machine has 2 cores shared with other work: compare rows of one run, not runs, and read
@@ -66,16 +66,17 @@ def run_config(name: str, pattern: Path, out: Path, timeout_s: float = 300.0) ->
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(random.randint(30, 99)))
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
-           '--pattern', str(pattern), '--out', str(out), '--bag', 'run', '--mode', 'realtime',
+           '--pattern', str(pattern), '--out', str(out), '--name', 'run', '--mode', 'realtime',
            '--timeout', str(timeout_s), *options]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s + 60)
     row: dict[str, Any] = {'config': name, 'options': options, 'exit': proc.returncode,
                            'wall_s': time.monotonic() - t0}
     try:
-        row['ticks'] = json.loads((out / 'run.ticks.json').read_text())
-        row['cpu'] = json.loads((out / 'run.cpu.json').read_text())
-        row['metrics'] = json.loads((out / 'metrics.json').read_text())
+        folder = out / 'run'   # bringup's run folder (--name run)
+        row['ticks'] = json.loads((folder / 'bag.ticks.json').read_text())
+        row['cpu'] = json.loads((folder / 'bag.cpu.json').read_text())
+        row['metrics'] = json.loads((folder / 'metrics.json').read_text())
     except (OSError, ValueError) as exc:
         row['error'] = f'{exc}; bringup exit {proc.returncode}: {proc.stderr[-400:]}'
     return row

@@ -165,12 +165,12 @@ def test_short_realtime_run_writes_sane_tick_and_cpu_reports(tmp_path, composed)
     out = tmp_path / 'out'
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
            str(ROOT / 'config' / 'default.yaml'), '--pattern',
-           str(ROOT / 'config' / 'patterns' / 'irregular.csv'), '--out', str(out), '--bag',
+           str(ROOT / 'config' / 'patterns' / 'irregular.csv'), '--out', str(out), '--name',
            'run', '--mode', 'realtime', '--timeout', '300', '--no-report',
            '--composed', composed]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    ticks = json.loads((out / 'run.ticks.json').read_text())
+    ticks = json.loads((out / 'run' / 'bag.ticks.json').read_text())
     assert ticks['status'] == 'finished'
     assert ticks['ticks'] > 1000 and ticks['fine_deadlines'] == ticks['ticks']
     period = ticks['tick_period']
@@ -179,7 +179,7 @@ def test_short_realtime_run_writes_sane_tick_and_cpu_reports(tmp_path, composed)
     assert 0 <= ticks['deadline_misses_fine'] <= ticks['fine_deadlines']
     assert 0 <= ticks['deadline_misses_coarse'] <= ticks['coarse_deadlines']
     assert ticks['fine_round_trip']['count'] > 0 and ticks['cpu_run_s'] > 0
-    cpu = json.loads((out / 'run.cpu.json').read_text())
+    cpu = json.loads((out / 'run' / 'bag.cpu.json').read_text())
     expected = {'none': {'recorder', 'governor', 'mpc', 'fine', 'sim'},
                 'split': {'recorder', 'governor_mpc', 'fine_sim'}}[composed]
     assert set(cpu['processes']) == expected
