@@ -484,3 +484,39 @@ def test_sigkill_under_continuous_traffic_loses_at_most_the_flush_bound(tmp_path
     recovered = sum(1 for _ in bag_reader.read_messages(out))
     print(f'kill under traffic: {sent} sent, {recovered} recovered, {sent - recovered} lost')
     assert sent - recovered <= 0.5 * 1500 + 150
+
+
+def test_a_full_disk_stops_the_recorder_with_an_error_and_a_repairable_bag(tmp_path):
+    """
+    Writes fail (a file size limit stands in for a full disk: EFBIG like ENOSPC): the
+    recorder stops at once with exit 1 and says so; the bag's complete chunks are readable
+    after reindex, as bringup runs it.
+    """
+    import resource
+    out = tmp_path / 'run'
+    limit = 256 * 1024
+
+    def small_disk():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    rec = subprocess.Popen([*RECORDER, '--out', str(out), '--compression', 'none'],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           env=recorder_env(), cwd=tmp_path, preexec_fn=small_disk)
+    proc = start_publisher(3000, 2.0)
+    try:
+        stdout, _ = rec.communicate(timeout=60)   # it ends by itself
+    finally:
+        proc.kill()
+        proc.wait()
+        if rec.poll() is None:
+            rec.kill()
+            rec.wait()
+    assert rec.returncode == 1, stdout
+    assert 'cannot write the recording' in stdout and 'stopping (write error' in stdout, stdout
+    assert 'the recording is incomplete' in stdout, stdout
+    assert stdout.count('cannot write the recording') == 1   # once, not per message
+    report = bag_reader.repair(out)
+    assert report.messages > 0
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        assert sum(1 for _ in reader.messages()) == report.messages
