@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
 import sys
 import time
 from typing import Sequence
@@ -125,6 +126,11 @@ def main(args: Sequence[str] | None = None) -> int:
                                    'executor')
         if sim is None:
             spin_until_shutdown(executor, stop=stop)
+            if stop.requested:  # e.g. the governor's HALTED event, context still valid
+                for node in nodes:
+                    if hasattr(node, 'on_stop_signal'):
+                        node.on_stop_signal(signal.Signals(stop.signal).name)
+                executor.spin_once(timeout_sec=0.05)
             return 0
         if recorder:  # the sim's process starts last: every other process is up by now
             short = wait_for_subscribers(executor, sim, EXPECTED_SUBSCRIBERS,

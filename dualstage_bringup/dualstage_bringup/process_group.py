@@ -130,31 +130,6 @@ class Child:
         return f'exit {code}'
 
 
-class LogFollower:
-    """Read the lines a child appends to its log file, as they come (no threads)."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = Path(path)
-        self._offset = 0
-        self._partial = ''
-
-    def new_lines(self) -> List[str]:
-        """Return the complete lines written since the last call."""
-        try:
-            with open(self.path, 'r', encoding='utf-8', errors='replace') as stream:
-                stream.seek(self._offset)
-                chunk = stream.read()
-                self._offset = stream.tell()
-        except FileNotFoundError:
-            return []
-        if not chunk:
-            return []
-        text = self._partial + chunk
-        lines = text.split('\n')
-        self._partial = lines.pop()
-        return lines
-
-
 class ProcessGroup:
     """
     Start children in one process group of their own; stop them all, never leaving orphans.
