@@ -227,8 +227,21 @@ def test_supervisor_runs_until_the_sim_finishes_then_stops_the_recorder_last(tmp
     # the progress line: sim time, targets reached of the pattern, x real time
     progress = [s for s in said if s.startswith('run: sim time 1.00 s')]
     assert progress and 'targets reached (ref) 2/5' in progress[-1], said
-    assert 'x real time' in progress[-1]
     assert wait_gone(wait_for_files(piddir, ['recorder', 'sim']).values()) == []
+
+
+def test_progress_line_says_sim_time_targets_and_real_time_factor(tmp_path):
+    """x real time counts from the first state seen, not from the sim's process start."""
+    plan = dummy_plan(tmp_path)
+    sup = Supervisor(plan, tmp_path / 'logs', timeouts=FAST, say=lambda _: None)
+    assert 'waiting for the first state' in sup.progress_line()
+    now = time.monotonic()
+    sup.run_started_at = now - 12.0
+    sup._first_state = (now - 10.0, 1.0)
+    sup.status = {'sim_time_s': 6.0, 'targets_reached': 3}
+    line = sup.progress_line()
+    assert line.startswith('run: sim time 6.00 s, targets reached (ref) 3/5, 0.50x real time')
+    assert line.endswith('s wall') and float(line.split(', ')[-1].split()[0]) >= 12.0
 
 
 def test_a_node_failing_early_is_an_error_with_its_name_and_last_lines(tmp_path):

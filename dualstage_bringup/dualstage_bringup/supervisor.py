@@ -164,6 +164,7 @@ class Supervisor:
         self._died: List[str] = []
         self._cpu_at_start: Dict[str, Optional[float]] = {}
         self._progress_at = 0.0
+        self._first_state: Optional[tuple] = None   # (wall, sim time) of the first state seen
         self.run_started_at: Optional[float] = None
         self.run_ended_at: Optional[float] = None
 
@@ -186,6 +187,8 @@ class Supervisor:
             status = read_status(self.plan.status_file)
             if status is not None:
                 self.status = status
+                if self._first_state is None and status.get('sim_time_s') is not None:
+                    self._first_state = (now, status['sim_time_s'])
         return self.status
 
     def _failed(self, child: Child, what: str, **kwargs) -> RunOutcome:
@@ -213,14 +216,23 @@ class Supervisor:
             time.sleep(POLL_S)
 
     def progress_line(self) -> str:
-        """Return the progress line: sim time, targets (ref) reached, x real time."""
+        """
+        Return the progress line: sim time, targets (ref) reached, x real time.
+
+        x real time: sim time over wall time since the first state was seen (the sim's own
+        start-up is not in it); wall: since the sim process was started.
+        """
         status = self.status or {}
         sim_s = status.get('sim_time_s')
-        wall = time.monotonic() - (self.run_started_at or time.monotonic())
+        now = time.monotonic()
+        wall = now - (self.run_started_at or now)
         total = self.plan.targets_total
         reached = status.get('targets_reached', 0)
-        rate = f'{sim_s / wall:.2f}x real time' if sim_s is not None and wall > 0 else \
-            'waiting for the first state'
+        rate = 'waiting for the first state'
+        if sim_s is not None and self._first_state is not None:
+            since, sim0 = now - self._first_state[0], self._first_state[1]
+            rate = f'{(sim_s - sim0) / since:.2f}x real time' if since > 0.5 else \
+                'just started'
         sim_text = f'{sim_s:.2f} s' if sim_s is not None else '-'
         return (f'run: sim time {sim_text}, targets reached (ref) {reached}'
                 f'{"/" + str(total) if total is not None else ""}, {rate}, '
