@@ -153,6 +153,7 @@ class RecorderNode(Node):
         self.write_failure: Optional[str] = None   # first OSError of the writer: stop
         self._status_dirty = True
         self._status_at = 0.0
+        self._status_n = -1                         # messages received at the last write
         self.grace_s = float(grace_s)
         self.announce = bool(announce)
         self.received: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
@@ -304,7 +305,7 @@ class RecorderNode(Node):
         if self.status_file is None:
             return
         received = sum(self.received.values())
-        if not (force or self._status_dirty or received != getattr(self, '_status_n', -1)):
+        if not (force or self._status_dirty or received != self._status_n):
             return
         self._status_n = received
         self._status_dirty = False

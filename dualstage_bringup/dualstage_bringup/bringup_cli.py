@@ -220,7 +220,7 @@ def _validate_inputs(params: Path, pattern: Path):
     return None, scenario, targets
 
 
-def timeouts_for(scenario, run_s: float) -> Timeouts:
+def timeouts_for(scenario, run_s: float, mode: str) -> Timeouts:
     """
     Return the wall-clock limits of a run of `scenario`.
 
@@ -232,7 +232,7 @@ def timeouts_for(scenario, run_s: float) -> Timeouts:
     if scenario is None:
         return Timeouts(run_s=run_s)
     sim = scenario.sim
-    watchdog_s = sim.lockstep_timeout_s if sim.mode == 'lockstep' else sim.governor_watchdog_s
+    watchdog_s = sim.lockstep_timeout_s if mode == 'lockstep' else sim.governor_watchdog_s
     return Timeouts(run_s=run_s, brake_s=watchdog_s + 10.0 * sim.safe_stop_time_s + 5.0)
 
 
@@ -397,8 +397,8 @@ def _run(options: argparse.Namespace, params: Path, pattern: Path, scenario, tar
     plan.targets_total = targets
     print(f'bringup: {options.mode} run of {pattern.name} with {params.name} on ROS_DOMAIN_ID '
           f'{domain_id}, run id {run_id}; output {folder}', flush=True)
-    outcome = supervise(plan, folder / 'logs', timeouts=timeouts_for(scenario, options.timeout),
-                        env=env)
+    outcome = supervise(plan, folder / 'logs', env=env,
+                        timeouts=timeouts_for(scenario, options.timeout, options.mode))
     write_cpu_report(bag.with_name(bag.name + CPU_SUFFIX), outcome, options.mode)
     exits = ', '.join(f'{n}: {c}' for n, c in outcome.exits.items())
     print(f'bringup: {outcome.message} after {outcome.wall_s:.1f} s wall ({exits})', flush=True)
