@@ -313,9 +313,13 @@ def print_counts(counts_file: Path) -> Optional[dict]:
     except (OSError, ValueError):
         print(f'bringup: no recorder counts at {counts_file}', file=sys.stderr)
         return None
-    print(f'{"topic":<24} {"received":>9} {"written":>9}')
-    for topic, row in report.get('topics', {}).items():
-        print(f'{topic:<24} {row["received"]:>9} {row["written"]:>9}')
+    rows = report.get('topics', {})
+    foreign = any(row.get('foreign') for row in rows.values())   # another run's messages
+    print(f'{"topic":<24} {"received":>9} {"written":>9}' + (f' {"foreign":>9}' if foreign
+                                                             else ''))
+    for topic, row in rows.items():
+        print(f'{topic:<24} {row["received"]:>9} {row["written"]:>9}'
+              + (f' {row.get("foreign", 0):>9}' if foreign else ''))
     return report
 
 
