@@ -26,6 +26,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 # moving; by progress, not by wall time (the graph's speed depends on the machine's load).
 KILL_TICK = 1500
 STARTED_RE = re.compile(r'^bringup: started (\w+) \(pid (\d+)\)')
+DOMAIN_RE = re.compile(r' on ROS_DOMAIN_ID (\d+), run id ')
 
 
 class Bringup:
@@ -34,8 +35,9 @@ class Bringup:
     def __init__(self, out: Path, *extra: str, pattern: Path = PATTERN) -> None:
         cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
                '--pattern', str(pattern), '--out', str(out), '--name', 'run', '--timeout',
-               '300', *extra]
+               '300', *extra]   # on the test run's own domain (conftest)
         self.folder = out / 'run'
+        self.domain_id: int | None = None
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, cwd=ROOT)
         self.pids: dict[str, int] = {}
@@ -49,6 +51,9 @@ class Bringup:
             match = STARTED_RE.match(line)
             if match:
                 self.pids[match.group(1)] = int(match.group(2))
+            match = DOMAIN_RE.search(line)
+            if match:
+                self.domain_id = int(match.group(1))
 
     @property
     def text(self) -> str:
@@ -98,7 +103,7 @@ class Bringup:
 class StateProbe:
     """Receive /dualstage/state in this process; remember when each tick arrived (wall)."""
 
-    def __init__(self) -> None:
+    def __init__(self, run: 'Bringup') -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
@@ -106,7 +111,7 @@ class StateProbe:
         from dualstage_common.ros_support import qos_for
         from dualstage_msgs.msg import StageState
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        rclpy.init(context=self.context, domain_id=run.domain_id)   # the run's domain
         self.node = rclpy.create_node('state_probe', context=self.context)
         self.arrivals: dict[int, float] = {}
         self.last = None   # the newest state received
@@ -162,7 +167,7 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     from dualstage_sim.recording import state_limit_ratios
     from dualstage_sim.scenario import Scenario
     run = Bringup.running(tmp_path / 'out')
-    probe = StateProbe()
+    probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)    # both stages moving, the run far from its end
         os.kill(run.pids['mpc'], signal.SIGKILL)
@@ -201,7 +206,7 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     # the probe joins once the run is on: the sim starts when the graph's own subscribers
     # (recorder included) listen, and must not count the probe as one of them
     run = Bringup.running(tmp_path / 'out')
-    probe = StateProbe()
+    probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)
         os.kill(run.pids['recorder'], signal.SIGKILL)
@@ -243,7 +248,7 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
 def test_a_killed_sim_leaves_a_bag_ending_with_an_event_saying_so(tmp_path):
     from dualstage_common import topics
     run = Bringup.running(tmp_path / 'out')
-    probe = StateProbe()
+    probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)
         os.kill(run.pids['sim'], signal.SIGKILL)
@@ -263,7 +268,7 @@ def test_a_killed_sim_leaves_a_bag_ending_with_an_event_saying_so(tmp_path):
 def test_ctrl_c_brings_the_stages_to_rest_before_the_graph_goes_down(tmp_path):
     from dualstage_common import topics
     run = Bringup.running(tmp_path / 'out')
-    probe = StateProbe()
+    probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)    # both stages moving
         run.proc.send_signal(signal.SIGINT)
@@ -296,21 +301,23 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     run = Bringup.running(tmp_path / 'a', pattern=ROOT / 'config' / 'patterns' / 'grid.csv')
     second = subprocess.run(
         [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
-         '--pattern', str(PATTERN), '--out', str(tmp_path / 'b')],
-        capture_output=True, text=True, cwd=ROOT, timeout=120)
-    domain = os.environ['ROS_DOMAIN_ID']
+         '--pattern', str(PATTERN), '--out', str(tmp_path / 'b'), '--domain-id',
+         str(run.domain_id)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    domain = run.domain_id
     assert second.returncode == 4, second.stderr
     assert f'ROS_DOMAIN_ID {domain} is taken by another bringup' in second.stderr or \
         f'ROS_DOMAIN_ID {domain} already has a dualstage graph' in second.stderr, second.stderr
     assert '--domain-id auto' in second.stderr and not (tmp_path / 'b').exists()
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=run.domain_id)
     try:
         rogue = rclpy.create_node('rogue', context=context)
         states = rogue.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
         cmds = rogue.create_publisher(FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
         deadline = time.monotonic() + 30
-        while states.get_subscription_count() < 4 and time.monotonic() < deadline:
+        # matched by governor, mpc, fine and the recorder; the sim and the recorder
+        while (states.get_subscription_count() < 4 or cmds.get_subscription_count() < 2) \
+                and time.monotonic() < deadline:
             time.sleep(0.05)
         for i in range(300):
             states.publish(StageState(run_id='another-run', step=i, coarse_pos_x_m=0.3,
