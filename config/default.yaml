@@ -79,6 +79,10 @@
                                   #     arrival tick, without 54/80 (beam error up to 31 um).
       soft_stop_factor: 1.0       # [N_fir Tf] braking time of the preferred soft stopping
                                   #     tail (0.25 s); the full-deceleration tail is the backup.
+      visit_order: given          # [-] given: the targets in file order; optimized: reordered
+                                  #     (open path from the first target) to the shortest
+                                  #     dual-stage move time (dualstage_governor.visit_order);
+                                  #     random.csv: see bench/results.md (throughput).
       stall_steps: 400            # [coarse steps] 10 s at rest without resuming: STALLED.
       settle_steps: 0             # [coarse steps] FINISHED as soon as the horizon rests on the
                                   #     last target; simulate keeps sim.settle_time_s more.

@@ -34,11 +34,15 @@ class Pattern:
 
     The machine starts at rest with the coarse stage and the beam on the first target; every
     later target is reached by the beam with zero reference velocity and held for its dwell.
+    file_index[i] is the index in the pattern file (0 = its first target) of the i-th target
+    visited: 0, 1, 2, ... as read, a permutation starting at 0 once reordered
+    (dualstage_governor.visit_order), so arrivals and reports can name a target by its row.
     """
 
     targets_m: np.ndarray      # (M, 2) x, y [m]
     dwell_s: np.ndarray        # (M,) hold time at each target [s]
     source: str = '<memory>'
+    file_index: np.ndarray | None = None   # (M,) index in the file; None: 0 .. M-1
 
     def __post_init__(self) -> None:
         t = np.asarray(self.targets_m, dtype=float)
@@ -51,14 +55,47 @@ class Pattern:
             raise PatternError(f'{self.source}: targets and dwell must be finite')
         if np.any(d < 0):
             raise PatternError(f'{self.source}: dwell_s must be >= 0')
+        m = t.shape[0]
+        if self.file_index is None:
+            idx = np.arange(m)
+        else:
+            raw = np.asarray(self.file_index)
+            if raw.shape != (m,) or not np.issubdtype(raw.dtype, np.integer):
+                raise PatternError(f'{self.source}: file_index must be {m} integers')
+            idx = raw.astype(int)
+            if idx[0] != 0 or not np.array_equal(np.sort(idx), np.arange(m)):
+                raise PatternError(f'{self.source}: file_index must be a permutation of '
+                                   f'0..{m - 1} starting at 0 (the first target of the file)')
         t.setflags(write=False)
         d.setflags(write=False)
+        idx.setflags(write=False)
         object.__setattr__(self, 'targets_m', t)
         object.__setattr__(self, 'dwell_s', d)
+        object.__setattr__(self, 'file_index', idx)
 
     def __len__(self) -> int:
         """Return the number of targets."""
         return int(self.targets_m.shape[0])
+
+    @property
+    def in_file_order(self) -> bool:
+        """Return True if the targets are in the order of the file (file_index 0, 1, ...)."""
+        return bool(np.array_equal(self.file_index, np.arange(len(self))))
+
+    def reordered(self, order: Sequence[int]) -> 'Pattern':
+        """
+        Return the pattern visited in `order` (indices into this pattern, starting at 0).
+
+        Targets, dwells and file indices move together: the result's file_index still names
+        the file's index of each target.
+        """
+        o = np.asarray(order)
+        if o.shape != (len(self),) or not np.issubdtype(o.dtype, np.integer):
+            raise PatternError(f'{self.source}: an order needs {len(self)} integer indices')
+        if o[0] != 0 or not np.array_equal(np.sort(o), np.arange(len(self))):
+            raise PatternError(f'{self.source}: an order must be a permutation of '
+                               f'0..{len(self) - 1} starting at 0 (the start is fixed)')
+        return Pattern(self.targets_m[o], self.dwell_s[o], self.source, self.file_index[o])
 
     @classmethod
     def from_points(cls, points: Sequence[Sequence[float]],

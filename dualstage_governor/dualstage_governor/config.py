@@ -9,6 +9,7 @@ from dualstage_common.params import param_field, ParamError, ParamGroup
 from dualstage_common.params import validate_fields
 
 SPEED_SEARCHES = ('bisect', 'paper')
+VISIT_ORDERS = ('given', 'optimized')
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,12 @@ class GovernorConfig(ParamGroup):
     up to 31 um and only 54 of 80 targets within sim.target_tol_m (10 um) at the arrival
     tick; aligned: 80/80. It costs at most a few ticks per move.
 
+    visit_order: 'given' (default) plans the targets in the order of the file; 'optimized'
+    first reorders them (dualstage_governor.visit_order) into the open path from the file's
+    first target that is shortest in the dual-stage move time model there (moves within the
+    fine field are cheap). Arrivals and events still name each target by its index in the
+    file (Pattern.file_index).
+
     soft_stop_factor: the governor prefers a stopping tail that brakes over
     soft_stop_factor N_fir Tf (gentle on ys_bar) and falls back to the full-deceleration tail
     of docs/internals.md; without it (0) the same serpentine takes 28 s instead of 8.2 s.
@@ -97,6 +104,9 @@ class GovernorConfig(ParamGroup):
         1.0, 'braking time of the preferred (soft) stopping tail in units of N_fir Tf; the '
         'full-deceleration tail is the backup; 0: full-deceleration tail only [-]', lb=0.0,
         ub=100.0)
+    visit_order: str = param_field(
+        'given', 'given: the targets in file order; optimized: reordered (from the first '
+        'target, open path) to the shortest dual-stage move time', choices=VISIT_ORDERS)
     stall_steps: int = param_field(400, 'coarse steps at rest without resuming before the '
                                    'governor reports STALLED', lb=1, ub=10000000)
     settle_steps: int = param_field(0, 'coarse steps the reference horizon must stay at rest '

@@ -30,7 +30,7 @@ reports STALLED.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Optional
 
@@ -46,6 +46,7 @@ from dualstage_governor.feasibility import AxisFeasibilityModel, ChainChecker, V
 from dualstage_governor.fir import fir_taps
 from dualstage_governor.profile import (PiecewiseReference, plan_reference, ref_limits,
                                         RefCursor, Route, stopping_plan)
+from dualstage_governor.visit_order import apply_visit_order
 
 _VIOLATION_TEXT = {
     Violation.REACH: 'reachability (Prop. 1)',
@@ -141,6 +142,9 @@ class Governor:
     """
 
     def __init__(self, plant: PlantConfig, cfg: GovernorConfig, pattern: Pattern):
+        # cfg.visit_order: the targets are planned in this order (a no-op for a pattern the
+        # scenario reordered already); events name targets by pattern.file_index.
+        pattern = apply_visit_order(pattern, plant, cfg)
         self.plant, self.cfg, self.pattern = plant, cfg, pattern
         timing = plant.timing
         self.nf, self.horizon_n = timing.nf, timing.horizon_n
@@ -505,10 +509,21 @@ class Governor:
                          ref_min_m=boxes[0, 6:8].copy(),
                          horizon=CoarseHorizon(k, axes[0], axes[1]), status=status,
                          speed_scale=scale, events=tuple(events))
+        if not self.pattern.in_file_order:
+            out = replace(out, events=tuple(self._in_file_terms(e) for e in out.events))
         self.k = k + 1
         self._ref.drop_before(min((k + 1) * nf, (k + n + 2) * nf - self.n_fir) - nf)
         self._boxes.drop_before(k + 1)
         return out
+
+    def _in_file_terms(self, event: GovernorEvent) -> GovernorEvent:
+        """Return the event with its target named by the index in the pattern file."""
+        j = event.target_index
+        if j < 0:
+            return event
+        row = int(self.pattern.file_index[j])
+        cause = event.cause.replace(f'target {j} ', f'target {row} (visit {j}) ')
+        return replace(event, target_index=row, cause=cause)
 
     # ------------------------------------------------------------------------ inspection
 

@@ -149,6 +149,7 @@ def run(scenario: Scenario, pattern: Pattern,
     plant_cfg = scenario.plant
     timing = plant_cfg.timing
     nf, ts = timing.nf, timing.ts_s
+    pattern = scenario.visit_order(pattern)    # the governor's order, recorded as such
     reference = reference if reference is not None else default_governor(scenario, pattern)
     mpc = mpc if mpc is not None else default_mpc(scenario)
     fine = FineTracker(plant_cfg, scenario.fine_pid)

@@ -13,6 +13,7 @@ from dualstage_common.plant_config import AXES, PlantConfig
 from dualstage_fine.config import FinePidConfig
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.governor import pattern_reach_m
+from dualstage_governor.visit_order import apply_visit_order
 from dualstage_mpc.config import MpcConfig
 from dualstage_sim.config import SimConfig
 
@@ -100,5 +101,14 @@ class Scenario:
                      for c, f, g in zip(self.plant.coarse, self.plant.fine, governor))
 
     def load_pattern(self, path: str | Path) -> Pattern:
-        """Read a pattern CSV, refusing targets outside this machine's reach."""
-        return load_pattern_csv(path, reach_m=self.reach_m)
+        """
+        Read a pattern CSV, refusing targets outside this machine's reach.
+
+        The targets come in the order the governor visits them (governor.visit_order), each
+        with its index in the file (Pattern.file_index).
+        """
+        return self.visit_order(load_pattern_csv(path, reach_m=self.reach_m))
+
+    def visit_order(self, pattern: Pattern) -> Pattern:
+        """Return the pattern in the governor's visiting order (a no-op if already so)."""
+        return apply_visit_order(pattern, self.plant, self.governor)

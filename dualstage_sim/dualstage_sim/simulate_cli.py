@@ -58,7 +58,8 @@ def simulate_main(argv: Sequence[str] | None = None) -> int:
     out = result.save(args.out)
     (Path(out) / 'params.json').write_text(json.dumps(
         {'params_file': str(args.params), 'pattern_file': str(args.pattern),
-         'parameters': scenario.to_params()}, indent=2) + '\n')
+         'parameters': scenario.to_params(),
+         'visit_order': [int(i) for i in result.trajectory.visit_order]}, indent=2) + '\n')
     print(metrics_json(result.metrics))
     if not result.finished:
         print('simulate: the run did not finish'

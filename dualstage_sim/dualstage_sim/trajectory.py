@@ -58,8 +58,11 @@ class Trajectory:
     fine_peak_speed_mps, fine_peak_acc_mps2 (largest over the tick). Step channels: step_k,
     governor_status (GovernorStatus), speed_scale (m,); mpc_ok, mpc_iterations, mpc_solve_s
     [s], stroke_bound_m (d), ys_bar_next_m (ys_bar(k+1)) (m, 2); step_compute_s [s] (m,).
-    Times t_s (n,), step_t_s (m,); the pattern targets_m (p, 2), dwell_s (p,); the limits
-    (2,) per axis; ts_s, tf_s [s], target_tol_m [m]; the governor's status values.
+    Times t_s (n,), step_t_s (m,); the pattern targets_m (p, 2), dwell_s (p,) in visit order
+    and visit_order (p,), the index in the pattern file of each target visited
+    (Pattern.file_index; 0, 1, ... for governor.visit_order given and for files written
+    before the field existed); the limits (2,) per axis; ts_s, tf_s [s], target_tol_m [m];
+    the governor's status values.
     """
 
     t_s: np.ndarray
@@ -100,6 +103,7 @@ class Trajectory:
     target_tol_m: float
     status_slowed: int = int(GovernorStatus.SLOWED)
     status_fallback: int = int(GovernorStatus.FALLBACK)
+    visit_order: np.ndarray | None = None
 
     FIELDS: ClassVar[tuple[str, ...]] = ()     # filled below: every field name, in order
 
@@ -112,6 +116,13 @@ class Trajectory:
         for name in LIMIT_PAIRS:
             self._check(name, (2,))
         self._check('targets_m', (np.shape(self.dwell_s)[0], 2))
+        p = np.shape(self.dwell_s)[0]
+        order = np.arange(p) if self.visit_order is None else np.asarray(self.visit_order)
+        object.__setattr__(self, 'visit_order', order)
+        self._check('visit_order', (p,))
+        if p and (not np.issubdtype(order.dtype, np.integer)
+                  or not np.array_equal(np.sort(order), np.arange(p))):
+            raise TrajectoryError(f'visit_order: not a permutation of 0..{p - 1}')
         for name, kind in SCALARS.items():
             object.__setattr__(self, name, kind(getattr(self, name)))
 
@@ -133,7 +144,7 @@ class Trajectory:
     def from_arrays(cls, data: Mapping[str, Any], source: str = 'trajectory') -> Trajectory:
         """Return the Trajectory of named arrays (a loaded npz); TrajectoryError names source."""
         missing = [name for name in cls.FIELDS if name not in data
-                   and name not in ('status_slowed', 'status_fallback')]
+                   and name not in ('status_slowed', 'status_fallback', 'visit_order')]
         if missing:
             raise TrajectoryError(f'{source}: missing {", ".join(missing)}')
         values = {name: np.asarray(data[name]) for name in cls.FIELDS if name in data}
@@ -238,6 +249,7 @@ class TrajectoryBuilder:
             ys_bar_next_m=pairs(s['ys_bar_next_m'], float),
             targets_m=np.asarray(pattern.targets_m, dtype=float).reshape(-1, 2),
             dwell_s=np.asarray(pattern.dwell_s, dtype=float),
+            visit_order=np.asarray(pattern.file_index, dtype=int),
             coarse_u_max_nm=axes([c.u_max_nm for c in plant.coarse]),
             coarse_v_max_mps=axes([c.v_max_mps for c in plant.coarse]),
             coarse_stroke_m=axes([c.stroke_m for c in plant.coarse]),
