@@ -9,6 +9,9 @@ tools/make_patterns.py: random.csv, dense_grid.csv, sparse_jumps.csv) the offlin
 - before: the same with the bisect settings this issue started from (scale_growth 1.4,
   scale_rel_tol 0.1, no cruise cap, no tick-aligned arrivals), for the before/after numbers;
 - paper: Algorithm 1 as printed (speed_search paper: sigma = 0.9 from full speed each step);
+- optimized (random.csv only): ours with governor.visit_order optimized (issue 13, item 4),
+  with its ratio to ours in the given order (goal: at most 0.7x, every limit held and every
+  target reached);
 and the analytic baselines of dualstage_sim.baselines: the fine-only lower bound (ref at the
 fine limits, stroke ignored) and the coarse-only machine (bang-bang at the coarse limits).
 Each row gives the inspection time, the targets reached (beam within sim.target_tol_m at the
@@ -48,7 +51,11 @@ MACHINES = {
     'before': {'scale_growth': 1.4, 'scale_rel_tol': 0.1, 'cruise_cap_factor': 0.0,
                'align_arrivals': False},
     'paper': {'speed_search': 'paper'},
+    'optimized': {'visit_order': 'optimized'},
 }
+# Machines run on only some patterns: governor.visit_order optimized on random.csv (issue 13).
+ONLY_ON = {'optimized': ('random',)}
+GOAL_OPTIMIZED_RATIO = 0.7    # random.csv: optimized visiting order <= 0.7x the given order
 GOAL_SHORTER = 0.15           # ours at least 15 % shorter than paper (default pattern)
 GOAL_FINE_ONLY_FACTOR = 1.5   # ours within 1.5x of the fine-only bound (default pattern)
 
@@ -96,7 +103,8 @@ def measure(params: str, patterns: tuple[str, ...], machines: tuple[str, ...],
             workers: int) -> tuple[dict, dict, float]:
     """Return (runs {(pattern, machine): run dict}, bounds {pattern: ...}, wall [s])."""
     t0 = time.perf_counter()
-    jobs = [(params, p, m) for p in patterns for m in machines]
+    jobs = [(params, p, m) for p in patterns for m in machines
+            if p in ONLY_ON.get(m, patterns)]
     if workers > 1:
         with Pool(workers) as pool:
             results = pool.map(_run, jobs, chunksize=1)
@@ -119,6 +127,8 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
     rows, ratio_rows = [], []
     for p in patterns:
         for mach in machines:
+            if (p, mach) not in runs:
+                continue
             r = runs[(p, mach)]
             m = r['metrics']
             rows.append([p, mach, _r3(m['inspection_time_s']),
@@ -140,19 +150,31 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
         for name in ('fine_only', 'coarse_only'):
             line.append(_r3(ours / bounds[p][name]['inspection_time_s']) if ours else None)
         ratio_rows.append(line)
+        if (p, 'optimized') in runs:
+            opt = runs[(p, 'optimized')]['metrics']['inspection_time_s']
+            line = [f'{p} (optimized)', _r3(opt), None, None]
+            for name in ('fine_only', 'coarse_only'):
+                line.append(None)
+            line.append(_r3(opt / ours) if opt and ours else None)
+            ratio_rows.append(line)
+    for line in ratio_rows:
+        if len(line) == 6:
+            line.append(None)
     notes = [f'{len(runs)} closed-loop runs in {wall_s:.1f} s wall on {workers} worker(s).',
              'points: targets whose beam error at the arrival tick is within '
              'sim.target_tol_m; limits met: finished, every ratio <= 1, every target reached.',
              'ours: config/default.yaml; before: the bisect settings issue 8 started from '
              '(scale_growth 1.4, scale_rel_tol 0.1, no cruise cap, no tick-aligned arrivals); '
-             'paper: speed_search paper (Algorithm 1, sigma 0.9 from full speed each step).',
+             'paper: speed_search paper (Algorithm 1, sigma 0.9 from full speed each step); '
+             'optimized: ours with governor.visit_order optimized (random.csv only; the '
+             'bounds are those of the file order).',
              'The bounds are analytic (dualstage_sim.baselines): only their stroke ratio is '
              'defined (fine-only ignores the stroke: its ratio is the pattern extent over '
              'd_max,f).']
     tables = [table('Inspection time and limit ratios per pattern', cols, rows, notes),
               table('Ratios of inspection times (ours / other)',
                     ['pattern', 'ours [s]', 'ours/paper', 'ours/before', 'ours/fine-only',
-                     'ours/coarse-only'], ratio_rows)]
+                     'ours/coarse-only', 'optimized/given'], ratio_rows)]
     goals = []
     d = DEFAULT_PATTERN
     if (d, 'ours') in runs and (d, 'paper') in runs:
@@ -176,6 +198,19 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
                 'samples of a period against its whole ref range) admits a steady ref speed '
                 'of at most (d - delta_pos) / Ts = 0.22 m/s per axis, so 1.5x the bound is '
                 'out of reach with these rows'))
+    for p in patterns:
+        if (p, 'optimized') not in runs or (p, 'ours') not in runs:
+            continue
+        r_o, r_g = runs[(p, 'optimized')], runs[(p, 'ours')]
+        t_o, t_g = r_o['metrics']['inspection_time_s'], r_g['metrics']['inspection_time_s']
+        if t_o is None or t_g is None:
+            continue
+        met = r_o['ok'] and t_o <= GOAL_OPTIMIZED_RATIO * t_g
+        goals.append(goal(f'{p}.csv: visit_order optimized <= {GOAL_OPTIMIZED_RATIO}x given '
+                          '(every limit held, every target reached)',
+                          f'{t_o / t_g:.3f}x ({t_o:.3f} s vs {t_g:.3f} s)', met,
+                          '' if met else ('limits not met' if not r_o['ok'] else
+                                          'not short enough on this run')))
     for mach in ('ours', 'paper'):
         bad = [p for p in patterns if (p, mach) in runs and not runs[(p, mach)]['ok']]
         done = [p for p in patterns if (p, mach) in runs]

@@ -28,6 +28,7 @@ THIRD_PARTY_KEYS = {
     'mcap': 'python3-mcap-pip',
     'mcap_ros2': 'python3-mcap-ros2-support-pip',
     'ortools': 'python3-ortools-pip',
+    'mpl_toolkits': 'python3-matplotlib',
 }
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'std_msgs', 'rosgraph_msgs',
                 'ament_index_python'}

@@ -243,3 +243,22 @@ def test_optimized_closed_loop_reaches_every_target_with_every_limit_held(tmp_pa
     # The order is kept in trajectory.npz.
     result.save(tmp_path)
     np.testing.assert_array_equal(load_trajectory(tmp_path).visit_order, order)
+
+
+def test_report_lines_name_targets_by_file_index():
+    from dualstage_sim.metrics import visit_lines
+
+    class _Traj:          # the fields visit_lines reads
+        tf_s, target_tol_m = 1e-3, 1e-5
+        visit_order = np.array([0, 2, 1])
+        targets_m = np.array([[0.0, 0.0], [0.002, 0.0], [0.001, 0.0]])
+        ref_pos_m = np.array([[0.0, 0.0]] * 3 + [[0.002, 0.0]] * 3 + [[0.001, 0.0]] * 3)
+        ref_acc_mps2 = np.zeros((9, 2))
+        coarse_pos_m = ref_pos_m.copy()
+        fine_pos_m = np.zeros((9, 2))
+
+    t = _Traj()
+    t.fine_pos_m[6:, 0] = 1e-3        # the beam is off the last target visited
+    lines = visit_lines(t)
+    assert lines[0].endswith(': 0 2 1')
+    assert lines[1].endswith('(pattern file index): 1')

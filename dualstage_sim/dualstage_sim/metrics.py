@@ -157,3 +157,23 @@ def fine_plant_peak_ratios(traj: Trajectory) -> tuple[float, float]:
     """Return the fine plant's own peak |y_f'| / v_max,f and |y_f''| / a_max,f (substeps)."""
     return (_max_ratio(np.asarray(traj.fine_peak_speed_mps), traj.fine_v_max_mps),
             _max_ratio(np.asarray(traj.fine_peak_acc_mps2), traj.fine_a_max_mps2))
+
+
+def visit_lines(traj: Trajectory) -> list[str]:
+    """
+    Return lines naming the visiting order and any target not reached by its file index.
+
+    Targets are named by their index in the pattern file (Trajectory.visit_order), whatever
+    order governor.visit_order chose; an order other than the file's is listed in full.
+    """
+    order = np.asarray(traj.visit_order)
+    lines = []
+    if not np.array_equal(order, np.arange(order.size)):
+        lines.append('visit order (pattern file index of each target visited): '
+                     + ' '.join(str(int(i)) for i in order))
+    err = beam_error_at_arrivals(traj)
+    missed = [int(order[j]) for j in np.flatnonzero(~(err <= float(traj.target_tol_m)))]
+    if missed:
+        lines.append('targets not reached (pattern file index): '
+                     + ' '.join(str(i) for i in missed))
+    return lines

@@ -71,7 +71,7 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     run_path = Path(args.run)
     from dualstage_sim.closed_loop import load_trajectory, METRICS_FILE, metrics_json
-    from dualstage_sim.metrics import compute_metrics, fine_plant_peak_ratios
+    from dualstage_sim.metrics import compute_metrics, fine_plant_peak_ratios, visit_lines
     from dualstage_sim.report_plots import write_plots
     try:
         if is_recording(run_path):
@@ -89,6 +89,8 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     (out / METRICS_FILE).write_text(metrics_json(metrics) + '\n')
     for f in write_plots(traj, out):
         print(f'report: wrote {f}', file=sys.stderr)
+    for line in visit_lines(traj):
+        print(f'report: {line}', file=sys.stderr)
     speed, accel = fine_plant_peak_ratios(traj)
     print(f'report: fine stage plant peaks (inside ticks, ZOH of the command included): '
           f'speed {speed:.3f} of v_max,f, acceleration {accel:.3f} of a_max,f',
