@@ -65,14 +65,17 @@ def _cycle_to_path(tour: list[int], m: int) -> np.ndarray:
 
 
 def solve_ortools(cost: np.ndarray) -> np.ndarray:
+    """Return the order dualstage_governor.visit_order chooses."""
     return order_for_costs(cost)
 
 
 def solve_ortools_pca(cost: np.ndarray) -> np.ndarray:
+    """Return OR-Tools' PATH_CHEAPEST_ARC + greedy descent order."""
     return _solve_open_path(cost, 'PATH_CHEAPEST_ARC')
 
 
 def solve_ortools_gls(cost: np.ndarray) -> np.ndarray:
+    """Return OR-Tools' order after 1 s of guided local search."""
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
     m = cost.shape[0]
     arcs = np.rint(cost / 1e-6).astype(np.int64)
@@ -98,6 +101,7 @@ def solve_ortools_gls(cost: np.ndarray) -> np.ndarray:
 
 
 def solve_elkai(cost: np.ndarray) -> np.ndarray:
+    """Return LKH-3's order (elkai), the open path by a dummy node."""
     import elkai
     m = cost.shape[0]
     unit = 1e-4                       # LKH multiplies weights internally: keep them small
@@ -107,6 +111,7 @@ def solve_elkai(cost: np.ndarray) -> np.ndarray:
 
 
 def solve_fast_tsp(cost: np.ndarray) -> np.ndarray:
+    """Return fast-tsp's order, the open path by a dummy node."""
     import fast_tsp
     m = cost.shape[0]
     big = 65535
@@ -117,6 +122,7 @@ def solve_fast_tsp(cost: np.ndarray) -> np.ndarray:
 
 
 def solve_nearest(cost: np.ndarray) -> np.ndarray:
+    """Return the nearest-neighbour order from target 0."""
     m = cost.shape[0]
     left, order = set(range(1, m)), [0]
     while left:
@@ -126,11 +132,13 @@ def solve_nearest(cost: np.ndarray) -> np.ndarray:
     return np.array(order)
 
 
-SOLVERS = {'ortools': solve_ortools, 'ortools-pca': solve_ortools_pca, 'ortools-gls': solve_ortools_gls, 'elkai': solve_elkai,
-           'fast-tsp': solve_fast_tsp, 'nearest': solve_nearest}
+SOLVERS = {'ortools': solve_ortools, 'ortools-pca': solve_ortools_pca,
+           'ortools-gls': solve_ortools_gls, 'elkai': solve_elkai, 'fast-tsp': solve_fast_tsp,
+           'nearest': solve_nearest}
 
 
 def patterns(scenario: Scenario) -> list[tuple[str, np.ndarray]]:
+    """Return (name, targets) of the shipped and the seeded random patterns."""
     out = [(name, scenario.load_pattern(PATTERN_DIR / f'{name}.csv').targets_m)
            for name in SHIPPED]
     rng = np.random.default_rng(13)

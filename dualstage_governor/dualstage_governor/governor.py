@@ -172,8 +172,9 @@ class Governor:
             for ax in range(2):
                 if abs(p[ax]) > reach[ax]:
                     raise PatternError(
-                        f'{pattern.source}: target {i}: {AXES[ax]}={p[ax]} m is outside the '
-                        f'governor reach +-{reach[ax]:.6g} m (coarse stroke - delta_pos)')
+                        f'{pattern.source}: target {pattern.file_index[i]}: {AXES[ax]}={p[ax]} m '
+                        f'is outside the governor reach +-{reach[ax]:.6g} m '
+                        '(coarse stroke - delta_pos)')
         v_ref, a_ref = ref_limits(plant)
         if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
             v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
