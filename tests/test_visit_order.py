@@ -262,3 +262,37 @@ def test_report_lines_name_targets_by_file_index():
     lines = visit_lines(t)
     assert lines[0].endswith(': 0 2 1')
     assert lines[1].endswith('(pattern file index): 1')
+
+
+# ---------------------------------------------------------------------------- the graph
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_lockstep_graph_plans_the_optimized_order_as_simulate_does(tmp_path):
+    import rclpy
+
+    from dualstage_sim.closed_loop import run
+    from dualstage_sim.recording import trajectory_from_messages
+    from dualstage_sim.scenario import Scenario
+    from graph_harness import DEFAULT_PARAMS, IRREGULAR, run_graph_in_process
+    params = tmp_path / 'optimized.yaml'
+    text = Path(DEFAULT_PARAMS).read_text()
+    assert 'visit_order: given ' in text
+    params.write_text(text.replace('visit_order: given ', 'visit_order: optimized '))
+    scenario = Scenario.from_yaml(params)
+    pattern = scenario.load_pattern(IRREGULAR)      # 12 targets, dwells and a revisit
+    assert not pattern.in_file_order
+    offline = run(scenario, pattern, progress=False)
+    rclpy.init()
+    try:
+        sim, received, _ = run_graph_in_process(params, IRREGULAR)
+    finally:
+        rclpy.try_shutdown()
+    assert sim.status == 'finished'
+    traj = trajectory_from_messages(scenario, pattern, received)
+    for channel in ('torque_nm', 'ref_pos_m', 'coarse_pos_m', 'fine_pos_m'):
+        np.testing.assert_allclose(getattr(traj, channel), getattr(offline.trajectory, channel),
+                                   rtol=0, atol=1e-9, err_msg=channel)
+    reached = [int(m.target_index) for topic, m in received
+               if topic == '/dualstage/events' and m.kind == m.KIND_TARGET_REACHED]
+    assert reached == [int(i) for i in pattern.file_index]

@@ -64,6 +64,9 @@ class GovernorNode(Node):
         self.create_subscription(StageState, topics.STATE, self.on_state,
                                  qos_for(topics.STATE))
         self.get_logger().info(f'{len(pattern)} targets from {pattern_file}')
+        if not self.governor.pattern.in_file_order:
+            self.get_logger().info('visit order (file index of each target visited): ' + ' '.join(
+                str(int(i)) for i in self.governor.pattern.file_index))
 
     def on_state(self, msg: StageState) -> None:
         """Commit and publish every coarse step up to the one this tick starts."""
