@@ -76,7 +76,7 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     run_path = Path(args.run)
     from dualstage_sim.closed_loop import load_trajectory, METRICS_FILE, metrics_json
-    from dualstage_sim.metrics import compute_metrics, fine_plant_peak_ratios
+    from dualstage_sim.metrics import compute_metrics, fine_plant_peak_ratios, visit_lines
     from dualstage_sim.report_plots import plot_writers
     if not run_path.exists():
         print(f'report: cannot read a trajectory from {run_path}: no such file or folder',
@@ -107,6 +107,8 @@ def report_main(argv: Sequence[str] | None = None) -> int:
                 files.write(name, draw)
         for f in files.written:
             print(f'report: wrote {f}', file=sys.stderr)
+        for line in visit_lines(traj):
+            print(f'report: {line}', file=sys.stderr)
     except OutputError as exc:
         output_error = exc
     speed, accel = fine_plant_peak_ratios(traj)

@@ -70,7 +70,8 @@ def simulate_main(argv: Sequence[str] | None = None) -> int:
     try:
         write_outputs(out, result, {
             'params_file': str(args.params), 'pattern_file': str(args.pattern),
-            'parameters': scenario.to_params()})
+            'parameters': scenario.to_params(),
+            'visit_order': [int(i) for i in result.trajectory.visit_order]})
     except OutputError as exc:
         output_error = exc
     try:
