@@ -514,7 +514,8 @@ def test_a_full_disk_stops_the_recorder_with_an_error_and_a_repairable_bag(tmp_p
         if rec.poll() is None:
             rec.kill()
             rec.wait()
-    assert rec.returncode == recorder_node.EXIT_WRITE_FAILED, stdout
+    from dualstage_bag.recorder_node import EXIT_WRITE_FAILED
+    assert rec.returncode == EXIT_WRITE_FAILED, stdout
     assert 'recording stopped: cannot write' in stdout, stdout
     assert 'stopping (write error)' in stdout, stdout
     assert stdout.count('recording stopped') == 1   # once, not per message
