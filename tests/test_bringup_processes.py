@@ -438,14 +438,14 @@ def test_graph_plan_command_lines(tmp_path):
     by_name = {c.name: c.argv for c in [plan.recorder, *plan.nodes, plan.last]}
     assert list(by_name) == ['recorder', 'governor', 'mpc', 'fine', 'sim']
     assert by_name['governor'][:1] == ['/x/lib/dualstage_governor/governor']
-    assert 'pattern_file:=/g.csv' in by_name['governor']
+    assert 'pattern_file:="/g.csv"' in by_name['governor']
     for name in ('governor', 'mpc', 'fine', 'sim'):
         argv = by_name[name]
         assert argv[argv.index('--params-file') + 1] == '/p.yaml'
         assert 'run_id:=run_a-0123abcd' in argv
     assert 'use_sim_time:=true' in by_name['mpc']
     assert 'sim.mode:=realtime' in by_name['sim'] and 'use_sim_time:=false' in by_name['sim']
-    assert 'pattern_file:=/g.csv' in by_name['sim'] and 'sim.start_subscribers:=4' in \
+    assert 'pattern_file:="/g.csv"' in by_name['sim'] and 'sim.start_subscribers:=4' in \
         by_name['sim']
     recorder = by_name['recorder']
     assert '--stop-on-finished' not in recorder   # bringup ends the run, on the sim's exit
@@ -475,3 +475,15 @@ def test_bringup_refuses_an_out_it_cannot_write_before_the_run(tmp_path, capsys)
     assert code == bringup_cli.EXIT_USAGE
     err = capsys.readouterr().err
     assert f'--out {blocker / "runs"}: cannot create it' in err, err
+
+
+def test_plan_passes_any_file_name_unchanged_to_the_nodes(tmp_path):
+    """A pattern path with ' #', ': ' or a YAML-looking name reaches the node as that string."""
+    import yaml
+    odd = tmp_path / 'my run #2: grid true.csv'
+    plan = bringup_cli.graph_plan(Path('/p.yaml'), odd, tmp_path / 'run', 'lockstep',
+                                  find=lambda pkg, exe: Path('/x/lib') / pkg / exe)
+    commands = {c.name: c for c in [*plan.nodes, plan.last]}
+    for command in (commands['governor'], commands['sim']):
+        (arg,) = [a for a in command.argv if a.startswith('pattern_file:=')]
+        assert yaml.safe_load(arg.split(':=', 1)[1]) == str(odd)   # rcl reads it as YAML

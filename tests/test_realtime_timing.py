@@ -87,7 +87,7 @@ def test_composed_all_plan_runs_four_nodes_in_one_graph_process(tmp_path):
     assert plan.last.name == 'graph' and plan.last.nice == -5
     argv = plan.last.argv
     assert argv[0] == '/x/lib/dualstage_bringup/graph' and '--nodes' not in argv
-    assert f'tick_log_file:={tmp_path / "t.json"}' in argv
+    assert f'tick_log_file:="{tmp_path / "t.json"}"' in argv
     assert 'sim.clock_period_ticks:=25' in argv and 'sim.mode:=realtime' in argv
 
 
@@ -98,7 +98,7 @@ def test_composed_split_plan_keeps_the_1khz_loop_apart(tmp_path):
     assert slow.argv[slow.argv.index('--nodes') + 1] == 'governor,mpc' and slow.nice == 0
     fast = plan.last
     assert fast.argv[fast.argv.index('--nodes') + 1] == 'fine,sim' and fast.nice == -3
-    assert 'pattern_file:=/g.csv' in slow.argv and 'pattern_file:=/g.csv' in fast.argv
+    assert 'pattern_file:="/g.csv"' in slow.argv and 'pattern_file:="/g.csv"' in fast.argv
     assert bringup_cli.topics.FINE_CMD not in plan.match_topics
 
 

@@ -14,7 +14,7 @@ from dualstage_bringup.domain import current_domain, DomainBusy, parse_domain, t
 from dualstage_bringup.supervisor import ChildCommand, GraphPlan, Interrupted, RunOutcome
 from dualstage_bringup.supervisor import Supervisor, Timeouts
 from dualstage_common import topics
-from dualstage_common.cli import EXECUTOR_ENV, make_parser, parse_args
+from dualstage_common.cli import EXECUTOR_ENV, make_parser, parse_args, ros_param_arg
 from dualstage_common.run_folder import new_run_folder, RunFolderError
 from dualstage_common.run_scope import new_run_id
 
@@ -95,7 +95,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
     run_arg = ['-p', f'run_id:={run_id}'] if run_id else []
     common = ['--ros-args', '--params-file', str(params), '-p', 'use_sim_time:=true',
               '-p', f'sim.mode:={mode}', *run_arg]
-    tick_arg = ['-p', f'tick_log_file:={tick_log}'] if tick_log else []
+    tick_arg = ['-p', ros_param_arg('tick_log_file', tick_log)] if tick_log else []
     if clock_period_ticks is not None:
         tick_arg += ['-p', f'sim.clock_period_ticks:={clock_period_ticks}']
     if composed not in COMPOSITIONS:
@@ -118,7 +118,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         # governor shares the sim's process: Ctrl-C cannot stop it alone (no safe stop).
         return GraphPlan(recorder=recorder, nodes=[], match_topics=(), brake_first=None,
                          last=ChildCommand('graph', [exe['graph'], *common, '-p',
-                                                     f'pattern_file:={pattern}', *tick_arg],
+                                                     ros_param_arg('pattern_file', pattern), *tick_arg],
                                            nice=nice, rt_priority=rt_priority), **files)
     # the 40 Hz controllers below the 1 kHz loop but above the normal class: their commands
     # and the fine reference are due within a period, and under load a solve or a governor
@@ -126,10 +126,10 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
     slow_rt = max(rt_priority - 10, 1) if rt_priority > 0 else 0
     if composed == 'split':
         slow = ChildCommand('governor_mpc', [exe['graph'], '--nodes', 'governor,mpc', *common,
-                                             '-p', f'pattern_file:={pattern}'],
+                                             '-p', ros_param_arg('pattern_file', pattern)],
                             rt_priority=slow_rt)
         fast = ChildCommand('fine_sim', [exe['graph'], '--nodes', 'fine,sim', *common,
-                                         '-p', f'pattern_file:={pattern}', *tick_arg],
+                                         '-p', ros_param_arg('pattern_file', pattern), *tick_arg],
                             nice=nice, rt_priority=rt_priority)
         return GraphPlan(recorder=recorder, nodes=[slow], last=fast,
                          match_topics=(topics.REF, topics.COARSE_REF, topics.EVENTS,
@@ -138,7 +138,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         recorder=recorder,
         nodes=[
             ChildCommand('governor', [exe['governor'], *common,
-                                      '-p', f'pattern_file:={pattern}'], rt_priority=slow_rt),
+                                      '-p', ros_param_arg('pattern_file', pattern)], rt_priority=slow_rt),
             ChildCommand('mpc', [exe['mpc'], *common], rt_priority=slow_rt),
             ChildCommand('fine', [exe['fine'], *common], nice=nice, rt_priority=rt_priority),
         ],
@@ -147,7 +147,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
         # mpc, fine and the recorder.
         last=ChildCommand('sim', [exe['sim'], '--ros-args', '--params-file', str(params),
                                   '-p', 'use_sim_time:=false', '-p', f'sim.mode:={mode}',
-                                  *run_arg, '-p', f'pattern_file:={pattern}',
+                                  *run_arg, '-p', ros_param_arg('pattern_file', pattern),
                                   '-p', f'sim.start_subscribers:={STATE_SUBSCRIBERS}',
                                   *tick_arg], nice=nice, rt_priority=rt_priority),
         match_topics=PRE_SIM_TOPICS, brake_first='governor', **files,

@@ -11,7 +11,7 @@ from typing import Sequence
 from dualstage_common.output_files import check_output_dir, OutputError, OutputFiles
 from dualstage_common.params import ParamError
 from dualstage_common.pattern import PatternError
-from dualstage_sim.metrics import RATIO_KEYS
+from dualstage_sim.verdict import run_problems, verdict_line
 
 EXIT_OK = 0
 EXIT_LIMITS = 1      # the run ended unfinished, missed a target or violated a limit
@@ -40,13 +40,6 @@ def _parser() -> argparse.ArgumentParser:
     group.add_argument('--no-progress', dest='progress', action='store_false',
                        help='never print progress lines')
     return p
-
-
-def limits_met(metrics: dict) -> bool:
-    """Return True if every ratio is <= 1 and every target was reached."""
-    return (all(metrics[k] is not None and metrics[k] <= 1.0 for k in RATIO_KEYS)
-            and metrics['points_reached'] == metrics['points_total']
-            and metrics['inspection_time_s'] is not None)
 
 
 def simulate_main(argv: Sequence[str] | None = None) -> int:
@@ -87,8 +80,10 @@ def simulate_main(argv: Sequence[str] | None = None) -> int:
         print(f'simulate: {output_error}; nothing of this run was saved in {out} '
               f'(its metrics are on stdout)', file=sys.stderr)
         return EXIT_OUTPUT
-    ok = result.finished and limits_met(result.metrics)
-    return EXIT_OK if ok else EXIT_LIMITS
+    problems = run_problems(result.metrics)
+    if problems:   # the same judgement as bringup's (dualstage_sim.verdict)
+        print(f'simulate: FAILED: {verdict_line(problems)}', file=sys.stderr)
+    return EXIT_OK if result.finished and not problems else EXIT_LIMITS
 
 
 def write_outputs(out: Path, result, params_record: dict) -> list[Path]:
