@@ -4,15 +4,26 @@ Closed-loop tests: dualstage_sim.closed_loop with the real governor, MPC, fine P
 Tolerances stated here:
 - BEAM_TOL_M = sim.target_tol_m of the default scenario (10 um): the beam error
   |ref - (y_s + y_f)| at every target's arrival tick.
-- Regression against tests/data/closed_loop_irregular.npz (regenerate with DUALSTAGE_REGEN=1):
-  ref, coarse and fine positions to 1 nm, torques to 1e-6 N m, the governor's status
-  exactly, inspection time to one fine tick. Repeated runs agree to 1e-16 here and OSQP's
-  polished active-set solutions are exact to round-off, so 1 nm leaves room for another
-  BLAS; it stays 100x below the smallest change the test must see (fine_pid.kp 0.5 -> 0.4
-  moves the fine stage by 0.13 um at the coarse samples, doubling mpc.q1 the coarse stage by
-  0.66 um and the torque by 1.6e-4 N m).
+- Regression against tests/data/closed_loop_irregular.npz (regenerate with DUALSTAGE_REGEN=1),
+  run with the MPC's QPs solved exactly (EXACT_QP: OSQP polished on the active set, residual
+  tolerances 1e-10): the governor's status and ref exactly, coarse and fine positions to
+  POS_ATOL_M = 1e-10 m, torques to TORQUE_ATOL_NM = 1e-7 N m, inspection time to one fine tick.
+  Why not the default solver settings: they stop ADMM at residuals of 1e-6 (normalised units,
+  unpolished), so each torque is only defined to a few 1e-6 N m, and which iterate meets the
+  stopping rule depends on the last bits of the QP data. Those bits differ between machines:
+  OpenBLAS picks its kernels by CPU (the stored file came from another x86-64; here the
+  Haswell, Sandybridge and Prescott kernels give torques 3.6e-6 N m and positions 1e-8 m
+  apart with the default settings). With EXACT_QP every torque is the solution of the
+  polished active-set KKT system: the same three kernels agree to 1.6e-14 N m and 7e-17 m,
+  and without polishing (eps 1e-10 alone, the fallback when polishing fails) to 1e-9 N m and
+  2e-12 m. The tolerances are 100x (torque) and 50x (positions) that fallback spread and stay
+  1000x below the smallest change the test must see (fine_pid.kp 0.5 -> 0.4 moves the fine
+  stage by 0.13 um at the coarse samples, doubling mpc.q1 the coarse stage by 0.66 um and the
+  torque by 1.6e-4 N m). The default settings' own trajectory is checked against limits and
+  targets by the other tests here.
 """
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -33,6 +44,10 @@ GRID = ROOT / 'config' / 'patterns' / 'grid.csv'
 IRREGULAR = ROOT / 'config' / 'patterns' / 'irregular.csv'
 REGRESSION = Path(__file__).resolve().parent / 'data' / 'closed_loop_irregular.npz'
 BEAM_TOL_M = 1e-5
+EXACT_QP = {'osqp_eps_abs': 1e-10, 'osqp_eps_rel': 1e-10, 'osqp_polishing': True,
+            'osqp_max_iter': 100000}
+POS_ATOL_M = 1e-10
+TORQUE_ATOL_NM = 1e-7
 
 
 @pytest.fixture(scope='module')
@@ -108,16 +123,23 @@ def test_without_governor_the_fine_stroke_is_exceeded(scenario):
     assert result.metrics['max_fine_stroke_ratio'] > 1.0
 
 
+@pytest.fixture(scope='module')
+def exact_qp_run(scenario):
+    assert scenario.mpc.solver == 'osqp'
+    exact = dataclasses.replace(scenario, mpc=dataclasses.replace(scenario.mpc, **EXACT_QP))
+    return run(exact, exact.load_pattern(IRREGULAR), progress=False)
+
+
 def _decimated(traj, nf):
     keys = ('ref_pos_m', 'coarse_pos_m', 'coarse_vel_mps', 'fine_pos_m', 'torque_nm')
     return {k: traj[k][::nf] for k in keys}
 
 
-def test_regression_against_stored_trajectory(irregular_run, scenario):
+def test_regression_against_stored_trajectory(exact_qp_run, scenario):
     nf = scenario.plant.timing.nf
-    now = _decimated(irregular_run.trajectory, nf)
-    now['inspection_time_s'] = np.array(irregular_run.metrics['inspection_time_s'])
-    now['governor_status'] = irregular_run.trajectory['governor_status']
+    now = _decimated(exact_qp_run.trajectory, nf)
+    now['inspection_time_s'] = np.array(exact_qp_run.metrics['inspection_time_s'])
+    now['governor_status'] = exact_qp_run.trajectory['governor_status']
     if os.environ.get('DUALSTAGE_REGEN') == '1':
         REGRESSION.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(REGRESSION, **now)
@@ -127,12 +149,26 @@ def test_regression_against_stored_trajectory(irregular_run, scenario):
         ref = {k: data[k] for k in data.files}
     assert ref['coarse_pos_m'].shape == now['coarse_pos_m'].shape
     np.testing.assert_array_equal(now['governor_status'], ref['governor_status'])
-    np.testing.assert_allclose(now['ref_pos_m'], ref['ref_pos_m'], rtol=0, atol=1e-9)
+    # the governor reads no measurement: its ref does not depend on the QP solutions
+    np.testing.assert_allclose(now['ref_pos_m'], ref['ref_pos_m'], rtol=0, atol=1e-12)
     for key in ('coarse_pos_m', 'fine_pos_m'):
-        np.testing.assert_allclose(now[key], ref[key], rtol=0, atol=1e-9, err_msg=key)
-    np.testing.assert_allclose(now['torque_nm'], ref['torque_nm'], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(now[key], ref[key], rtol=0, atol=POS_ATOL_M, err_msg=key)
+    np.testing.assert_allclose(now['torque_nm'], ref['torque_nm'], rtol=0, atol=TORQUE_ATOL_NM)
     assert abs(float(now['inspection_time_s']) - float(ref['inspection_time_s'])) <= \
         scenario.plant.timing.tf_s * 1.0001
+
+
+def test_regression_tolerances_see_the_smallest_change(exact_qp_run, scenario):
+    # The tolerances above must not hide a real change: kp 0.5 -> 0.4 moves the fine stage
+    # by about 0.13 um, 1000x POS_ATOL_M.
+    fine_pid = dataclasses.replace(scenario.fine_pid, kp=0.8 * scenario.fine_pid.kp)
+    exact = dataclasses.replace(scenario, fine_pid=fine_pid,
+                                mpc=dataclasses.replace(scenario.mpc, **EXACT_QP))
+    changed = run(exact, exact.load_pattern(IRREGULAR), progress=False)
+    nf = scenario.plant.timing.nf
+    moved = np.abs(changed.trajectory['fine_pos_m'][::nf]
+                   - exact_qp_run.trajectory['fine_pos_m'][::nf]).max()
+    assert moved > 100 * POS_ATOL_M
 
 
 def test_simulate_and_report_clis(tmp_path, capsys):
