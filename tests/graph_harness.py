@@ -15,6 +15,29 @@ GRID = ROOT / 'config' / 'patterns' / 'grid.csv'
 IRREGULAR = ROOT / 'config' / 'patterns' / 'irregular.csv'
 
 
+# Realtime watchdogs for tests that check the structure of a realtime run, not its timing:
+# 30 s of wall time without a command, far beyond any stall of a loaded machine (0.5 s, the
+# default, was seen to pass under load: the run then ends in a safe stop, correctly, but it is
+# not the run the test looks at). A dead node is not what these tests are about.
+LOADED_MACHINE_WATCHDOGS = {'sim.watchdog_s': 30.0, 'sim.governor_watchdog_s': 30.0}
+
+
+def params_file(path: Path, base: Path = DEFAULT_PARAMS, **dotted: Any) -> Path:
+    """Write `base` with the dotted parameters replaced (e.g. sim.watchdog_s) to path."""
+    import yaml
+    doc = yaml.safe_load(Path(base).read_text())
+    for key, value in dotted.items():
+        node = doc['/**']['ros__parameters']
+        *groups, leaf = key.split('.')
+        for group in groups:
+            node = node[group]
+        if leaf not in node:
+            raise KeyError(f'{key}: not in {base}')
+        node[leaf] = value
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
 def overrides(params: Path, pattern: Path, **extra: Any) -> list:
     """Return rclpy Parameter overrides for every node from a params YAML and a pattern."""
     from rclpy.parameter import Parameter
@@ -95,11 +118,7 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
             return time.perf_counter() - t0 >= timeout_s
 
         sim.spin(executor, should_stop)    # the sim's loop: lockstep re-sends and watchdogs
-        # drain what is still queued (the probe's last messages): one callback per spin_once,
-        # so spin for a while rather than a number of times
-        drain_until = time.perf_counter() + 0.5
-        while time.perf_counter() < drain_until:
-            executor.spin_once(timeout_sec=0.01)
+        drain(executor, received)
     finally:
         wall = time.perf_counter() - t0
         executor.shutdown()
@@ -110,3 +129,25 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
                 n.close()
             n.destroy_node()
     return sim, received, wall
+
+
+def drain(executor, received: list, quiet_s: float = 0.5, cap_s: float = 60.0) -> None:
+    """
+    Spin until the probe has received nothing new for quiet_s, at most cap_s.
+
+    The nodes share one process (Fast DDS delivers to a local reader at publication), so
+    what the sim published is already queued: it is taken one callback per spin_once. The
+    end is judged by progress, not by a fixed wall time, which a loaded machine would
+    stretch; cap_s only guards against a probe that never goes quiet.
+    """
+    cap = time.perf_counter() + cap_s
+    seen = len(received)
+    quiet_since = time.perf_counter()
+    while time.perf_counter() < cap:
+        executor.spin_once(timeout_sec=0.02)
+        now = time.perf_counter()
+        if len(received) != seen:
+            seen = len(received)
+            quiet_since = now
+        elif now - quiet_since >= quiet_s:
+            return

@@ -11,10 +11,10 @@ ROOT = Path(__file__).resolve().parent.parent
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
-def bringup(tmp_path, mode, pattern):
+def bringup(tmp_path, mode, pattern, params=ROOT / 'config' / 'default.yaml'):
     out = tmp_path / mode
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
-           str(ROOT / 'config' / 'default.yaml'), '--pattern', str(pattern), '--out', str(out),
+           str(params), '--pattern', str(pattern), '--out', str(out),
            '--bag', 'run', '--mode', mode, '--timeout', '300']
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
     return proc, out
@@ -45,7 +45,12 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
 
 
 def test_realtime_bringup_completes_and_reports_deadline_misses(tmp_path):
-    proc, out = bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv')
+    # Misses are counted, not bounded (they measure the machine); the watchdogs are set so that
+    # a loaded machine cannot end the run in a safe stop (graph_harness).
+    from graph_harness import LOADED_MACHINE_WATCHDOGS, params_file
+    params = params_file(tmp_path / 'params.yaml', **LOADED_MACHINE_WATCHDOGS)
+    proc, out = bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv',
+                        params)
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = json.loads((out / 'metrics.json').read_text())
     assert isinstance(metrics['deadline_misses'], int) and metrics['deadline_misses'] >= 0

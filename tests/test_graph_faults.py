@@ -15,9 +15,18 @@ from graph_harness import DEFAULT_PARAMS, IRREGULAR, run_graph_in_process
 pytestmark = pytest.mark.ros
 
 KILL_TICK = 1510            # 1.51 s into the irregular pattern: both stages are moving
-WATCHDOG_S = 0.4            # sim.lockstep_timeout_s used here (wall)
-REF_TIMEOUT_S = 0.2         # mpc. and fine_pid.ref_timeout_s: shorter than the sim's, as
-                            # in config/default.yaml
+# Wall-clock timeouts, chosen so that the order of detection holds on a loaded machine (the
+# graph runs in one executor; a busy machine delays any callback): a live node is never
+# declared silent unless this process stalls for WATCHDOG_S (4 s; 0.4 s was seen to pass
+# under load, when the sim took the live mpc of a governor-killed run for dead), and the mpc's
+# and fine node's own timeouts for a missing reference fire WATCHDOG_S - REF_TIMEOUT_S = 3.6 s
+# before the sim's, so that their safe actions (shifted plan, reference hold) are in place
+# when the sim declares the governor silent. Each kill test waits WATCHDOG_S once.
+WATCHDOG_S = 4.0            # sim.lockstep_timeout_s used here (wall)
+REF_TIMEOUT_S = 0.4         # mpc. and fine_pid.ref_timeout_s: 10x shorter than the sim's, as
+                            # in config/default.yaml (0.5 s against 2 s)
+LOSSY_REF_TIMEOUT_S = 0.3   # lossy test: a horizon arrives a period before it is needed, so
+                            # only a lost one waits this long (the run waits it per loss)
 
 
 @pytest.fixture
@@ -172,7 +181,8 @@ def test_lossy_coarse_ref_and_state_to_mpc(rclpy_context, plant):
     sim, received, _ = run_graph_in_process(
         DEFAULT_PARAMS, IRREGULAR, timeout_s=300, node_args={'mpc': remap_args('mpc', wanted)},
         make_extra_nodes=make, nodes_out=nodes,
-        **{'sim.resend_after_s': 0.05, 'mpc.ref_timeout_s': 0.05,
+        **{'sim.resend_after_s': 0.05, 'mpc.ref_timeout_s': LOSSY_REF_TIMEOUT_S,
+           'sim.lockstep_timeout_s': WATCHDOG_S,
            'sim.start_subscribers': 4})  # governor, fine, relay, probe
     r = relay[0]
     nf = plant.timing.nf
@@ -242,9 +252,9 @@ def test_a_node_missing_at_the_start_ends_the_run_unstarted(rclpy_context):
     executor = SingleThreadedExecutor()
     executor.add_node(sim)
     t0 = time.perf_counter()
-    sim.spin(executor, lambda: time.perf_counter() - t0 > 10)
+    # 120 s only guards against a hang: sim.done says the sim ended the run itself
+    sim.spin(executor, lambda: time.perf_counter() - t0 > 120)
     assert sim.done and not sim.started and sim.plants.tick == 0
     assert sim.status.startswith('aborted: 0 of 3 subscribers') and sim.exit_code == 1
-    assert time.perf_counter() - t0 < 5
     executor.shutdown()
     sim.destroy_node()

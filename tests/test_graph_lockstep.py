@@ -69,6 +69,9 @@ def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context, 
 
 def test_lockstep_sim_stops_safely_when_a_command_never_comes(rclpy_context):
     # No fine node: the sim waits for fine_cmd 0, then stops safely naming it, exit code 1.
+    # The sim's timeout (3 s wall) leaves the live mpc time to answer state 0 even on a
+    # loaded machine (else the sim would name the coarse_cmd first); 120 s only guards
+    # against a hang.
     import time
 
     from rclpy.executors import SingleThreadedExecutor
@@ -81,12 +84,12 @@ def test_lockstep_sim_stops_safely_when_a_command_never_comes(rclpy_context):
     ov = overrides(DEFAULT_PARAMS, IRREGULAR)
     nodes = [GovernorNode(parameter_overrides=ov), MpcNode(parameter_overrides=ov)]
     sim = SimNode(parameter_overrides=ov + [Parameter('sim.start_subscribers', value=2),
-                                            Parameter('sim.lockstep_timeout_s', value=0.5)])
+                                            Parameter('sim.lockstep_timeout_s', value=3.0)])
     executor = SingleThreadedExecutor()
     for n in nodes + [sim]:
         executor.add_node(n)
     t0 = time.perf_counter()
-    sim.spin(executor, lambda: time.perf_counter() - t0 > 30)
+    sim.spin(executor, lambda: time.perf_counter() - t0 > 120)
     from dualstage_sim.safe_stop import Fault
     # at rest from the start: one safe-stop tick finds both stages resting
     assert sim.done and sim.fault == Fault.FINE_CMD and sim.fault_tick == 0

@@ -162,9 +162,13 @@ def test_graph_node_list_is_checked():
 @pytest.mark.slow
 @pytest.mark.parametrize('composed', ['none', 'split'])
 def test_short_realtime_run_writes_sane_tick_and_cpu_reports(tmp_path, composed):
+    # The structure of the reports, not the machine's speed: no bound on misses or periods,
+    # and watchdogs a loaded machine cannot trip (graph_harness.LOADED_MACHINE_WATCHDOGS).
+    from graph_harness import LOADED_MACHINE_WATCHDOGS, params_file
+    params = params_file(tmp_path / 'params.yaml', **LOADED_MACHINE_WATCHDOGS)
     out = tmp_path / 'out'
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
-           str(ROOT / 'config' / 'default.yaml'), '--pattern',
+           str(params), '--pattern',
            str(ROOT / 'config' / 'patterns' / 'irregular.csv'), '--out', str(out), '--bag',
            'run', '--mode', 'realtime', '--timeout', '300', '--no-report',
            '--composed', composed]
