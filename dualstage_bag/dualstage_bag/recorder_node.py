@@ -11,7 +11,7 @@ import signal
 import struct
 import sys
 import time
-from typing import Dict, Optional, Sequence
+from typing import Callable, Dict, Optional, Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
@@ -27,6 +27,7 @@ from dualstage_common.ros_support import qos_for
 from dualstage_bag.bag_writer import BagWriter
 from dualstage_bag.msg_definitions import full_definition
 from dualstage_bag.qos_profiles import QosProfile
+from dualstage_bag.step_gaps import message_step, StepGaps
 
 # Wall time between two forced chunk flushes, and the period of the timer that forces them
 # when no message arrives: a chunk is closed at most FLUSH_PERIOD_S + TIMER_PERIOD_S = 0.5 s
@@ -42,6 +43,18 @@ COUNTS_SUFFIX = '.counts.json'
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
+EXIT_LOST = 3             # the recording is complete and closed, but messages were lost
+
+# Lost-message detection (step_gaps.StepGaps): every dualstage message carries a `step`.
+# These publishers publish every step in both modes (the sim's state at every tick, the
+# governor's ref samples and coarse_ref steps), so a step missing between two received ones
+# is a lost message. The commands answer every state in lockstep only (in realtime the fine
+# node computes only the newest state): their gaps are lost messages only with
+# --check-commands (lockstep runs), else they are reported as skipped steps. Events carry
+# the coarse step of their occasion and are not consecutive.
+CONSECUTIVE_TOPICS = (topics.STATE, topics.REF, topics.COARSE_REF)
+COMMAND_TOPICS = (topics.COARSE_CMD, topics.FINE_CMD)
+STEPPED_TOPICS = CONSECUTIVE_TOPICS + COMMAND_TOPICS
 
 # Files of the run stored in the MCAP (attachments; rosbag2 ignores them, `report` reads them
 # to rebuild the scenario): --params FILE -> params.yaml, --pattern FILE -> pattern.csv.
@@ -116,13 +129,20 @@ class RecorderNode(Node):
     read on any topic, or before any, the node clock (sim time under use_sim_time): log times
     stay in the sim-time domain without subscribing to /clock. Chunks are flushed on a
     wall-clock (steady) timer, so that a killed recorder leaves a readable file.
+
+    Lost messages: the steps of each topic in STEPPED_TOPICS are tracked (StepGaps); a step
+    missing between two received ones of a topic in `checked_topics` (CONSECUTIVE_TOPICS,
+    plus COMMAND_TOPICS with check_commands) counts as lost, as does a loss the middleware
+    reports (message_lost event). close() reports both per topic; main() exits EXIT_LOST.
+    `monotonic` is the wall clock of the grace period (a test passes its own).
     """
 
     def __init__(self, out: Optional[str] = None, *, stop_on_finished: bool = False,
                  grace_s: float = DEFAULT_GRACE_S, queue_depth: int = DEFAULT_QUEUE_DEPTH,
                  flush_period_s: float = FLUSH_PERIOD_S, compression: str = 'auto',
                  attachments: Optional[Dict[str, str]] = None,
-                 announce: bool = False, **kwargs):
+                 announce: bool = False, check_commands: bool = False,
+                 monotonic: Callable[[], float] = time.monotonic, **kwargs):
         super().__init__('recorder', **kwargs)
         self.declare_parameter('output', 'out/run', ParameterDescriptor(
             description='recording to write: a bag directory (DIR/DIR_0.mcap + metadata.yaml) '
@@ -139,9 +159,12 @@ class RecorderNode(Node):
         self.write_errors: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self.stamp_fallbacks: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self.lost: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.steps: Dict[str, StepGaps] = {topic: StepGaps() for topic in STEPPED_TOPICS}
+        self.checked_topics = CONSECUTIVE_TOPICS + (COMMAND_TOPICS if check_commands else ())
         self.finished_kind: Optional[int] = None
+        self._monotonic = monotonic
         self._finished_at: Optional[float] = None
-        self._started = time.monotonic()
+        self._started = monotonic()
         self._matched: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self._counts: Optional[Dict[str, int]] = None
         self._last_stamp: Optional[int] = None
@@ -179,9 +202,12 @@ class RecorderNode(Node):
         write = self._write
         clock_now = self.get_clock().now
         is_events = topic == topics.EVENTS
+        steps = self.steps[topic].add if topic in self.steps else None
 
         def on_message(data: bytes) -> None:
             received[topic] += 1
+            if steps is not None:
+                steps(message_step(data))
             stamp = header_stamp_ns(data)
             if stamp is None:
                 self.stamp_fallbacks[topic] += 1
@@ -210,7 +236,7 @@ class RecorderNode(Node):
             return
         if event.kind in END_KIND_NAMES:
             self.finished_kind = int(event.kind)
-            self._finished_at = time.monotonic()
+            self._finished_at = self._monotonic()
             name = END_KIND_NAMES[event.kind]
             if self.announce:
                 print(f'recorder: run {name} at sim time '
@@ -235,7 +261,15 @@ class RecorderNode(Node):
     def done(self) -> bool:
         """Return True once --stop-on-finished applies: the end event plus the grace period."""
         return (self.stop_on_finished and self._finished_at is not None
-                and time.monotonic() - self._finished_at >= self.grace_s)
+                and self._monotonic() - self._finished_at >= self.grace_s)
+
+    def lost_messages(self, topic: str) -> int:
+        """
+        Return the messages of `topic` known lost: its missing steps (checked topics) or
+        what the middleware reported lost, whichever is larger (a loss shows in both).
+        """
+        gaps = self.steps[topic].missing if topic in self.checked_topics else 0
+        return max(gaps, self.lost[topic])
 
     def close(self) -> Dict[str, object]:
         """Close the recording (summary, footer) once; write and return the counts report."""
@@ -243,22 +277,32 @@ class RecorderNode(Node):
             self.flush_timer.cancel()
             self._counts = self.writer.close()
         written = self._counts
+        rows = {}
+        for topic in topics.TOPIC_TYPES:
+            row = {
+                'received': self.received[topic],
+                'written': written.get(topic, 0),
+                'lost': self.lost_messages(topic),
+                'write_errors': self.write_errors[topic],
+                'stamp_fallbacks': self.stamp_fallbacks[topic],
+                'lost_reported': self.lost[topic],
+            }
+            if topic in self.steps:
+                row['steps_checked'] = topic in self.checked_topics
+                row['steps'] = self.steps[topic].report()
+            rows[topic] = row
+        lost_total = sum(row['lost'] for row in rows.values())
         report = {
             'bag': str(self.out),
             'mcap': str(self.writer.mcap_path),
             'complete': True,
             'finished': END_KIND_NAMES.get(self.finished_kind),
-            'wall_time_s': round(time.monotonic() - self._started, 3),
+            'wall_time_s': round(self._monotonic() - self._started, 3),
             'received_total': sum(self.received.values()),
             'written_total': sum(written.values()),
-            'topics': {
-                topic: {
-                    'received': self.received[topic],
-                    'written': written.get(topic, 0),
-                    'write_errors': self.write_errors[topic],
-                    'stamp_fallbacks': self.stamp_fallbacks[topic],
-                    'lost_reported': self.lost[topic],
-                } for topic in topics.TOPIC_TYPES},
+            'lost_total': lost_total,
+            'lossless': lost_total == 0,
+            'topics': rows,
         }
         path = counts_path(self.out)
         tmp = path.with_name(path.name + '.tmp')
@@ -268,12 +312,29 @@ class RecorderNode(Node):
 
 
 def format_counts(report: Dict[str, object]) -> str:
-    """Return the per-topic received/written table printed at the end of a recording."""
-    rows = [f'{"topic":<24} {"received":>9} {"written":>9}']
+    """Return the per-topic received/written/lost table printed at the end of a recording."""
+    rows = [f'{"topic":<24} {"received":>9} {"written":>9} {"lost":>7}']
     for topic, row in report['topics'].items():
-        rows.append(f'{topic:<24} {row["received"]:>9} {row["written"]:>9}')
-    rows.append(f'{"total":<24} {report["received_total"]:>9} {report["written_total"]:>9}')
+        rows.append(f'{topic:<24} {row["received"]:>9} {row["written"]:>9} {row["lost"]:>7}')
+    rows.append(f'{"total":<24} {report["received_total"]:>9} {report["written_total"]:>9} '
+                f'{report["lost_total"]:>7}')
     return '\n'.join(rows)
+
+
+def format_losses(report: Dict[str, object]) -> Optional[str]:
+    """Return the line that names every topic with lost messages, or None if none was lost."""
+    parts = []
+    for topic, row in report['topics'].items():
+        if not row['lost']:
+            continue
+        ranges = row.get('steps', {}).get('missing_ranges', [])
+        where = ', '.join(f'{a}' if a == b else f'{a}-{b}' for a, b in ranges[:5])
+        more = ', ...' if len(ranges) > 5 else ''
+        parts.append(f'{topic}: {row["lost"]}' + (f' (steps {where}{more})' if where else ''))
+    if not parts:
+        return None
+    return (f'recorder: LOST {report["lost_total"]} messages: ' + '; '.join(parts)
+            + ' (the recording is complete for what arrived)')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -298,6 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f'pattern CSV of the run, stored as attachment {PATTERN_ATTACHMENT}')
     parser.add_argument('--compression', choices=('auto', 'zstd', 'lz4', 'none'),
                         default='auto', help='MCAP chunk compression (default: %(default)s)')
+    parser.add_argument('--check-commands', action='store_true',
+                        help='also count missing steps of coarse_cmd and fine_cmd as lost '
+                        '(lockstep runs, where every state is answered)')
     parser.add_argument('--executor', choices=('events', 'single'), default='events',
                         help='rclpy executor: the experimental EventsExecutor (about 3x less '
                         'CPU per message, measured) or the SingleThreadedExecutor '
@@ -323,6 +387,9 @@ def main(args: Sequence[str] | None = None) -> int:
     """
     Run the recorder until SIGINT/SIGTERM (or the end of the run with --stop-on-finished).
 
+    Exit status: EXIT_OK, EXIT_USAGE, EXIT_ERROR, or EXIT_LOST when the closed recording
+    misses messages (format_losses names them; counts.json has them per topic).
+
     rclpy's own signal handlers are off: the first SIGINT or SIGTERM only sets a flag, the spin
     loop (0.1 s wake-ups) then closes the recording, prints and writes the counts, and exits 0.
     """
@@ -345,7 +412,8 @@ def main(args: Sequence[str] | None = None) -> int:
             node = RecorderNode(options.out, stop_on_finished=options.stop_on_finished,
                                 grace_s=options.grace, queue_depth=options.queue_depth,
                                 compression=options.compression, announce=True,
-                                attachments=_attachments(options), context=context)
+                                attachments=_attachments(options),
+                                check_commands=options.check_commands, context=context)
         except (ValueError, FileExistsError, OSError, LookupError) as exc:
             print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
             return EXIT_USAGE
@@ -364,6 +432,11 @@ def main(args: Sequence[str] | None = None) -> int:
         if node is not None:
             report = node.close()
             print(format_counts(report), flush=True)
+            losses = format_losses(report)
+            if losses is not None:
+                print(losses, file=sys.stderr, flush=True)
+                if status == EXIT_OK:
+                    status = EXIT_LOST
             print(f'recorder: wrote {node.writer.mcap_path} and {counts_path(node.out)}',
                   flush=True)
             if executor is not None:
