@@ -4,16 +4,20 @@ Shared test setup.
 - The ament_python packages' source trees go first on sys.path, so a test sees an edited core
   without a rebuild; the installed ros2_ws copy serves the `ros2 run`-style lookups.
 - A per-run ROS domain id and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST keep the graph of one test
-  run away from any other run or machine.
+  run away from any other run or machine. The id is one no other test run on this host holds
+  (a lock file per id in the temp directory, held for the session): two runs at once (CI jobs,
+  several checkouts) never share a graph, where a pid-derived id collided 1 time in 101.
 - Tests marked `ros` need rclpy and the built workspace (`make test` provides both). Outside
   `make test` they are skipped when rclpy is missing; under `make test`
   (DUALSTAGE_REQUIRE_ROS=1) a missing rclpy fails them instead.
 """
 
+import fcntl
 import importlib.util
 import os
 from pathlib import Path
 import sys
+import tempfile
 
 import pytest
 
@@ -25,8 +29,31 @@ for pkg in reversed(PYTHON_PACKAGES):
     if path not in sys.path:
         sys.path.insert(0, path)
 
-# 1..101: a domain id of its own for each test run (Fast DDS allows 0..232 on one host).
-TEST_DOMAIN_ID = str(1 + os.getpid() % 101)
+DOMAIN_IDS = 101          # ids 1..101 (Fast DDS allows 0..232 on one host)
+_DOMAIN_LOCKS = []       # the open lock file of this run's id (released at exit)
+
+
+def _unshared_domain_id() -> str:
+    """Return a ROS domain id no other test run on this host holds, and hold it."""
+    start = os.getpid() % DOMAIN_IDS
+    for n in range(DOMAIN_IDS):
+        domain_id = 1 + (start + n) % DOMAIN_IDS
+        path = Path(tempfile.gettempdir()) / f'dualstage-test-ros-domain-{domain_id}.lock'
+        try:
+            lock = open(path, 'a')
+        except OSError:
+            continue
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        _DOMAIN_LOCKS.append(lock)
+        return str(domain_id)
+    return str(1 + start)   # every id held: share one, as before
+
+
+TEST_DOMAIN_ID = _unshared_domain_id()
 
 
 @pytest.fixture(scope='session', autouse=True)

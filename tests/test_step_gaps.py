@@ -56,6 +56,15 @@ def test_gaps_are_counted_and_listed():
     assert StepGaps().missing == 0 and StepGaps().missing_ranges() == []
 
 
+def test_a_step_far_from_the_others_is_counted_not_tracked():
+    from dualstage_bag.step_gaps import MAX_SPAN
+    gaps = StepGaps()
+    for step in [5, 6, 2**63, 5 + MAX_SPAN, 7]:
+        gaps.add(step)
+    assert gaps.out_of_range == 2 and gaps.missing == 0 and gaps.last == 7
+    assert len(gaps.seen) < 100
+
+
 @settings(derandomize=True, max_examples=200, deadline=None)
 @given(first=st.integers(0, 10**6), length=st.integers(1, 400),
        lost=st.sets(st.integers(0, 399)), seed=st.integers(0, 2**32 - 1),

@@ -35,10 +35,18 @@ from dualstage_bag.step_gaps import message_step, StepGaps
 FLUSH_PERIOD_S = 0.4
 TIMER_PERIOD_S = 0.1
 # Subscription queue depth: at least the topic's depth (topics.QOS_DEPTH). The recorder is not
-# in the control loop, so a deeper reader queue only absorbs its own scheduling hiccups; the
-# bag records the QoS the publishers offer (topics.QOS_DEPTH), which is what replay uses.
-DEFAULT_QUEUE_DEPTH = 1000
+# in the control loop, so a deeper reader queue only absorbs its own scheduling hiccups: 10,000
+# messages are 10 s of a 1 kHz topic (2.5 s of a replay at 4x) that the recorder may fall
+# behind by without losing one (1,000 lost 1,313 of 9,240 messages of a 4x replay with both
+# cores busy; the memory is taken only as messages queue). The bag records the QoS the
+# publishers offer (topics.QOS_DEPTH), which is what replay uses.
+DEFAULT_QUEUE_DEPTH = 10_000
 DEFAULT_GRACE_S = 1.0
+# On a stop (signal, end of run): keep taking what the subscriptions still hold until none
+# has come for DRAIN_QUIET_S (at most DRAIN_MAX_S), so that what arrived before the stop is
+# recorded, not left in the middleware's queues.
+DRAIN_QUIET_S = 0.2
+DRAIN_MAX_S = 10.0
 COUNTS_SUFFIX = '.counts.json'
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -383,6 +391,23 @@ def make_executor(kind: str, context):
     return SingleThreadedExecutor(context=context)
 
 
+def drain(executor, node: RecorderNode, quiet_s: float = DRAIN_QUIET_S,
+          max_s: float = DRAIN_MAX_S) -> int:
+    """Spin until no message came for quiet_s (at most max_s); return how many came."""
+    before = total = sum(node.received.values())
+    end = time.monotonic() + max_s
+    quiet_since = time.monotonic()
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=quiet_s / 4)
+        now_total = sum(node.received.values())
+        if now_total != total:
+            total = now_total
+            quiet_since = time.monotonic()
+        elif time.monotonic() - quiet_since >= quiet_s:
+            break
+    return total - before
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """
     Run the recorder until SIGINT/SIGTERM (or the end of the run with --stop-on-finished).
@@ -425,6 +450,8 @@ def main(args: Sequence[str] | None = None) -> int:
                   f'signal {signal.Signals(stop["signal"]).name}' if stop['signal'] else
                   'ROS shutdown')
         print(f'recorder: stopping ({reason})', flush=True)
+        if context.ok():
+            drain(executor, node)
     except Exception as exc:  # noqa: BLE001 - report, then still close the recording
         print(f'recorder: error: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
         status = EXIT_ERROR

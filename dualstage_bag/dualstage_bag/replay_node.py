@@ -1,4 +1,19 @@
-"""Replay node: plays an MCAP recording back onto its topics with its timing."""
+"""
+Replay node: plays an MCAP recording back onto its topics with its timing.
+
+Nothing is lost silently. Each topic is published reliably (unless recorded otherwise) from a
+writer history as deep as the topic's messages in the recording (--queue-depth): a reliable
+writer loses a message for a reader only when more than its depth are unacknowledged, so no
+subscriber, however slow, loses a message on the writer's side. Optional flow control
+(--ack-every N) also waits for the acknowledgements every N messages of a topic (each wait
+can last the middleware's heartbeat period, about 3 s with Fast DDS: slow). Publishing falls
+behind the schedule rather than skipping; the lag is reported at the end. What the replay
+cannot vouch for is said: a topic not acknowledged within --wait-acked at the end (exit
+EXIT_UNACKED), messages published with no subscriber (--wait-subscribers waits for them;
+discovery is two-sided, so give the subscribers' side time with --delay), and a reader's own
+queue overflowing behind acknowledged messages, which only the reader can see (the recorder
+counts it from the steps).
+"""
 
 from __future__ import annotations
 
@@ -27,6 +42,11 @@ CLOCK_QOS_DEPTH = 10
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
+EXIT_UNACKED = 3           # played, but some reliable subscriber did not acknowledge
+MAX_AUTO_DEPTH = 100_000   # --queue-depth 0 (auto): the topic's count, at most this
+DEFAULT_ACK_EVERY = 0       # messages of a topic between two waits for acknowledgement
+DEFAULT_ACK_TIMEOUT_S = 10.0  # one flow-control wait at most; then note it and go on
+LATE_S = 0.1                # a message published this much after its time is late
 _SLEEP_SLICE_S = 0.05  # longest uninterrupted sleep: how fast a stop request is seen
 
 
@@ -36,13 +56,22 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f'{pkg}.msg'), cls)
 
 
-def rclpy_qos(text: str, topic: str) -> QoSProfile:
+def rclpy_qos(text: str, topic: str, min_depth: int = 1) -> QoSProfile:
     """
     Return the QoS to publish `topic` with: the first recorded offered profile.
 
     Falls back to the project's QoS (dualstage_common.topics) for a /dualstage topic, else
     KEEP_LAST(10) reliable volatile. System-default or unknown policies are left to rmw.
+    A KEEP_LAST depth below min_depth is raised to it (a deeper writer history is compatible
+    with every reader and keeps what a slow reader has not acknowledged yet).
     """
+    qos = _recorded_qos(text, topic)
+    if qos.history == HistoryPolicy.KEEP_LAST and qos.depth < min_depth:
+        qos.depth = int(min_depth)
+    return qos
+
+
+def _recorded_qos(text: str, topic: str) -> QoSProfile:
     try:
         profiles = parse_offered_qos_profiles(text)
     except (ValueError, KeyError, TypeError):
@@ -94,7 +123,23 @@ def build_parser() -> argparse.ArgumentParser:
                         '(default: 0)')
     parser.add_argument('--wait-acked', type=float, default=2.0, metavar='S',
                         help='at the end, wait up to S s for reliable subscribers to '
-                        'acknowledge every message (default: %(default)s)')
+                        'acknowledge every message; exit 3 if one did not (default: '
+                        '%(default)s)')
+    parser.add_argument('--wait-subscribers', type=int, default=0, metavar='N',
+                        help='before playing, wait until every played topic has at least N '
+                        'subscribers (default: %(default)s, do not wait)')
+    parser.add_argument('--wait-subscribers-timeout', type=float, default=30.0, metavar='S',
+                        help='give up waiting for subscribers after S s, exit 1 (default: '
+                        '%(default)s)')
+    parser.add_argument('--queue-depth', type=int, default=0, metavar='N',
+                        help='publisher history per topic, at least the recorded depth; 0: '
+                        f'the topic\'s message count in the recording (at most '
+                        f'{MAX_AUTO_DEPTH}), so that a slow subscriber loses nothing '
+                        '(default: %(default)s)')
+    parser.add_argument('--ack-every', type=int, default=DEFAULT_ACK_EVERY, metavar='N',
+                        help='flow control: wait for reliable subscribers to acknowledge '
+                        'every N messages of a topic (0: never; each wait may last a '
+                        'heartbeat period; default: %(default)s)')
     return parser
 
 
@@ -108,6 +153,17 @@ def check_options(options: argparse.Namespace) -> None:
         raise ValueError(f'--clock HZ must be > 0, got {options.clock}')
     if not options.delay >= 0:
         raise ValueError(f'--delay must be >= 0 s, got {options.delay}')
+    if options.wait_subscribers < 0:
+        raise ValueError(f'--wait-subscribers must be >= 0, got {options.wait_subscribers}')
+    if not options.wait_subscribers_timeout > 0:
+        raise ValueError('--wait-subscribers-timeout must be > 0 s, got '
+                         f'{options.wait_subscribers_timeout}')
+    if options.queue_depth < 0:
+        raise ValueError(f'--queue-depth must be >= 0, got {options.queue_depth}')
+    if options.ack_every < 0 or (options.queue_depth and
+                                 options.ack_every >= options.queue_depth):
+        raise ValueError(f'--ack-every must be in [0, --queue-depth), got {options.ack_every}'
+                         f' with --queue-depth {options.queue_depth}')
 
 
 class ReplayNode(Node):
@@ -141,14 +197,43 @@ class ReplayNode(Node):
                 raise ValueError(f'{topic}: cannot load message type {info.msgtype!r} '
                                  f'({exc}); is its interface package built and sourced?'
                                  ) from None
+            depth = options.queue_depth or min(MAX_AUTO_DEPTH, self.summary.counts.get(topic, 1))
             self.publishers_by_topic[topic] = self.create_publisher(
-                cls, topic, rclpy_qos(info.offered_qos_profiles, topic))
+                cls, topic, rclpy_qos(info.offered_qos_profiles, topic, depth))
         self.clock_pub = None
         if options.clock is not None:
             self.clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS_DEPTH)
         self.published: Dict[str, int] = {t: 0 for t in self.topics}
+        self.unsubscribed: Dict[str, int] = {t: 0 for t in self.topics}  # sent to nobody
+        self.ack_timeouts: Dict[str, int] = {t: 0 for t in self.topics}
+        self.unacked: list = []          # topics not acknowledged at the end
+        self.max_lag_s = 0.0             # latest publication after its scheduled time [s]
+        self.late = 0                    # messages published more than LATE_S late
         self.clock_published = 0
         self.loops = 0
+
+    def wait_for_subscribers(self, count: int, timeout_s: float,
+                             stop: Optional[threading.Event] = None) -> bool:
+        """Wait until every played topic has `count` subscribers; False on timeout or stop."""
+        end = time.monotonic() + timeout_s
+        while not all(p.get_subscription_count() >= count
+                      for p in self.publishers_by_topic.values()):
+            if time.monotonic() >= end or (stop is not None and stop.is_set()):
+                return False
+            time.sleep(0.01)
+        return True
+
+    def _publish(self, topic: str, data: bytes) -> None:
+        """Publish one message; every --ack-every of the topic, wait for acknowledgement."""
+        pub = self.publishers_by_topic[topic]
+        if pub.get_subscription_count() == 0:
+            self.unsubscribed[topic] += 1
+        pub.publish(data)
+        n = self.published[topic] = self.published[topic] + 1
+        every = self.options.ack_every
+        if every and n % every == 0:
+            if not pub.wait_for_all_acked(Duration(seconds=DEFAULT_ACK_TIMEOUT_S)):
+                self.ack_timeouts[topic] += 1
 
     def _first_log_time_ns(self) -> Optional[int]:
         for message in bag_reader.read_messages(self.options.bag):
@@ -179,7 +264,6 @@ class ReplayNode(Node):
         next_clock = 0.0
         schedule = self.schedule()
         start = time.monotonic()
-        publishers = self.publishers_by_topic
         for item in schedule:
             while True:
                 now = time.monotonic() - start
@@ -197,8 +281,12 @@ class ReplayNode(Node):
                 if wait <= 0:
                     break
                 time.sleep(min(wait, _SLEEP_SLICE_S))
-            publishers[item.topic].publish(item.data)
-            self.published[item.topic] += 1
+            lag = time.monotonic() - start - item.wall_offset_s
+            if lag > self.max_lag_s:
+                self.max_lag_s = lag
+            if lag > LATE_S:
+                self.late += 1
+            self._publish(item.topic, item.data)
         return True
 
     def play(self, stop: Optional[threading.Event] = None) -> bool:
@@ -215,13 +303,38 @@ class ReplayNode(Node):
             self.loops += 1
             if not self.options.loop or stop.is_set():
                 break
-        for pub in self.publishers_by_topic.values():
-            pub.wait_for_all_acked(Duration(seconds=self.options.wait_acked))
+        self.unacked = [topic for topic, pub in self.publishers_by_topic.items()
+                        if not pub.wait_for_all_acked(Duration(seconds=self.options.wait_acked))]
         return True
+
+    def warnings(self) -> list:
+        """Return one line per thing that may have cost a subscriber messages, or []."""
+        lines = []
+        if self.unacked:
+            lines.append(f'not acknowledged by every reliable subscriber within '
+                         f'--wait-acked {self.options.wait_acked:g} s: '
+                         f'{", ".join(self.unacked)} (messages may be lost)')
+        for topic, n in self.ack_timeouts.items():
+            if n:
+                lines.append(f'{topic}: {n} flow-control wait(s) of {DEFAULT_ACK_TIMEOUT_S:g} s '
+                             'timed out (a subscriber not acknowledging)')
+        for topic, n in self.unsubscribed.items():
+            if n:
+                lines.append(f'{topic}: {n} messages published with no subscriber')
+        if self.late:
+            lines.append(f'{self.late} messages more than {LATE_S:g} s behind the schedule '
+                         f'(up to {self.max_lag_s:.3f} s): the subscribers or the machine '
+                         f'could not carry --rate {self.options.rate:g}; nothing was dropped')
+        return lines
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Replay a recording; `--help` answers without starting ROS. SIGINT/SIGTERM stop it."""
+    """
+    Replay a recording; `--help` answers without starting ROS. SIGINT/SIGTERM stop it.
+
+    Exit status: EXIT_OK; EXIT_UNACKED when a reliable subscriber did not acknowledge every
+    message by the end; EXIT_ERROR when --wait-subscribers timed out; EXIT_USAGE.
+    """
     options, ros_argv = parse_args(build_parser(), args)
     try:
         check_options(options)
@@ -240,12 +353,23 @@ def main(args: Sequence[str] | None = None) -> int:
     node = None
     try:
         node = ReplayNode(options, context=context)
+        if options.wait_subscribers and not node.wait_for_subscribers(
+                options.wait_subscribers, options.wait_subscribers_timeout, stop):
+            print(f'replay: error: fewer than {options.wait_subscribers} subscribers on some '
+                  f'topic after {options.wait_subscribers_timeout:g} s: '
+                  + ', '.join(f'{t} {p.get_subscription_count()}'
+                              for t, p in node.publishers_by_topic.items()),
+                  file=sys.stderr, flush=True)
+            return EXIT_ERROR
         finished = node.play(stop)
         total = sum(node.published.values())
         print(f'replay: {"done" if finished else "stopped"}: {total} messages on '
               f'{len(node.topics)} topics, {node.loops} loop(s)'
-              + (f', {node.clock_published} /clock' if node.clock_pub else ''), flush=True)
-        return EXIT_OK
+              + (f', {node.clock_published} /clock' if node.clock_pub else '')
+              + f', max lag {node.max_lag_s:.3f} s', flush=True)
+        for line in node.warnings():
+            print(f'replay: warning: {line}', file=sys.stderr, flush=True)
+        return EXIT_UNACKED if node.unacked else EXIT_OK
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f'replay: error: {exc}', file=sys.stderr)
         return EXIT_USAGE

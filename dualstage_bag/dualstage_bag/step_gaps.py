@@ -18,6 +18,10 @@ _FRAME_ID_LENGTH_AT = 12      # absolute offset of the frame_id length field
 
 # How many missing ranges a report lists (the count is always exact).
 MAX_LISTED_RANGES = 20
+# Widest step range tracked (one byte per step: 16 MiB, 4.6 h at 1 kHz). A step that would
+# widen the range beyond it is counted as out of range, not tracked: a foreign or corrupt
+# message must not make the recorder allocate gigabytes.
+MAX_SPAN = 1 << 24
 
 
 def message_step(data: bytes) -> Optional[int]:
@@ -61,6 +65,7 @@ class StepGaps:
         self.distinct = 0
         self.duplicates = 0
         self.unreadable = 0               # messages whose step could not be read
+        self.out_of_range = 0             # steps beyond MAX_SPAN of the others
 
     def add(self, step: Optional[int]) -> None:
         """Count one message with this step (None: its step could not be read)."""
@@ -70,6 +75,9 @@ class StepGaps:
         if self.base is None:
             self.base = step
             self.first = self.last = step
+        elif max(self.last, step) - min(self.first, step) >= MAX_SPAN:
+            self.out_of_range += 1
+            return
         elif step < self.base:
             self.seen[0:0] = bytes(self.base - step)
             self.base = step
@@ -111,5 +119,5 @@ class StepGaps:
         """Return the counts as a JSON-ready dict."""
         return {'first': self.first, 'last': self.last, 'distinct': self.distinct,
                 'duplicates': self.duplicates, 'missing': self.missing,
-                'unreadable': self.unreadable,
+                'unreadable': self.unreadable, 'out_of_range': self.out_of_range,
                 'missing_ranges': [list(r) for r in self.missing_ranges()]}
