@@ -2,19 +2,23 @@
 """
 Run every bench section in one run and write bench/results.json and bench/results.md.
 
-Sections, in order: throughput, realtime, lockstep_speed, mpc, governor, table1; each is
-bench/<name>.py's bench_section(quick) (bench/report_format.py describes the dict). A module
-that does not exist is reported as missing, a section that raises or returns a malformed
-dict as an error; the others still run. Each section's tables are printed (markdown) as soon
+Sections, in order: throughput, realtime, lockstep_speed, mpc, governor, table1, recorder;
+each is bench/<name>.py's bench_section(quick) (bench/report_format.py describes the dict).
+A module that does not exist is reported as missing, a section that raises or returns a
+malformed dict as an error; the others still run. Each section runs in a process of its own
+(a fresh interpreter: nothing one section installs, such as signal handlers, reaches the
+next) under a wall-time bound (SECTION_TIMEOUT_S, scaled by --timeout-scale): a section that
+outlives it is stopped (SIGTERM to its process group, SIGKILL after STOP_GRACE_S) and
+reported as a timeout, so a run always completes. Each section's tables are printed (markdown) as soon
 as it is done, with a progress line (its wall time) on stderr; at the end a goals summary.
 Both result files are written atomically (temp file + rename, SIGINT/SIGTERM held off during
 the renames): an interrupted run leaves the previous results as they were. With --only, the
 other sections of an existing results.json in --out are kept (marked with their own date).
 
 Exit status: 0 when every section that exists ran (goals not met are measurements, not
-failures), 1 when a section failed, 2 on bad arguments, 130 when interrupted.
+failures), 1 when a section failed or timed out, 2 on bad arguments, 130 when interrupted.
 
-Usage: python3 bench/run_all.py [--quick] [--only NAME ...] [--out DIR]
+Usage: python3 bench/run_all.py [--quick] [--only NAME ...] [--out DIR] [--timeout-scale F]
 """
 
 from __future__ import annotations
@@ -43,7 +47,16 @@ if str(BENCH) not in sys.path:
 from report_format import check_section, goal_rows, markdown_table  # noqa: E402
 from report_format import section_markdown  # noqa: E402
 
-SECTIONS = ('throughput', 'realtime', 'lockstep_speed', 'mpc', 'governor', 'table1')
+SECTIONS = ('throughput', 'realtime', 'lockstep_speed', 'mpc', 'governor', 'table1',
+            'recorder')
+# Wall-time bound per section [s]: about 3x its full run measured here on 2 cores (make bench,
+# 256 s in all); a section not listed gets DEFAULT_TIMEOUT_S. A loaded machine can pass a
+# larger --timeout-scale.
+SECTION_TIMEOUT_S = {'throughput': 300.0, 'realtime': 900.0, 'lockstep_speed': 300.0,
+                     'mpc': 300.0, 'governor': 180.0, 'table1': 300.0, 'recorder': 180.0}
+DEFAULT_TIMEOUT_S = 600.0
+STOP_GRACE_S = 10.0     # SIGTERM -> SIGKILL of a section's process group
+EXIT_INTERRUPTED = 130
 RESULTS_JSON = 'results.json'
 RESULTS_MD = 'results.md'
 SCHEMA = 1
@@ -122,6 +135,79 @@ def run_section(name: str, quick: bool, bench_dir: Path | None = None) -> dict:
                       traceback=traceback.format_exc())
     record['wall_s'] = round(time.perf_counter() - t0, 3)
     return record
+
+
+def section_timeout_s(name: str, scale: float = 1.0) -> float:
+    """Return the wall-time bound of section `name` [s]."""
+    return SECTION_TIMEOUT_S.get(name, DEFAULT_TIMEOUT_S) * scale
+
+
+def _stop_group(proc: subprocess.Popen, grace_s: float | None = None) -> None:
+    """Stop a section process and everything it started: SIGTERM its group, then SIGKILL."""
+    grace_s = STOP_GRACE_S if grace_s is None else grace_s
+    for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, grace_s)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            pass
+        try:
+            proc.wait(timeout=wait_s)
+            if sig == signal.SIGTERM:
+                # the leader is gone; its children may not be
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def run_section_bounded(name: str, quick: bool, bench_dir: Path | None = None,
+                        timeout_s: float | None = None) -> dict:
+    """
+    Run one section in a process of its own (run_section there), bounded by timeout_s.
+
+    Return its record; a section over its bound is stopped and recorded with status
+    'timeout', one whose process dies without a record as an error. A section interrupted
+    by Ctrl-C (exit EXIT_INTERRUPTED) raises KeyboardInterrupt here too.
+    """
+    bench_dir = bench_dir or BENCH
+    timeout_s = section_timeout_s(name) if timeout_s is None else timeout_s
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix='run_all-') as tmp:
+        result = Path(tmp) / 'record.json'
+        cmd = [sys.executable, str(Path(__file__).resolve()), '--child', name,
+               '--bench-dir', str(bench_dir), '--record', str(result)]
+        proc = subprocess.Popen(cmd + (['--quick'] if quick else []), cwd=ROOT,
+                                start_new_session=True)
+        try:
+            code = proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            _stop_group(proc)
+            return {'name': name, 'status': 'timeout', 'date': now_iso(), 'quick': quick,
+                    'error': f'timed out after {timeout_s:.0f} s (wall-time bound of the '
+                    f'section) and was stopped', 'wall_s': round(time.perf_counter() - t0, 3)}
+        except KeyboardInterrupt:
+            _stop_group(proc)
+            raise
+        if code == EXIT_INTERRUPTED:
+            raise KeyboardInterrupt
+        try:
+            record = json.loads(result.read_text())
+        except (OSError, ValueError):
+            record = {'name': name, 'status': 'error', 'date': now_iso(), 'quick': quick,
+                      'error': f'the section process ended (exit {code}) without a record'}
+    record['wall_s'] = round(time.perf_counter() - t0, 3)
+    return record
+
+
+def child_main(name: str, quick: bool, bench_dir: Path, record_path: Path) -> int:
+    """Run one section in this (fresh) process and write its record as JSON."""
+    try:
+        record = run_section(name, quick, bench_dir)
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+    record_path.write_text(json.dumps(record))
+    return 0
 
 
 def record_markdown(record: dict) -> str:
@@ -228,12 +314,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f'run only these sections ({", ".join(SECTIONS)})')
     p.add_argument('--out', type=Path, default=BENCH, help='folder of results.json and '
                    'results.md (default: bench/)')
+    p.add_argument('--timeout-scale', type=float, default=1.0, metavar='F',
+                   help='multiply every section\'s wall-time bound by F (default: 1)')
+    # internal: run one section in this process (the parent's child)
+    p.add_argument('--child', help=argparse.SUPPRESS)
+    p.add_argument('--bench-dir', type=Path, help=argparse.SUPPRESS)
+    p.add_argument('--record', type=Path, help=argparse.SUPPRESS)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the sections, print them, write the results; return the exit status."""
     args = build_parser().parse_args(argv)
+    if args.child:
+        return child_main(args.child, args.quick, args.bench_dir or BENCH, args.record)
+    if not args.timeout_scale > 0:
+        build_parser().error(f'--timeout-scale must be > 0, got {args.timeout_scale}')
     names = [n for n in SECTIONS if args.only is None or n in args.only]
     machine = machine_info()
     say(f'{len(names)} sections{" (quick)" if args.quick else ""}: {", ".join(names)}; '
@@ -242,15 +338,16 @@ def main(argv: list[str] | None = None) -> int:
     records = []
     try:
         for i, name in enumerate(names, 1):
-            say(f'[{i}/{len(names)}] {name} ...')
-            record = run_section(name, args.quick)
+            bound = section_timeout_s(name, args.timeout_scale)
+            say(f'[{i}/{len(names)}] {name} (at most {bound:.0f} s) ...')
+            record = run_section_bounded(name, args.quick, timeout_s=bound)
             records.append(record)
             print(record_markdown(record) + '\n', flush=True)
             say(f'[{i}/{len(names)}] {name}: {record["status"]} in {record["wall_s"]:.1f} s'
                 + (f' ({record["error"]})' if record['status'] != 'ok' else ''))
     except KeyboardInterrupt:
         say('interrupted: results not written (the previous ones are unchanged)')
-        return 130
+        return EXIT_INTERRUPTED
     total = time.perf_counter() - t0
     machine['load_avg_end'] = list(os.getloadavg())
     run_records = records
@@ -261,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
     print(summary_markdown(run_records), flush=True)
     write_atomically({args.out / RESULTS_JSON: json.dumps(results, indent=1) + '\n',
                       args.out / RESULTS_MD: results_markdown(results)})
-    failed = [r['name'] for r in run_records if r['status'] == 'error']
+    failed = [r['name'] for r in run_records if r['status'] in ('error', 'timeout')]
     missing = [r['name'] for r in run_records if r['status'] == 'missing']
     say(f'{len(run_records)} sections in {total:.0f} s wall; results in '
         f'{args.out / RESULTS_JSON} and {args.out / RESULTS_MD}'

@@ -17,10 +17,13 @@ worker) and the baselines.
 from __future__ import annotations
 
 import argparse
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 import dataclasses
-from multiprocessing import Pool
+import multiprocessing
 import sys
 import time
+from typing import Callable, Iterable
 
 import bench_paths  # noqa: F401 - puts the sources on sys.path
 
@@ -34,6 +37,11 @@ from report_format import all_goals_met, goal, print_section, section, table  # 
 from bench_paths import DEFAULT_PARAMS  # noqa: E402
 from bench_paths import DEFAULT_PATTERN  # noqa: E402
 DEFAULT_WORKERS = 2
+# Workers start clean: 'spawn' gives each a fresh interpreter, so nothing of the parent (the
+# signal handlers that bringup, recorder and replay install, locks held at fork time) is
+# inherited; with 'fork' a worker forked after such handlers could not be ended and the
+# pool's exit hung. A worker that dies breaks the pool, which is reported, never waited on.
+POOL_START_METHOD = 'spawn'
 
 DELTA_POS_M = (0.001, 0.002, 0.003, 0.004, 0.005)
 DELTA_VEL_MPS = (0.025, 0.05, 0.075)
@@ -77,12 +85,28 @@ def sweep(params: str, pattern: str, delta_pos: tuple[float, ...],
     """Run every (delta_pos, delta_vel) cell; return ({(dp, dv): cell}, wall time [s])."""
     wall0 = time.perf_counter()
     jobs = [(params, pattern, dp, dv) for dv in delta_vel for dp in delta_pos]
-    if workers > 1:
-        with Pool(workers) as pool:
-            cells = pool.map(_cell, jobs, chunksize=1)
-    else:
-        cells = [_cell(j) for j in jobs]
+    cells = run_jobs(_cell, jobs, workers)
     return {(c[0], c[1]): c for c in cells}, time.perf_counter() - wall0
+
+
+def run_jobs(function: Callable, jobs: Iterable, workers: int) -> list:
+    """
+    Return [function(job) for job in jobs], on `workers` clean worker processes if > 1.
+
+    Raise RuntimeError if a worker died (the pool is broken): the caller reports a failure
+    instead of waiting for results that never come.
+    """
+    jobs = list(jobs)
+    if workers <= 1:
+        return [function(job) for job in jobs]
+    context = multiprocessing.get_context(POOL_START_METHOD)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    try:
+        return list(pool.map(function, jobs))
+    except BrokenProcessPool as exc:
+        raise RuntimeError(f'a table1 worker died ({exc}); the sweep is incomplete') from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def baselines(params: str, pattern_path: str, by_key: dict) -> tuple[list, dict]:

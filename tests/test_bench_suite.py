@@ -32,6 +32,26 @@ FAKES = {
     'fake_malformed': "def bench_section(quick=False):\n    return {'name': 'fake_malformed'}\n",
     'fake_no_entry': "X = 1\n",
     'fake_interrupted': "def bench_section(quick=False):\n    raise KeyboardInterrupt\n",
+    # hangs, ignores SIGTERM, and leaves a grandchild that would hang too
+    'fake_hangs': textwrap.dedent("""
+        import os, signal, subprocess, sys, time
+        def bench_section(quick=False):
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'])
+            with open(os.environ['FAKE_PIDS'], 'w') as f:
+                f.write(f'{os.getpid()} {child.pid}')
+            time.sleep(600)
+    """),
+    # a table1-style pool whose worker dies: a broken pool is reported, not waited on
+    'fake_pool_dies': textwrap.dedent("""
+        import os, signal
+        import table1
+        def die(job):
+            os._exit(7)
+        def bench_section(quick=False):
+            signal.signal(signal.SIGTERM, lambda *_: None)   # as bringup and recorder do
+            table1.run_jobs(die, [1, 2, 3], workers=2)
+    """),
 }
 
 
@@ -161,3 +181,59 @@ def test_quick_run_of_the_own_sections_writes_parseable_results(tmp_path):
     # both ran the same quick pattern to its end: the same simulated time
     assert rows['simulate']['sim_s'] == pytest.approx(rows['graph_single']['sim_s'], abs=1e-9)
     assert all(r['status'] == 'finished' for r in rows.values())
+
+
+def alive(pid):
+    """Return True if process pid exists (and is not a zombie of ours)."""
+    import os
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().split(')')[-1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def test_a_hanging_section_is_stopped_at_its_bound_and_reported(fake_bench, tmp_path,
+                                                                monkeypatch):
+    # The bound, not a timing assertion: the hanging section must be reported as a timeout
+    # (however long the machine takes to get there) and leave no process behind, and the
+    # sections after it still run.
+    pids = tmp_path / 'pids'
+    monkeypatch.setenv('FAKE_PIDS', str(pids))
+    monkeypatch.setattr(run_all, 'SECTIONS', ('fake_hangs', 'fake_good'))
+    monkeypatch.setattr(run_all, 'SECTION_TIMEOUT_S', {'fake_hangs': 3.0})
+    monkeypatch.setattr(run_all, 'STOP_GRACE_S', 1.0)
+    out = tmp_path / 'out'
+    assert run_all.main(['--out', str(out)]) == 1
+    results, md = read_results(out)
+    by_name = {r['name']: r for r in results['sections']}
+    assert by_name['fake_hangs']['status'] == 'timeout'
+    assert 'timed out after 3 s' in by_name['fake_hangs']['error']
+    assert by_name['fake_good']['status'] == 'ok'
+    section_pid, grandchild_pid = map(int, pids.read_text().split())
+    assert not alive(section_pid) and not alive(grandchild_pid)
+    assert 'fake_hangs: TIMEOUT' in md
+
+
+def test_a_section_whose_pool_worker_dies_fails_instead_of_hanging(fake_bench, tmp_path,
+                                                                  monkeypatch):
+    monkeypatch.setattr(run_all, 'SECTIONS', ('fake_pool_dies',))
+    monkeypatch.setattr(run_all, 'SECTION_TIMEOUT_S', {'fake_pool_dies': 300.0})
+    out = tmp_path / 'out'
+    assert run_all.main(['--out', str(out)]) == 1
+    results, _ = read_results(out)
+    (record,) = results['sections']
+    assert record['status'] == 'error' and 'worker died' in record['error'], record
+
+
+def test_table1_pool_runs_jobs_on_clean_workers_after_signal_handlers():
+    # spawn: a worker starts from a fresh interpreter, whatever the parent installed
+    import signal
+    import table1
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        assert table1.POOL_START_METHOD in ('spawn', 'forkserver')
+        assert table1.run_jobs(abs, [-1, -2, 3], workers=2) == [1, 2, 3]
+        assert table1.run_jobs(abs, [-4], workers=1) == [4]
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -328,7 +328,7 @@ def test_replay_into_a_recorder_process_under_load_loses_nothing_or_reports_it(
 
     from dualstage_bag.recorder_node import counts_path, EXIT_LOST
     from dualstage_bag.replay_node import ReplayNode
-    from test_recorder import RECORDER, recorder_env, recorder_matched
+    from paced_publisher import RECORDER, recorder_env, recorder_matched
 
     summary = bag_reader.bag_summary(long_recording)
     out = tmp_path / 'again'
