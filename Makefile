@@ -12,12 +12,14 @@ PYTEST_ARGS ?=
 BENCH_ARGS ?=
 ENV := source ./env.sh
 
-.PHONY: help bootstrap rebuild run simulate test bench lock clean distclean
+.PHONY: help bootstrap rebuild run simulate test test-fast bench lock clean distclean
 
 help:
 	@echo 'make run        default scenario through the ROS 2 graph (bringup), output in $(OUT)/'
 	@echo 'make simulate   the same scenario without ROS (one process)'
-	@echo 'make test       bootstrap, then pytest over tests/'
+	@echo 'make test       bootstrap, then pytest over tests/ (everything)'
+	@echo 'make test-fast  the core tests only (no ROS, no processes, not slow; fewer'
+	@echo '                hypothesis examples): the edit loop, under a minute'
 	@echo 'make bench      bootstrap, then bench/run_all.py: every bench section, written to'
 	@echo '                bench/results.{json,md} (BENCH_ARGS="--quick" or "--only NAME ...")'
 	@echo 'make bootstrap  .venv from requirements.lock + colcon build of ros2_ws (idempotent)'
@@ -39,6 +41,11 @@ simulate: bootstrap
 
 test: bootstrap
 	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(PYTEST_ARGS) tests
+
+# markers in pytest.ini; DUALSTAGE_TEST_FAST=1: tests/budget.py's smaller example counts
+test-fast: bootstrap
+	@$(ENV) && DUALSTAGE_TEST_FAST=1 python -m pytest -m 'not ros and not slow and not process' \
+		$(PYTEST_ARGS) tests
 
 bench: bootstrap
 	@$(ENV) && python bench/run_all.py $(BENCH_ARGS)

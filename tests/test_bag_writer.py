@@ -298,6 +298,7 @@ while True:
 """
 
 
+@pytest.mark.process
 def test_sigkilled_writer_leaves_a_readable_recording(tmp_path, prefix):
     from rosbags.highlevel import AnyReader
 

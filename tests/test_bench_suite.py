@@ -15,6 +15,8 @@ import report_format  # noqa: E402
 import run_all  # noqa: E402
 
 OWN_SECTIONS = ('lockstep_speed', 'mpc', 'governor', 'table1')
+# run_all runs every section in a process of its own; table1's pool starts workers
+pytestmark = pytest.mark.process
 
 GOOD = textwrap.dedent("""
     def bench_section(quick=False):

@@ -1,4 +1,10 @@
-"""Bringup's process handling with dummy children (ROS-free): escalation, order, no orphans."""
+"""
+Bringup's process handling with dummy children (ROS-free): escalation, order, no orphans.
+
+Load: a child's Python SIGINT handler may take a while on a busy machine, so every SIGINT
+timeout here is seconds (a prompt child ends at once; only the deaf ones wait it out), and
+waits for children are bounded by progress with generous caps, never by their speed.
+"""
 
 import os
 from pathlib import Path
@@ -8,12 +14,16 @@ import sys
 import textwrap
 import time
 
+import pytest
+
 from dualstage_bringup import bringup_cli
 from dualstage_bringup.bringup_cli import ChildCommand, GraphPlan, Supervisor, Timeouts
 from dualstage_bringup.process_group import ProcessGroup
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
+pytestmark = pytest.mark.process
+INT_S = 3.0      # SIGINT -> SIGTERM: time for a polite child's handler on a loaded machine
 
 # A dummy child: writes its pid to PIDDIR/<name>, then behaves as asked.
 CHILD = textwrap.dedent("""
@@ -67,7 +77,7 @@ def alive(pid):
         return False
 
 
-def wait_for_files(piddir, names, timeout=10.0):
+def wait_for_files(piddir, names, timeout=60.0):
     """Wait until every PIDDIR/<name> exists; return the pids."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -77,7 +87,7 @@ def wait_for_files(piddir, names, timeout=10.0):
     raise AssertionError(f'children did not start: {sorted(os.listdir(piddir))}')
 
 
-def wait_gone(pids, timeout=5.0):
+def wait_gone(pids, timeout=30.0):
     """Wait until none of pids is alive; return the survivors."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and any(alive(p) for p in pids):
@@ -98,8 +108,9 @@ def test_escalation_int_term_kill_and_grandchildren(tmp_path):
     assert len({c.pgid for c in group.children}) == 1  # one group, not bringup's
     assert group.children[0].pgid != os.getpgrp()
     started = time.monotonic()
-    codes = group.stop(int_timeout_s=0.5, term_timeout_s=0.5, kill_timeout_s=2.0)
-    assert time.monotonic() - started < 4.0
+    codes = group.stop(int_timeout_s=INT_S, term_timeout_s=0.5, kill_timeout_s=5.0)
+    # the stop is bounded by its timeouts (not a speed figure: the slack is a loaded machine's)
+    assert time.monotonic() - started < INT_S + 0.5 + 5.0 + 30.0
     assert codes['polite'] == 0 and group.child('polite').stopped_by == 'SIGINT'
     assert codes['deaf_int'] == -signal.SIGTERM
     assert codes['deaf_all'] == -signal.SIGKILL
@@ -116,7 +127,7 @@ def test_stages_stop_in_order(tmp_path):
     for name in ('recorder', 'sim', 'mpc'):
         group.start(name, child_argv(name, piddir, 'ignore_int' if name == 'sim' else 'plain'))
     wait_for_files(piddir, ['recorder', 'sim', 'mpc'])
-    group.stop([['sim', 'mpc'], ['recorder']], int_timeout_s=0.3, term_timeout_s=1.0)
+    group.stop([['sim', 'mpc'], ['recorder']], int_timeout_s=INT_S, term_timeout_s=1.0)
     assert group.child('recorder').returncode == 0
     assert group.child('sim').returncode == -signal.SIGTERM
     # the recorder got its SIGINT only after the sim had been terminated
@@ -133,7 +144,7 @@ def dummy_plan(piddir, recorder='recorder finish', nodes=None):
         match_topics=('/a', '/b'))
 
 
-FAST = Timeouts(ready_s=10.0, match_s=10.0, run_s=15.0, int_s=0.5, term_s=0.5)
+FAST = Timeouts(ready_s=60.0, match_s=60.0, run_s=60.0, int_s=INT_S, term_s=0.5)
 
 
 def test_supervisor_runs_until_the_recorder_finishes(tmp_path):
@@ -173,7 +184,7 @@ def test_recorder_not_ready_times_out(tmp_path):
     piddir = tmp_path / 'pids'
     piddir.mkdir()
     plan = dummy_plan(piddir, recorder='plain')
-    timeouts = Timeouts(ready_s=0.8, match_s=1.0, run_s=1.0, int_s=0.5, term_s=0.5)
+    timeouts = Timeouts(ready_s=0.8, match_s=1.0, run_s=1.0, int_s=INT_S, term_s=0.5)
     outcome = Supervisor(plan, tmp_path / 'logs', timeouts=timeouts, say=lambda _: None).run()
     assert not outcome.ok and 'not ready' in outcome.message
     assert outcome.exits == {'recorder': 0}
@@ -219,7 +230,7 @@ def test_ctrl_c_of_bringup_leaves_no_orphans(tmp_path):
     try:
         pids = wait_for_files(piddir, ['recorder', 'governor', 'mpc', 'fine', 'sim'])
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=15)
+        out, _ = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -235,7 +246,7 @@ def test_sigkill_of_bringup_leaves_no_orphans(tmp_path):
     try:
         pids = wait_for_files(piddir, ['recorder', 'governor', 'fine', 'sim'])
         proc.kill()
-        proc.communicate(timeout=10)
+        proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

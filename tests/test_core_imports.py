@@ -2,9 +2,11 @@
 Every ROS-free core module imports with rclpy (and every ROS message package) unimportable.
 
 Core modules: every module of the ament_python packages except the ROS adapters, which are
-named `*_node.py` (node modules) or `ros_*.py` (other rclpy helpers). Each is imported in a
-fresh interpreter whose meta path refuses `rclpy`, `rosidl_runtime_py` and any `*_msgs` or
-`*_interfaces` package.
+named `*_node.py` (node modules) or `ros_*.py` (other rclpy helpers). They are imported in
+a fresh interpreter whose meta path refuses `rclpy`, `rosidl_runtime_py` and any `*_msgs` or
+`*_interfaces` package: every attempt to import one raises, whatever was imported before, so
+one interpreter for all modules tells each offender as well as one per module did (and
+takes 3 s instead of 60). Every module that fails is named with its error.
 """
 
 from pathlib import Path
@@ -53,10 +55,20 @@ class RosBlocker(importlib.abc.MetaPathFinder):
         return None
 
 sys.meta_path.insert(0, RosBlocker())
-sys.path[:0] = sys.argv[2:]
-importlib.import_module(sys.argv[1])
-leaked = sorted(m for m in sys.modules if blocked(m))
-assert not leaked, leaked
+modules, roots = sys.argv[1].split(','), sys.argv[2:]
+sys.path[:0] = roots
+failed = []
+for module in modules:
+    try:
+        importlib.import_module(module)
+    except Exception as exc:
+        failed.append(f'{module}: {type(exc).__name__}: {exc}')
+    leaked = sorted(m for m in sys.modules if blocked(m))
+    if leaked:
+        failed.append(f'{module}: imported {leaked}')
+        break
+print('\n'.join(failed), file=sys.stderr)
+sys.exit(1 if failed else 0)
 """
 
 
@@ -68,11 +80,23 @@ def test_discovery_finds_cores():
     assert not [n for n in names if n.endswith('_node')]
 
 
-@pytest.mark.parametrize('module', core_modules())
-def test_core_module_imports_without_ros(module):
-    """Import one core module in a subprocess where rclpy cannot be imported."""
+def import_without_ros(modules):
+    """Import `modules` in a subprocess where ROS cannot be imported; return it."""
     roots = [str(ROOT / pkg) for pkg in PYTHON_PACKAGES]
-    proc = subprocess.run([sys.executable, '-c', BLOCKER, module, *roots],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT,
+    return subprocess.run([sys.executable, '-c', BLOCKER, ','.join(modules), *roots],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT,
                           stdin=subprocess.DEVNULL)
+
+
+def test_every_core_module_imports_without_ros():
+    """Import every core module in a subprocess where rclpy cannot be imported."""
+    proc = import_without_ros(core_modules())
     assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def test_the_blocker_names_a_module_that_imports_ros():
+    """The check can fail: a node module (it imports rclpy) is named with the reason."""
+    proc = import_without_ros(['dualstage_common.params', 'dualstage_bag.recorder_node'])
+    assert proc.returncode == 1
+    assert 'dualstage_bag.recorder_node: ImportError' in proc.stderr
+    assert 'dualstage_common.params' not in proc.stderr

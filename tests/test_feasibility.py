@@ -3,10 +3,12 @@
 import itertools
 
 from hypothesis import assume, given, settings, strategies as st
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
 
+from budget import examples
 from dualstage_common.plant_config import PlantConfig
 from dualstage_governor.feasibility import (AxisFeasibilityModel, box_within_limits,
                                             ChainChecker, intersample_margins, reachable,
@@ -94,7 +96,7 @@ def lp_reachable(model, x_prev, x_next):
     return True
 
 
-@settings(derandomize=True, max_examples=120, deadline=None)
+@settings(derandomize=True, max_examples=examples(120, 20), deadline=None)
 @given(p=st.floats(-0.2, 0.2), v=st.floats(-0.5, 0.5), u=st.floats(-0.6, 0.6),
        ep=st.floats(-2e-5, 2e-5), ev=st.floats(-2e-3, 2e-3))
 def test_vertex_test_agrees_with_linear_programming(model, p, v, u, ep, ev):
@@ -171,7 +173,7 @@ def chain_margin(models, rows):
     return min(out)
 
 
-@settings(derandomize=True, max_examples=150, deadline=None)
+@settings(derandomize=True, max_examples=examples(150, 20), deadline=None)
 @given(data=st.data())
 def test_chain_checker_agrees_with_the_per_vertex_test(data):
     damping = data.draw(st.floats(5.0, 400.0))

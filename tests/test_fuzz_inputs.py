@@ -12,12 +12,13 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 import numpy as np
 import yaml
 
+from budget import examples
 from dualstage_common.params import load_params_yaml, ParamError
 from dualstage_common.pattern import load_pattern_csv, Pattern, PatternError
 from dualstage_sim.scenario import Scenario
 
 REACH = (0.26, 0.26)
-FUZZ = settings(derandomize=True, max_examples=150, deadline=None,
+FUZZ = settings(derandomize=True, max_examples=examples(150, 25), deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
 

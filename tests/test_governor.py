@@ -3,9 +3,11 @@
 import math
 
 from hypothesis import assume, given, HealthCheck, settings, strategies as st
+
 import numpy as np
 import pytest
 
+from budget import examples
 from dualstage_common.horizon import EventKind, GovernorStatus
 from dualstage_common.params import ParamError
 from dualstage_common.pattern import Pattern, PatternError
@@ -410,7 +412,7 @@ def scenarios(draw):
     return plant, cfg, Pattern.from_points(pts, dwell)
 
 
-@settings(derandomize=True, max_examples=100, deadline=None,
+@settings(derandomize=True, max_examples=examples(100, 8), deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.large_base_example])
 @given(scenario=scenarios())
 def test_random_scenarios_are_feasible_and_finish(scenario):

@@ -3,9 +3,11 @@
 import math
 
 from hypothesis import given, settings, strategies as st
+
 import numpy as np
 import pytest
 
+from budget import examples
 from dualstage_common.plant_config import PlantConfig
 from dualstage_governor.profile import (_tick_aligned_phases, bang_bang_times, move_phases,
                                         nominal_reference, plan_reference, ref_limits,
@@ -54,7 +56,7 @@ def test_move_from_rest_has_the_times_of_eq_8(d):
     assert abs(v_end) < 1e-12
 
 
-@settings(derandomize=True, max_examples=300, deadline=None)
+@settings(derandomize=True, max_examples=examples(300, 50), deadline=None)
 @given(s0=st.floats(-0.1, 0.1), v0=st.floats(-1.0, 1.0), goal=st.floats(-0.1, 0.1),
        v_lim=st.floats(0.01, 3.0), a_acc=st.floats(0.1, 100.0), a_ratio=st.floats(1.0, 10.0),
        a_slow=st.sampled_from([0.0, 1e9]))
@@ -210,7 +212,7 @@ def on_tick(t_s, tick_s=TF):
     return abs(t_s / tick_s - round(t_s / tick_s)) <= 1e-9
 
 
-@settings(derandomize=True, max_examples=300, deadline=None)
+@settings(derandomize=True, max_examples=examples(300, 50), deadline=None)
 @given(s0=st.floats(-0.05, 0.05), v0=st.floats(-0.5, 0.5), goal=st.floats(-0.05, 0.05),
        v_lim=st.floats(0.02, 2.5), a_acc=st.floats(1.0, 100.0), a_ratio=st.floats(1.0, 3.0),
        t_start_ticks=st.integers(0, 30), t_frac=st.sampled_from([0.0, 0.37]))

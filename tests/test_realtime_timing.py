@@ -52,20 +52,24 @@ def test_tick_report_counts_deadlines_of_every_tick_and_period():
     json.dumps(r)  # serialisable
 
 
+@pytest.mark.process
 def test_child_cpu_time_is_read_and_kept_after_exit(tmp_path):
     if not os.path.exists('/proc/self/stat'):
         pytest.skip('no /proc')
     group = ProcessGroup(tmp_path)
+    # burns 0.3 s of CPU, then waits (for the stop's SIGINT) so that the reading below sees
+    # the child alive however slowly this process gets the CPU
     burn = 'import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\n' \
-           'time.sleep(0.3)\n'
+           'time.sleep(60)\n'
     child = group.start('burn', [sys.executable, '-c', burn])
     while child.popen.poll() is None and (child.read_cpu_s() or 0.0) < 0.25:
         pass
     assert child.cpu_s >= 0.25
-    group.stop([['burn']], int_timeout_s=2.0)
+    group.stop([['burn']], int_timeout_s=10.0)
     assert child.cpu_s >= 0.25  # still there after the exit
 
 
+@pytest.mark.process
 def test_child_gets_the_niceness_asked_for(tmp_path):
     group = ProcessGroup(tmp_path)
     child = group.start('nice', [sys.executable, '-c',
@@ -120,6 +124,7 @@ def test_rt_priority_goes_to_the_loop_processes_and_below_to_the_controllers(tmp
     assert [plan.nodes[0].rt_priority, plan.last.rt_priority] == [1, 5]
 
 
+@pytest.mark.process
 def test_supervisor_passes_the_rt_priority_in_the_child_environment(tmp_path):
     code = f'import os; print(os.environ.get({sched.RT_PRIORITY_ENV!r}, "none"))'
 

@@ -63,9 +63,15 @@ def recording(tmp_path):
 
 
 def options(*argv):
-    """Return parsed replay options."""
+    """
+    Return parsed replay options; --wait-acked 120 unless given (the end waits for the
+    acknowledgements by progress: a loaded machine may take longer than the default 2 s).
+    """
     from dualstage_bag.replay_node import build_parser
-    return build_parser().parse_args([*map(str, argv)])
+    argv = [*map(str, argv)]
+    if '--wait-acked' not in argv:
+        argv += ['--wait-acked', '120']
+    return build_parser().parse_args(argv)
 
 
 def deep(qos, depth=1000):
@@ -338,8 +344,7 @@ def test_replay_into_a_recorder_process_under_load_loses_nothing_or_reports_it(
                            env=recorder_env(), cwd=tmp_path)
     replay = None
     try:
-        replay = ReplayNode(options(long_recording, '--rate', 4, '--wait-acked', 120),
-                            context=ros_context)
+        replay = ReplayNode(options(long_recording, '--rate', 4), context=ros_context)
         recorder_matched(rec, names=tuple(summary.topics))()
         deadline = time.monotonic() + 120
         while not all(p.get_subscription_count() for p in replay.publishers_by_topic.values()):

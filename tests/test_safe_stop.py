@@ -3,9 +3,11 @@
 import math
 
 from hypothesis import given, settings, strategies as st
+
 import numpy as np
 import pytest
 
+from budget import examples
 from dualstage_common.plant_config import CoarseAxisConfig, FineAxisConfig
 from dualstage_fine.reference_hold import ReferenceHold
 from dualstage_sim.plants import CoarsePlant, FinePlant
@@ -26,7 +28,7 @@ fine_axes = st.builds(
     a_max_mps2=st.floats(50.0, 500.0))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(derandomize=True, max_examples=examples(150, 20), deadline=None)
 @given(coarse_axes, st.floats(-1.0, 1.0))
 def test_coarse_brake_stops_within_torque_limit_and_time_bound(axis, speed_share):
     v0 = speed_share * axis.v_max_mps
@@ -45,7 +47,7 @@ def test_coarse_brake_stops_within_torque_limit_and_time_bound(axis, speed_share
     assert plant.pos_m * v0 >= 0.0
 
 
-@settings(max_examples=60, deadline=None)
+@settings(derandomize=True, max_examples=examples(60, 10), deadline=None)
 @given(fine_axes, st.floats(-1.0, 1.0))
 def test_neutral_ramp_keeps_the_fine_plant_within_its_limits(axis, stroke_share):
     # From rest at any command within the stroke, the ramp brings the fine stage to 0 with
@@ -79,7 +81,7 @@ def test_fault_values_match_the_message():
         int(f) for f in Fault)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(derandomize=True, max_examples=examples(200, 25), deadline=None)
 @given(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(1.0, 200.0))
 def test_reference_hold_stops_within_the_reference_limits(vx, vy, a_max):
     start = (0.1, -0.2)
