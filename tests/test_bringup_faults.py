@@ -173,9 +173,12 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     assert (out / 'metrics.json').is_file()
 
 
-def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp_path):
-    from dualstage_bag.recorder_node import FLUSH_PERIOD_S, TIMER_PERIOD_S
+def test_recorder_sigkilled_in_the_graph_keeps_everything_it_had_flushed(tmp_path):
+    # What was durable before the kill (metadata.yaml, rewritten at each flush, says how many
+    # messages) reads back as a gap-free prefix. How much a kill loses in wall time (at most
+    # FLUSH_PERIOD_S + TIMER_PERIOD_S of traffic) is the machine's speed: bench/recorder.py.
     from dualstage_common import topics
+    from paced_publisher import durable_count
     out = tmp_path / 'out'
     # the probe joins once the run is on: the sim starts when the graph's own subscribers
     # (recorder included) listen, and must not count the probe as one of them
@@ -183,8 +186,8 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     probe = StateProbe()
     try:
         probe.wait_tick(KILL_TICK, run)
+        durable = durable_count(out / 'run')
         os.kill(run.pids['recorder'], signal.SIGKILL)
-        killed_at = time.monotonic()
         code = run.finish()
     finally:
         probe.close()
@@ -195,11 +198,4 @@ def test_recorder_sigkilled_in_the_graph_loses_at_most_the_last_flush_period(tmp
     # a prefix, nothing missing inside (a state the sim re-sent is recorded twice)
     steps = sorted({int(m.step) for t, m in msgs if t == topics.STATE})
     assert steps and steps == list(range(len(steps)))
-    last = steps[-1]
-    # what the recorder had received more than one flush period (plus its timer period and
-    # a scheduling allowance of 0.2 s on this shared machine) before the kill is on disk
-    lost_s = killed_at - probe.arrivals[last]
-    assert lost_s <= FLUSH_PERIOD_S + TIMER_PERIOD_S + 0.2, lost_s
-    durable = [i for i, t in probe.arrivals.items()
-               if t <= killed_at - (FLUSH_PERIOD_S + TIMER_PERIOD_S + 0.2)]
-    assert durable and max(durable) <= last
+    assert durable > 0 and len(msgs) >= durable

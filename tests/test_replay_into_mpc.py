@@ -67,21 +67,24 @@ def test_replay_into_fresh_mpc_reproduces_recorded_torques(rclpy_context, tmp_pa
     executor = SingleThreadedExecutor()
     for n in (mpc, sink):
         executor.add_node(n)
-    deadline = time.monotonic() + 10
+    # discovery is two-sided: wait until the publishers see the subscriptions and the
+    # subscriptions the publishers (by progress; the deadline only guards against a hang)
+    deadline = time.monotonic() + 120
     pubs = list(replay.publishers_by_topic.values()) + [mpc.cmd_pub]
-    while not all(p.get_subscription_count() for p in pubs):
+    subs = [s for s in mpc.subscriptions if s.topic_name in (topics.STATE, topics.COARSE_REF)]
+    subs += list(sink.subscriptions)
+    assert len(subs) == 3
+    while not (all(p.get_subscription_count() for p in pubs)
+               and all(s.get_publisher_count() for s in subs)):
         assert time.monotonic() < deadline, 'mpc did not match the replay publishers'
-        executor.spin_once(timeout_sec=0.02)
-    settle = time.monotonic() + 1.0   # discovery completes on the subscriber side too
-    while time.monotonic() < settle:
         executor.spin_once(timeout_sec=0.02)
     done = threading.Event()
     thread = threading.Thread(target=lambda: (replay.play(), done.set()), daemon=True)
     thread.start()
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120
     while (not done.is_set() or len(got) < len(recorded)) and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.01)
-    thread.join(timeout=5)
+    thread.join(timeout=60)
     executor.shutdown()
     replayed = [(m.step, m.torque_x_nm, m.torque_y_nm) for m in got]
     assert len(replayed) == len(recorded)
