@@ -9,11 +9,12 @@ malformed dict as an error; the others still run. Each section runs in a process
 (a fresh interpreter: nothing one section installs, such as signal handlers, reaches the
 next) under a wall-time bound (SECTION_TIMEOUT_S, scaled by --timeout-scale): a section that
 outlives it is stopped (SIGTERM to its process group, SIGKILL after STOP_GRACE_S) and
-reported as a timeout, so a run always completes. Each section's tables are printed (markdown) as soon
-as it is done, with a progress line (its wall time) on stderr; at the end a goals summary.
-Both result files are written atomically (temp file + rename, SIGINT/SIGTERM held off during
-the renames): an interrupted run leaves the previous results as they were. With --only, the
-other sections of an existing results.json in --out are kept (marked with their own date).
+reported as a timeout, so a run always completes. Each section's tables are printed
+(markdown) as soon as it is done, with a progress line (its wall time) on stderr; at the end
+a goals summary. Both result files are written atomically (temp file + rename,
+SIGINT/SIGTERM held off during the renames): an interrupted run leaves the previous results
+as they were. With --only, the other sections of an existing results.json in --out are kept
+(marked with their own date).
 
 Exit status: 0 when every section that exists ran (goals not met are measurements, not
 failures), 1 when a section failed or timed out, 2 on bad arguments, 130 when interrupted.

@@ -21,7 +21,8 @@ from dualstage_bringup.bringup_cli import ChildCommand, GraphPlan, Supervisor, T
 from dualstage_bringup.process_group import ProcessGroup
 
 ROOT = Path(__file__).resolve().parent.parent
-SIM_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
+SIM_PATHS = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag',
+                                     'dualstage_bringup')]
 pytestmark = pytest.mark.process
 INT_S = 3.0      # SIGINT -> SIGTERM: time for a polite child's handler on a loaded machine
 

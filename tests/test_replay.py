@@ -271,7 +271,8 @@ def test_cli_refuses_bad_options_and_answers_help(recording):
 
 def _env():
     import os
-    paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag', 'dualstage_bringup')]
+    paths = [str(ROOT / p) for p in ('dualstage_common', 'dualstage_sim', 'dualstage_bag',
+                                     'dualstage_bringup')]
     return dict(os.environ, PYTHONPATH=os.pathsep.join(
         [*paths, *filter(None, [os.environ.get('PYTHONPATH')])]))
 

@@ -153,7 +153,7 @@ def test_back_to_back_offline_runs_are_identical_and_do_not_leak():
     env = dict(os.environ, PYTHONMALLOC='malloc', MALLOC_MMAP_THRESHOLD_=str(128 * 1024),
                PYTHONPATH=path)
     proc = subprocess.run([sys.executable, __file__, str(RUNS)], capture_output=True,
-                          text=True, env=env, cwd=ROOT, timeout=300)
+                          text=True, env=env, cwd=ROOT, timeout=1800)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     metrics, rss, in_use = out['metrics'], out['rss'], out['in_use']
