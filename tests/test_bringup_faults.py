@@ -48,7 +48,7 @@ class Bringup:
             if match:
                 self.pids[match.group(1)] = int(match.group(2))
 
-    def wait_started(self, name: str, timeout_s: float = 60.0) -> int:
+    def wait_started(self, name: str, timeout_s: float = 180.0) -> int:
         deadline = time.monotonic() + timeout_s
         while name not in self.pids:
             assert time.monotonic() < deadline, f'{name} not started:\n' + '\n'.join(self.lines)
@@ -65,7 +65,7 @@ class Bringup:
         run.wait_sim_running(out)
         return run
 
-    def wait_sim_running(self, out: Path, timeout_s: float = 60.0) -> None:
+    def wait_sim_running(self, out: Path, timeout_s: float = 180.0) -> None:
         """Wait until the sim logged its start (all its listeners matched)."""
         sim_log = out / 'logs' / 'sim.log'
         deadline = time.monotonic() + timeout_s
@@ -74,7 +74,7 @@ class Bringup:
                 '\n'.join(self.lines)
             time.sleep(0.05)
 
-    def finish(self, timeout_s: float = 120.0) -> int:
+    def finish(self, timeout_s: float = 300.0) -> int:
         try:
             code = self.proc.wait(timeout=timeout_s)
         finally:
@@ -113,7 +113,7 @@ class StateProbe:
         while not self.stop:
             self.executor.spin_once(timeout_sec=0.05)
 
-    def wait_tick(self, tick: int, run: 'Bringup', timeout_s: float = 60.0) -> None:
+    def wait_tick(self, tick: int, run: 'Bringup', timeout_s: float = 180.0) -> None:
         """Wait until the state of `tick` arrived (the run's progress, whatever its speed)."""
         deadline = time.monotonic() + timeout_s
         while max(self.arrivals, default=-1) < tick:

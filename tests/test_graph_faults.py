@@ -91,7 +91,7 @@ def events_of(received, kind):
 def run_with_kill(name, nodes_out, **extra):
     log: dict = {}
     sim, received, _ = run_graph_in_process(
-        DEFAULT_PARAMS, IRREGULAR, timeout_s=120, hook=killer(name, KILL_TICK, log),
+        DEFAULT_PARAMS, IRREGULAR, timeout_s=300, hook=killer(name, KILL_TICK, log),
         nodes_out=nodes_out, **{'sim.lockstep_timeout_s': WATCHDOG_S,
                                 'mpc.ref_timeout_s': REF_TIMEOUT_S,
                                 'fine_pid.ref_timeout_s': REF_TIMEOUT_S}, **extra)

@@ -54,7 +54,10 @@ def compare(scenario, pattern, offline, sim, received):
 
 @pytest.mark.slow
 def test_lockstep_graph_reproduces_simulate_on_default_scenario(rclpy_context):
-    scenario, pattern, offline, sim, received, wall = offline_and_graph(GRID, rclpy_context)
+    # The EventsExecutor runs the grid about 4x faster than the SingleThreadedExecutor (38 s
+    # under load); both executors reproduce simulate on the irregular pattern below.
+    scenario, pattern, offline, sim, received, wall = offline_and_graph(GRID, rclpy_context,
+                                                                        'events')
     metrics = compare(scenario, pattern, offline, sim, received)
     assert metrics['points_reached'] == metrics['points_total']
 

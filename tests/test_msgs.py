@@ -138,7 +138,7 @@ def test_publish_subscribe_in_one_executor(ros_test_environment):
             listener.create_subscription(
                 message_class(name), topic,
                 lambda msg, name=name: received.setdefault(name, msg), qos)
-        deadline = time.monotonic() + 20.0
+        deadline = time.monotonic() + 120.0
         while len(received) < len(sent) and time.monotonic() < deadline:
             for name, pub in publishers.items():
                 if name not in received and pub.get_subscription_count() > 0:

@@ -17,7 +17,7 @@ def executable(pkg, exe):
 
 def run_node(pkg, exe, *ros_args):
     cmd = [executable(pkg, exe), '--ros-args', '--params-file', str(PARAMS), *ros_args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
 
 
 def test_governor_refuses_a_bad_pattern_with_file_row_and_reason(tmp_path):

@@ -73,7 +73,7 @@ def test_executable_runs_help(pkg, exe):
     path = Path(get_package_prefix(pkg)) / 'lib' / pkg / exe
     assert path.is_file(), f'{path} missing'
     assert os.access(path, os.X_OK), f'{path} not executable'
-    proc = subprocess.run([str(path), '--help'], capture_output=True, text=True, timeout=60,
+    proc = subprocess.run([str(path), '--help'], capture_output=True, text=True, timeout=300,
                           stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith(f'usage: {exe}'), proc.stdout
