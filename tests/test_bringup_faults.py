@@ -19,7 +19,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS = ROOT / 'config' / 'default.yaml'
 PATTERN = ROOT / 'config' / 'patterns' / 'irregular.csv'
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.process]
 
 # Kill at the state of this tick: 1.5 s into the irregular pattern (3.85 s long), both stages
 # moving; by progress, not by wall time (the graph's speed depends on the machine's load).

@@ -66,6 +66,7 @@ def test_package_in_ament_index_of_workspace(pkg):
 
 
 @pytest.mark.ros
+@pytest.mark.process
 @pytest.mark.parametrize('pkg,exe', EXECUTABLES, ids=[f'{p}/{e}' for p, e in EXECUTABLES])
 def test_executable_runs_help(pkg, exe):
     """<prefix>/lib/<pkg>/<exe> exists, is executable and answers --help with exit 0."""

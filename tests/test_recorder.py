@@ -219,6 +219,7 @@ def test_undecodable_stamp_falls_back_to_the_last_stamp(tmp_path, ros_context):
 EXECUTORS = ('single', 'events')
 
 
+@pytest.mark.process
 @pytest.mark.slow
 @pytest.mark.parametrize('executor_kind', EXECUTORS)
 def test_records_a_4000_messages_per_second_stream_or_counts_what_it_lost(tmp_path, ros_context,
@@ -270,6 +271,7 @@ def test_records_a_4000_messages_per_second_stream_or_counts_what_it_lost(tmp_pa
     assert bag_reader.bag_summary(tmp_path / 'run').message_count == report['written_total']
 
 
+@pytest.mark.process
 def test_lost_steps_are_reported_in_the_table_counts_and_exit_status(tmp_path):
     """A stream with steps missing upstream: LOST line, lost column, counts.json, exit 3."""
     from dualstage_common import topics
@@ -310,6 +312,7 @@ def test_lost_steps_are_reported_in_the_table_counts_and_exit_status(tmp_path):
     assert lost_column and lost_column[0].split()[-1] == '3'
 
 
+@pytest.mark.process
 @pytest.mark.slow
 @pytest.mark.parametrize('executor_kind', EXECUTORS)
 def test_sigkilled_recorder_leaves_a_readable_file_up_to_the_last_flush(tmp_path,
@@ -368,6 +371,7 @@ def test_sigkilled_recorder_leaves_a_readable_file_up_to_the_last_flush(tmp_path
         assert sum(1 for _ in reader.messages()) == len(messages)
 
 
+@pytest.mark.process
 def test_clean_sigterm_and_sigint_lose_nothing(tmp_path):
     """SIGTERM (and SIGINT) close the recording: complete file, counts printed and saved."""
     from dualstage_bag.recorder_node import counts_path
@@ -398,6 +402,7 @@ def test_clean_sigterm_and_sigint_lose_nothing(tmp_path):
         assert summary.complete and summary.message_count == sent
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_sigkill_under_continuous_traffic_keeps_what_was_flushed(tmp_path):
     """

@@ -321,6 +321,7 @@ def long_recording(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_replay_into_a_recorder_process_under_load_loses_nothing_or_reports_it(
         long_recording, ros_context, tmp_path):
     """

@@ -146,6 +146,7 @@ def soak_offline(runs: int) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 @pytest.mark.skipif(not Path('/proc/self/status').exists(), reason='needs Linux /proc')
 @pytest.mark.skipif(not _has_glibc_mallinfo2(), reason='needs glibc >= 2.33 (mallinfo2)')
 def test_back_to_back_offline_runs_are_identical_and_do_not_leak():
