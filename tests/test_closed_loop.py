@@ -104,15 +104,15 @@ def test_default_scenario_keeps_the_paper_regime(grid_run):
 def test_loop_order_and_hold(irregular_run, scenario):
     traj = irregular_run.trajectory
     nf = scenario.plant.timing.nf
-    steps = len(traj['step_k'])
-    assert len(traj['t_s']) == steps * nf
-    np.testing.assert_array_equal(traj['step_k'], np.arange(steps))
-    torque = traj['torque_nm'].reshape(steps, nf, 2)
+    steps = len(traj.step_k)
+    assert len(traj.t_s) == steps * nf
+    np.testing.assert_array_equal(traj.step_k, np.arange(steps))
+    torque = traj.torque_nm.reshape(steps, nf, 2)
     assert np.all(torque == torque[:, :1, :])          # torque held over each period (ZOH)
     # The run starts at rest on P(0), the beam on it, and ends FINISHED on the last target.
-    np.testing.assert_array_equal(traj['coarse_pos_m'][0], traj['targets_m'][0])
-    assert traj['governor_status'][-1] == int(GovernorStatus.FINISHED)
-    np.testing.assert_allclose(traj['ref_pos_m'][-1], traj['targets_m'][-1], atol=1e-12)
+    np.testing.assert_array_equal(traj.coarse_pos_m[0], traj.targets_m[0])
+    assert traj.governor_status[-1] == int(GovernorStatus.FINISHED)
+    np.testing.assert_allclose(traj.ref_pos_m[-1], traj.targets_m[-1], atol=1e-12)
 
 
 def test_without_governor_the_fine_stroke_is_exceeded(scenario):
@@ -132,14 +132,14 @@ def exact_qp_run(scenario):
 
 def _decimated(traj, nf):
     keys = ('ref_pos_m', 'coarse_pos_m', 'coarse_vel_mps', 'fine_pos_m', 'torque_nm')
-    return {k: traj[k][::nf] for k in keys}
+    return {k: getattr(traj, k)[::nf] for k in keys}
 
 
 def test_regression_against_stored_trajectory(exact_qp_run, scenario):
     nf = scenario.plant.timing.nf
     now = _decimated(exact_qp_run.trajectory, nf)
     now['inspection_time_s'] = np.array(exact_qp_run.metrics['inspection_time_s'])
-    now['governor_status'] = exact_qp_run.trajectory['governor_status']
+    now['governor_status'] = exact_qp_run.trajectory.governor_status
     if os.environ.get('DUALSTAGE_REGEN') == '1':
         REGRESSION.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(REGRESSION, **now)
@@ -166,8 +166,8 @@ def test_regression_tolerances_see_the_smallest_change(exact_qp_run, scenario):
                                 mpc=dataclasses.replace(scenario.mpc, **EXACT_QP))
     changed = run(exact, exact.load_pattern(IRREGULAR), progress=False)
     nf = scenario.plant.timing.nf
-    moved = np.abs(changed.trajectory['fine_pos_m'][::nf]
-                   - exact_qp_run.trajectory['fine_pos_m'][::nf]).max()
+    moved = np.abs(changed.trajectory.fine_pos_m[::nf]
+                   - exact_qp_run.trajectory.fine_pos_m[::nf]).max()
     assert moved > 100 * POS_ATOL_M
 
 
@@ -180,7 +180,7 @@ def test_simulate_and_report_clis(tmp_path, capsys):
     assert '"inspection_time_s"' in printed
     assert (out / 'metrics.json').exists() and (out / 'trajectory.npz').exists()
     traj = load_trajectory(out)
-    assert traj['coarse_pos_m'].shape[1] == 2
+    assert traj.coarse_pos_m.shape[1] == 2
     assert report_main([str(out), '--out', str(tmp_path / 'rep')]) == 0
     pngs = sorted(p.name for p in (tmp_path / 'rep').glob('*.png'))
     assert pngs == ['coarse_limits_x.png', 'coarse_limits_y.png', 'fine_stroke.png',

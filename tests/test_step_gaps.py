@@ -8,13 +8,15 @@ from hypothesis import given, settings, strategies as st
 from dualstage_bag.step_gaps import message_step, StepGaps
 
 
-def cdr(step, frame_id=b'', encapsulation=0x0001, tail=b'\x00' * 16):
-    """Return a hand-built CDR message: Header (stamp, frame_id), then uint64 step."""
+def cdr(step, frame_id=b'', encapsulation=0x0001, run_id=b'run-1', tail=b'\x00' * 16):
+    """Return a hand-built CDR message: Header (stamp, frame_id), run_id, uint64 step."""
     little = encapsulation in (0x0001, 0x0007)
     align = 8 if encapsulation in (0x0000, 0x0001) else 4
     e = '<' if little else '>'
-    body = struct.pack(e + 'iI', 5, 7) + struct.pack(e + 'I', len(frame_id) + 1)
-    body += frame_id + b'\x00'
+    body = struct.pack(e + 'iI', 5, 7)
+    for text in (frame_id, run_id):
+        body += b'\xee' * (-len(body) % 4)
+        body += struct.pack(e + 'I', len(text) + 1) + text + b'\x00'
     body += b'\xee' * (-len(body) % align)     # padding (any bytes)
     body += struct.pack(e + 'Q', step) + tail
     return struct.pack('>H', encapsulation) + b'\x00\x00' + body
@@ -23,8 +25,9 @@ def cdr(step, frame_id=b'', encapsulation=0x0001, tail=b'\x00' * 16):
 def test_step_is_read_for_every_encoding_and_frame_id_length():
     for encapsulation in (0x0000, 0x0001, 0x0006, 0x0007):
         for frame_id in (b'', b'a', b'abc', b'abcd', b'table', b'abcdefghijk'):
-            data = cdr(2**40 + 17, frame_id, encapsulation)
-            assert message_step(data) == 2**40 + 17, (encapsulation, frame_id)
+            for run_id in (b'', b'r', b'run-20261217-1a2b3c4d'):
+                data = cdr(2**40 + 17, frame_id, encapsulation, run_id)
+                assert message_step(data) == 2**40 + 17, (encapsulation, frame_id, run_id)
 
 
 def test_unreadable_messages_give_none():
@@ -35,6 +38,7 @@ def test_unreadable_messages_give_none():
     huge = bytearray(cdr(3))
     huge[12:16] = struct.pack('<I', 10**6)                   # frame_id longer than the data
     assert message_step(bytes(huge)) is None
+    assert message_step(cdr(3, run_id=b'x' * 40)[:40]) is None   # cut inside run_id
 
 
 def test_consecutive_steps_with_duplicates_lose_nothing():

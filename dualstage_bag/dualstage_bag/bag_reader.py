@@ -15,6 +15,9 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 import yaml
 
+from dualstage_common.input_files import (BAG_METADATA_MAX_BYTES, InputFileError,
+                                          read_input_file, safe_load_no_aliases)
+
 from .bag_writer import (BagWriter, dump_metadata_yaml, METADATA_FILE, METADATA_RECORD_KEY,
                          METADATA_RECORD_NAME, rosbag2_metadata, write_text_atomic)
 
@@ -103,12 +106,14 @@ def resolve_mcap(path: PathLike) -> Path:
     meta = path / METADATA_FILE
     if meta.is_file():
         try:
-            info = yaml.safe_load(meta.read_text(encoding='utf-8'))
+            info = safe_load_no_aliases(read_input_file(
+                meta, max_bytes=BAG_METADATA_MAX_BYTES, what='bag metadata').decode('utf-8'))
             names = info['rosbag2_bagfile_information']['relative_file_paths']
             if names and (path / Path(names[0]).name).is_file():
                 return path / Path(names[0]).name
-        except (OSError, KeyError, TypeError, yaml.YAMLError):
-            pass
+        except (InputFileError, UnicodeDecodeError, KeyError, TypeError, IndexError,
+                yaml.YAMLError):
+            pass  # a broken metadata.yaml: look for the .mcap itself
     files = sorted(path.glob('*.mcap'))
     if len(files) != 1:
         raise FileNotFoundError(f'{path}: expected one .mcap file, found {len(files)}')
@@ -213,9 +218,9 @@ def _distro_of(metadata: Iterable[Metadata]) -> str:
     for record in metadata:
         if record.name == METADATA_RECORD_NAME and METADATA_RECORD_KEY in record.metadata:
             try:
-                info = yaml.safe_load(record.metadata[METADATA_RECORD_KEY]) or {}
+                info = safe_load_no_aliases(record.metadata[METADATA_RECORD_KEY]) or {}
                 return str(info.get('ros_distro', '') or '')
-            except yaml.YAMLError:
+            except (yaml.YAMLError, AttributeError):
                 return ''
     return ''
 
@@ -369,15 +374,23 @@ def repair(path: PathLike, *, keep_original: bool = True) -> ReadReport:
     if tmp.exists():
         tmp.unlink()
     channels = list(_iter_channels(mcap))
-    with BagWriter(tmp, flush_period_s=3600.0) as writer:
-        for schema, channel, _ in channels:
-            writer.add_topic(channel.topic, schema.name if schema else '',
-                             qos=channel.metadata.get('offered_qos_profiles', ''),
-                             definition=schema.data.decode('utf-8') if schema else '',
-                             type_hash=channel.metadata.get('topic_type_hash', ''))
-        for _, channel, message in _iter_records(mcap, None, report):
-            writer.write(channel.topic, message.data, message.log_time,
-                         publish_time_ns=message.publish_time, sequence=message.sequence)
+    try:
+        with BagWriter(tmp, flush_period_s=3600.0) as writer:
+            for schema, channel, _ in channels:
+                writer.add_topic(channel.topic, schema.name if schema else '',
+                                 qos=channel.metadata.get('offered_qos_profiles', ''),
+                                 definition=schema.data.decode('utf-8') if schema else '',
+                                 type_hash=channel.metadata.get('topic_type_hash', ''))
+            for _, channel, message in _iter_records(mcap, None, report):
+                writer.write(channel.topic, message.data, message.log_time,
+                             publish_time_ns=message.publish_time, sequence=message.sequence)
+    except BaseException:
+        # a full disk (BagWriteError) or anything else: the original stays as it was
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
     if keep_original:
         os.replace(mcap, mcap.with_name(mcap.name + '.truncated'))
     os.replace(tmp, mcap)

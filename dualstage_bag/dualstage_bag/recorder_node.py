@@ -19,12 +19,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_support import qos_for
-from dualstage_bag.bag_writer import BagWriter
+from dualstage_common.run_scope import cdr_run_id, validate_run_id
+from dualstage_bag.bag_writer import BagWriteError, BagWriter, write_text_atomic
 from dualstage_bag.msg_definitions import full_definition
 from dualstage_bag.qos_profiles import QosProfile
 from dualstage_bag.step_gaps import message_step, StepGaps
@@ -48,10 +49,18 @@ DEFAULT_GRACE_S = 1.0
 DRAIN_QUIET_S = 0.2
 DRAIN_MAX_S = 10.0
 COUNTS_SUFFIX = '.counts.json'
+# --status FILE: a small JSON the recorder replaces (atomically) every STATUS_PERIOD_S while
+# anything changed: ready, publishers matched per topic, messages per topic, the run's sim
+# time (last /dualstage/state stamp), targets reached, the end event. bringup reads it
+# instead of the recorder's log lines.
+STATUS_PERIOD_S = 0.25
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
-EXIT_LOST = 3             # the recording is complete and closed, but messages were lost
+# A write to the recording failed (disk full, I/O error): the recording stopped at the first
+# failed write, the bag was closed with what was durable (README "What bad input gets").
+EXIT_WRITE_FAILED = 3
+EXIT_LOST = 4             # the recording is complete and closed, but messages were lost
 
 # Lost-message detection (step_gaps.StepGaps): every dualstage message carries a `step`.
 # These publishers publish every step in both modes (the sim's state at every tick, the
@@ -59,7 +68,8 @@ EXIT_LOST = 3             # the recording is complete and closed, but messages w
 # is a lost message. The commands answer every state in lockstep only (in realtime the fine
 # node computes only the newest state): their gaps are lost messages only with
 # --check-commands (lockstep runs), else they are reported as skipped steps. Events carry
-# the coarse step of their occasion and are not consecutive.
+# the coarse step of their occasion and are not consecutive. Messages of another run
+# (foreign) are not counted.
 CONSECUTIVE_TOPICS = (topics.STATE, topics.REF, topics.COARSE_REF)
 COMMAND_TOPICS = (topics.COARSE_CMD, topics.FINE_CMD)
 STEPPED_TOPICS = CONSECUTIVE_TOPICS + COMMAND_TOPICS
@@ -71,6 +81,7 @@ PATTERN_ATTACHMENT = 'pattern.csv'
 ATTACHMENT_MEDIA_TYPES = {'.yaml': 'application/yaml', '.csv': 'text/csv'}
 
 # GovernorEvent kinds that end a run (dualstage_common.horizon.EventKind).
+KIND_TARGET_REACHED = 2
 KIND_FINISHED = 3
 KIND_STALLED = 4
 KIND_ABORTED = 6          # published by the sim after a safe stop
@@ -149,7 +160,9 @@ class RecorderNode(Node):
                  grace_s: float = DEFAULT_GRACE_S, queue_depth: int = DEFAULT_QUEUE_DEPTH,
                  flush_period_s: float = FLUSH_PERIOD_S, compression: str = 'auto',
                  attachments: Optional[Dict[str, str]] = None,
-                 announce: bool = False, check_commands: bool = False,
+                 announce: bool = False, run_id: Optional[str] = None,
+                 status_file: Optional[str] = None, end_note: Optional[str] = None,
+                 check_commands: bool = False,
                  monotonic: Callable[[], float] = time.monotonic, **kwargs):
         super().__init__('recorder', **kwargs)
         self.declare_parameter('output', 'out/run', ParameterDescriptor(
@@ -161,6 +174,17 @@ class RecorderNode(Node):
         if queue_depth < 1:
             raise ValueError(f'queue_depth must be >= 1, got {queue_depth}')
         self.stop_on_finished = bool(stop_on_finished)
+        self.run_id = validate_run_id(run_id) if run_id is not None else None
+        self.foreign: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.status_file = Path(status_file) if status_file else None
+        self.end_note = Path(end_note) if end_note else None
+        self.end_event: Optional[Dict[str, object]] = None
+        self.targets_reached = 0
+        self.last_state_ns: Optional[int] = None
+        self.newest_ns: Optional[int] = None     # the latest log time written, any topic
+        self._status_dirty = True
+        self._status_at = 0.0
+        self._status_n = -1                         # messages received at the last write
         self.grace_s = float(grace_s)
         self.announce = bool(announce)
         self.received: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
@@ -176,6 +200,8 @@ class RecorderNode(Node):
         self._matched: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self._counts: Optional[Dict[str, int]] = None
         self._last_stamp: Optional[int] = None
+        self.write_failure: Optional[BagWriteError] = None
+        self.counts_written = True  # False once the counts JSON could not be written
         self.writer = BagWriter(self.out, flush_period_s=flush_period_s,
                                 compression=compression,
                                 custom_data={'recorder': 'dualstage_bag recorder'})
@@ -189,7 +215,7 @@ class RecorderNode(Node):
         for topic, type_name in topics.TOPIC_TYPES.items():
             qos = qos_for(topic)
             self.writer.add_topic(topic, type_name, qos=offered_qos(qos),
-                                  definition=full_definition(type_name, qualified_names=True))
+                                  definition=full_definition(type_name))
             sub_qos = qos_for(topic)
             sub_qos.depth = max(int(qos.depth), int(queue_depth))
             callbacks = SubscriptionEventCallbacks(
@@ -200,6 +226,7 @@ class RecorderNode(Node):
         # Wall-clock timers: under use_sim_time a ROS-time timer stops with /clock.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.flush_timer = self.create_timer(TIMER_PERIOD_S, self._on_timer, clock=steady)
+        self._write_status()
         if self.announce:
             print(f'recorder: recording to {self.writer.mcap_path}', flush=True)
             print('recorder: ready', flush=True)
@@ -211,8 +238,13 @@ class RecorderNode(Node):
         clock_now = self.get_clock().now
         is_events = topic == topics.EVENTS
         steps = self.steps[topic].add if topic in self.steps else None
+        is_state = topic == topics.STATE
+        run_id = self.run_id
 
         def on_message(data: bytes) -> None:
+            if run_id is not None and cdr_run_id(data) != run_id:
+                self.foreign[topic] += 1   # another graph on this domain: not this run's bag
+                return
             received[topic] += 1
             if steps is not None:
                 steps(message_step(data))
@@ -223,29 +255,46 @@ class RecorderNode(Node):
                     0, clock_now().nanoseconds)
             else:
                 self._last_stamp = stamp
+            if self.write_failure is not None:
+                self.write_errors[topic] += 1
+                return
             try:
                 write(topic, data, stamp)
+            except BagWriteError as exc:
+                self.write_errors[topic] += 1
+                self._on_write_failed(exc)
+                return
             except (ValueError, KeyError, OSError) as exc:
                 self.write_errors[topic] += 1
                 self.get_logger().error(f'{topic}: message not written: {exc}')
                 return
+            if self.newest_ns is None or stamp > self.newest_ns:
+                self.newest_ns = stamp
+            if is_state:
+                self.last_state_ns = stamp
             if is_events:
                 self._on_event(data)
 
         return on_message
 
     def _on_event(self, data: bytes) -> None:
-        if self.finished_kind is not None:
-            return
+        self._status_dirty = True
         try:
             event = deserialize_message(data, message_class(topics.TOPIC_TYPES[topics.EVENTS]))
         except Exception as exc:  # noqa: BLE001 - a bad event must not stop the recording
             self.get_logger().warning(f'cannot decode a GovernorEvent: {exc}')
             return
+        if event.kind == KIND_TARGET_REACHED:
+            self.targets_reached += 1
+        if self.finished_kind is not None:
+            return
         if event.kind in END_KIND_NAMES:
             self.finished_kind = int(event.kind)
             self._finished_at = self._monotonic()
             name = END_KIND_NAMES[event.kind]
+            self.end_event = {
+                'kind': name, 'step': int(event.step), 'cause': event.cause,
+                'sim_time_s': event.header.stamp.sec + event.header.stamp.nanosec * 1e-9}
             if self.announce:
                 print(f'recorder: run {name} at sim time '
                       f'{event.header.stamp.sec + event.header.stamp.nanosec * 1e-9:.6f} s',
@@ -254,15 +303,98 @@ class RecorderNode(Node):
     def _on_lost(self, topic: str, status) -> None:
         self.lost[topic] = int(status.total_count)
 
+    def _on_write_failed(self, exc: BagWriteError) -> None:
+        """Stop at the first write error: one error line; main() closes the bag and exits 3."""
+        if self.write_failure is not None:
+            return
+        self.write_failure = exc
+        self.get_logger().error(f'recording stopped: {exc}')
+
     def _on_timer(self) -> None:
         if not self.writer.closed:
-            self.writer.maybe_flush()
-        if self.announce:
-            for topic, sub in zip(topics.TOPIC_TYPES, self.subs):
-                count = sub.get_publisher_count()
-                if count != self._matched[topic]:
-                    self._matched[topic] = count
+            try:
+                self.writer.maybe_flush()
+            except BagWriteError as exc:
+                self._on_write_failed(exc)
+        for topic, sub in zip(topics.TOPIC_TYPES, self.subs):
+            count = sub.get_publisher_count()
+            if count != self._matched[topic]:
+                self._matched[topic] = count
+                self._status_dirty = True
+                if self.announce:
                     print(f'recorder: matched {topic} ({count} publishers)', flush=True)
+        now = time.monotonic()
+        if now - self._status_at >= STATUS_PERIOD_S:
+            self._status_at = now
+            self._write_status()
+
+    def status(self) -> Dict[str, object]:
+        """Return what the status file says (see STATUS_PERIOD_S)."""
+        return {
+            'ready': True,
+            'run_id': self.run_id,
+            'matched': dict(self._matched),
+            'received': dict(self.received),
+            'foreign': dict(self.foreign),
+            'sim_time_s': None if self.last_state_ns is None else self.last_state_ns * 1e-9,
+            'targets_reached': self.targets_reached,
+            'end': self.end_event,
+            'write_failure': None if self.write_failure is None else str(self.write_failure),
+            'closed': self._counts is not None,
+        }
+
+    def _write_status(self, force: bool = False) -> None:
+        """Replace the status file if anything changed (every call when forced)."""
+        if self.status_file is None:
+            return
+        received = sum(self.received.values())
+        if not (force or self._status_dirty or received != self._status_n):
+            return
+        self._status_n = received
+        self._status_dirty = False
+        try:
+            write_text_atomic(self.status_file, json.dumps(self.status()) + '\n')
+        except OSError as exc:
+            self.get_logger().warning(f'cannot write {self.status_file}: {exc}')
+
+    def write_end_note(self) -> Optional[str]:
+        """
+        If bringup left an end note (the sim died without an end event), record it as ABORTED.
+
+        The note (JSON: cause, optional step) is written by bringup before it stops the
+        recorder; the event goes into the bag only, never onto the topic, stamped 1 ns after
+        the newest message recorded (the governor stamps its events a period ahead of the
+        state), so that it is the bag's last message. Return the cause written, or None.
+        """
+        if self.end_note is None or self.finished_kind is not None or \
+                not self.end_note.is_file() or self.write_failure is not None:
+            return None
+        try:
+            note = json.loads(self.end_note.read_text(encoding='utf-8'))
+            cause = str(note['cause'])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            self.get_logger().warning(f'unreadable end note {self.end_note}: {exc}')
+            return None
+        event_type = message_class(topics.TOPIC_TYPES[topics.EVENTS])
+        event = event_type()
+        stamp_ns = 0 if self.newest_ns is None else self.newest_ns + 1
+        event.header.stamp.sec, event.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        event.run_id = self.run_id or ''
+        event.step = int(note.get('step', 0))
+        event.kind = KIND_ABORTED
+        event.target_index = -1
+        event.speed_scale = 0.0
+        event.cause = cause
+        data = serialize_message(event)
+        self.received[topics.EVENTS] += 1
+        try:
+            self._write(topics.EVENTS, data, stamp_ns)
+        except (OSError, ValueError) as exc:
+            self.write_errors[topics.EVENTS] += 1
+            self.get_logger().error(f'end note not written: {exc}')
+            return None
+        self._on_event(data)
+        return cause
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -280,10 +412,21 @@ class RecorderNode(Node):
         return max(gaps, self.lost[topic])
 
     def close(self) -> Dict[str, object]:
-        """Close the recording (summary, footer) once; write and return the counts report."""
+        """
+        Close the recording (summary, footer) once; write and return the counts report.
+
+        If the writer cannot close it (disk full), the report says complete: false and the
+        error; the bag is then one for `reindex` (bringup runs it).
+        """
+        close_error = None
         if self._counts is None:
             self.flush_timer.cancel()
-            self._counts = self.writer.close()
+            self.write_end_note()
+            try:
+                self._counts = self.writer.close()
+            except BagWriteError as exc:
+                self._on_write_failed(exc)
+                self._counts = self.writer.durable_counts
         written = self._counts
         rows = {}
         for topic in topics.TOPIC_TYPES:
@@ -294,6 +437,7 @@ class RecorderNode(Node):
                 'write_errors': self.write_errors[topic],
                 'stamp_fallbacks': self.stamp_fallbacks[topic],
                 'lost_reported': self.lost[topic],
+                'foreign': self.foreign[topic],
             }
             if topic in self.steps:
                 row['steps_checked'] = topic in self.checked_topics
@@ -303,8 +447,11 @@ class RecorderNode(Node):
         report = {
             'bag': str(self.out),
             'mcap': str(self.writer.mcap_path),
-            'complete': True,
+            'complete': self.writer.complete,
+            'write_error': None if self.write_failure is None else str(self.write_failure),
+            'run_id': self.run_id,
             'finished': END_KIND_NAMES.get(self.finished_kind),
+            'end': self.end_event,
             'wall_time_s': round(self._monotonic() - self._started, 3),
             'received_total': sum(self.received.values()),
             'written_total': sum(written.values()),
@@ -313,10 +460,24 @@ class RecorderNode(Node):
             'topics': rows,
         }
         path = counts_path(self.out)
-        tmp = path.with_name(path.name + '.tmp')
-        tmp.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
-        os.replace(tmp, path)
+        try:
+            write_text_atomic(path, json.dumps(report, indent=2) + '\n')
+        except OSError as exc:
+            self.get_logger().warning(f'counts not written: {BagWriteError(path, exc)}')
+            self.counts_written = False
+        self._write_status(force=True)
         return report
+
+
+def write_failure_note(writer: BagWriter) -> str:
+    """Return the line that says what a recording stopped by a write error holds."""
+    kept = sum(writer.durable_counts.values())
+    if writer.complete:
+        return (f'recorder: {writer.mcap_path} is closed with the {kept} messages of its '
+                f'complete chunks (exit {EXIT_WRITE_FAILED}: write error)')
+    return (f'recorder: {writer.mcap_path} holds {kept} messages in complete chunks but no '
+            f'summary (no space for it): `ros2 run dualstage_bag reindex {writer.mcap_path}` '
+            f'completes it once there is space (exit {EXIT_WRITE_FAILED}: write error)')
 
 
 def format_counts(report: Dict[str, object]) -> str:
@@ -365,6 +526,15 @@ def build_parser() -> argparse.ArgumentParser:
                         f'{PARAMS_ATTACHMENT} (for report)')
     parser.add_argument('--pattern', default=None, metavar='FILE',
                         help=f'pattern CSV of the run, stored as attachment {PATTERN_ATTACHMENT}')
+    parser.add_argument('--run-id', default=None, metavar='ID',
+                        help='record only the messages of this run (their run_id field); '
+                        'others are counted as foreign (default: record every run)')
+    parser.add_argument('--status', default=None, metavar='FILE',
+                        help=f'keep a small status JSON there, replaced every '
+                        f'{STATUS_PERIOD_S} s (ready, matched, counts, sim time, end event)')
+    parser.add_argument('--end-note', default=None, metavar='FILE',
+                        help='at the end, if this JSON file exists ({"cause": ...}) and no end '
+                        'event was recorded, record an ABORTED event with that cause')
     parser.add_argument('--compression', choices=('auto', 'zstd', 'lz4', 'none'),
                         default='auto', help='MCAP chunk compression (default: %(default)s)')
     parser.add_argument('--check-commands', action='store_true',
@@ -417,6 +587,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
     rclpy's own signal handlers are off: the first SIGINT or SIGTERM only sets a flag, the spin
     loop (0.1 s wake-ups) then closes the recording, prints and writes the counts, and exits 0.
+    The first failed write to the bag (disk full) ends the loop the same way, and the status
+    is EXIT_WRITE_FAILED (3).
     """
     options, ros_argv = parse_args(build_parser(), args)
     stop = {'signal': None}
@@ -437,16 +609,22 @@ def main(args: Sequence[str] | None = None) -> int:
             node = RecorderNode(options.out, stop_on_finished=options.stop_on_finished,
                                 grace_s=options.grace, queue_depth=options.queue_depth,
                                 compression=options.compression, announce=True,
-                                attachments=_attachments(options),
+                                attachments=_attachments(options), run_id=options.run_id,
+                                status_file=options.status, end_note=options.end_note,
                                 check_commands=options.check_commands, context=context)
+        except BagWriteError as exc:
+            print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
+            return EXIT_WRITE_FAILED
         except (ValueError, FileExistsError, OSError, LookupError) as exc:
             print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
             return EXIT_USAGE
         executor = make_executor(options.executor, context)
         executor.add_node(node)
-        while stop['signal'] is None and not node.done and context.ok():
+        while (stop['signal'] is None and not node.done and node.write_failure is None
+               and context.ok()):
             executor.spin_once(timeout_sec=TIMER_PERIOD_S)
         reason = ('end of run' if node.done else
+                  'write error' if node.write_failure is not None else
                   f'signal {signal.Signals(stop["signal"]).name}' if stop['signal'] else
                   'ROS shutdown')
         print(f'recorder: stopping ({reason})', flush=True)
@@ -458,14 +636,21 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         if node is not None:
             report = node.close()
+            if not report['complete'] and node.write_failure is None:
+                status = EXIT_ERROR
+                print('recorder: error: the recording is incomplete; `reindex` makes it '
+                      'readable', file=sys.stderr, flush=True)
             print(format_counts(report), flush=True)
             losses = format_losses(report)
             if losses is not None:
                 print(losses, file=sys.stderr, flush=True)
                 if status == EXIT_OK:
                     status = EXIT_LOST
-            print(f'recorder: wrote {node.writer.mcap_path} and {counts_path(node.out)}',
-                  flush=True)
+            print(f'recorder: wrote {node.writer.mcap_path}' + (
+                f' and {counts_path(node.out)}' if node.counts_written else ''), flush=True)
+            if node.write_failure is not None:
+                status = EXIT_WRITE_FAILED
+                print(write_failure_note(node.writer), flush=True)
             if executor is not None:
                 executor.remove_node(node)
                 executor.shutdown()

@@ -7,8 +7,9 @@ from typing import Dict, List, Optional, Tuple
 
 # CDR layout of the start of every dualstage message: encapsulation (4 bytes), then
 # std_msgs/Header { builtin_interfaces/Time stamp (int32 sec, uint32 nanosec);
-# string frame_id (uint32 length with the NUL, the bytes) }, then `uint64 step`. Alignment
-# counts from byte 4; a uint64 aligns to 8 in XCDR1 (what Fast DDS writes for ROS types,
+# string frame_id }, then `string run_id` (dualstage_common.run_scope), then `uint64 step`.
+# A string is a uint32 length (with the NUL, aligned to 4) and its bytes. Alignment counts
+# from byte 4; a uint64 aligns to 8 in XCDR1 (what Fast DDS writes for ROS types,
 # encapsulation 0x0000/0x0001) and to 4 in XCDR2 (0x0006/0x0007).
 _ALIGN_U64 = {0x0000: 8, 0x0001: 8, 0x0006: 4, 0x0007: 4}
 _LITTLE_ENDIAN_IDS = (0x0001, 0x0007)
@@ -26,9 +27,9 @@ MAX_SPAN = 1 << 24
 
 def message_step(data: bytes) -> Optional[int]:
     """
-    Return the `step` field of a CDR-serialized dualstage message (Header first, then step).
+    Return the `step` field of a CDR-serialized dualstage message (Header, run_id, step).
 
-    Reads the header's frame_id length to find the field; returns None when the
+    Reads the lengths of frame_id and run_id to find the field; returns None when the
     encapsulation is unknown or the buffer is too short for what its lengths say.
     """
     if len(data) < _FRAME_ID_LENGTH_AT + 4:
@@ -37,13 +38,18 @@ def message_step(data: bytes) -> Optional[int]:
     align = _ALIGN_U64.get(encapsulation)
     if align is None:
         return None
-    little = encapsulation in _LITTLE_ENDIAN_IDS
-    (length,) = _U32[little].unpack_from(data, _FRAME_ID_LENGTH_AT)
-    offset = _FRAME_ID_LENGTH_AT + 4 + length - 4          # relative to byte 4
+    u32 = _U32[encapsulation in _LITTLE_ENDIAN_IDS]
+    offset = _FRAME_ID_LENGTH_AT - 4                  # relative to byte 4
+    for _ in range(2):                                # frame_id, run_id
+        offset = (offset + 3) // 4 * 4
+        if 4 + offset + 4 > len(data):
+            return None
+        (length,) = u32.unpack_from(data, 4 + offset)
+        offset += 4 + length
     offset = 4 + (offset + align - 1) // align * align
     if offset + 8 > len(data):
         return None
-    return _U64[little].unpack_from(data, offset)[0]
+    return _U64[encapsulation in _LITTLE_ENDIAN_IDS].unpack_from(data, offset)[0]
 
 
 class StepGaps:

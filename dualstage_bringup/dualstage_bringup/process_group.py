@@ -130,31 +130,6 @@ class Child:
         return f'exit {code}'
 
 
-class LogFollower:
-    """Read the lines a child appends to its log file, as they come (no threads)."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = Path(path)
-        self._offset = 0
-        self._partial = ''
-
-    def new_lines(self) -> List[str]:
-        """Return the complete lines written since the last call."""
-        try:
-            with open(self.path, 'r', encoding='utf-8', errors='replace') as stream:
-                stream.seek(self._offset)
-                chunk = stream.read()
-                self._offset = stream.tell()
-        except FileNotFoundError:
-            return []
-        if not chunk:
-            return []
-        text = self._partial + chunk
-        lines = text.split('\n')
-        self._partial = lines.pop()
-        return lines
-
-
 class ProcessGroup:
     """
     Start children in one process group of their own; stop them all, never leaving orphans.
@@ -289,6 +264,23 @@ class ProcessGroup:
             except subprocess.TimeoutExpired:
                 pass
         return {c.name: c.returncode for c in self.children}
+
+    def stop_some(self, names: Sequence[str], *, int_timeout_s: float = DEFAULT_INT_TIMEOUT_S,
+                  term_timeout_s: float = DEFAULT_TERM_TIMEOUT_S,
+                  kill_timeout_s: float = DEFAULT_KILL_TIMEOUT_S,
+                  hurry: Optional[Callable[[], bool]] = None) -> None:
+        """Stop only the children named (SIGINT, SIGTERM, SIGKILL); the others keep running."""
+        members = [c for c in self.children if c.name in names]
+        for sig, timeout in ((signal.SIGINT, int_timeout_s), (signal.SIGTERM, term_timeout_s),
+                             (signal.SIGKILL, kill_timeout_s)):
+            alive = [c for c in members if c.running]
+            if not alive:
+                return
+            if hurry is not None and hurry() and sig != signal.SIGKILL:
+                continue
+            for c in alive:
+                self._signal(c, sig)
+            self._wait(alive, timeout, None if sig == signal.SIGKILL else hurry)
 
     def kill_groups(self) -> None:
         """Send SIGKILL to every process group the children were started in."""
