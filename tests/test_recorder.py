@@ -508,7 +508,7 @@ def test_sigkill_under_continuous_traffic_keeps_what_was_flushed(tmp_path):
 def test_a_full_disk_stops_the_recorder_with_an_error_and_a_repairable_bag(tmp_path):
     """
     Writes fail (a file size limit stands in for a full disk: EFBIG like ENOSPC): the
-    recorder stops at once with exit 1 and says so; the bag's complete chunks are readable
+    recorder stops at once with exit EXIT_WRITE_FAILED (3) and says so; the bag's complete chunks are readable
     after reindex, as bringup runs it.
     """
     import resource
@@ -531,10 +531,12 @@ def test_a_full_disk_stops_the_recorder_with_an_error_and_a_repairable_bag(tmp_p
         if rec.poll() is None:
             rec.kill()
             rec.wait()
-    assert rec.returncode == 1, stdout
-    assert 'cannot write the recording' in stdout and 'stopping (write error' in stdout, stdout
-    assert 'the recording is incomplete' in stdout, stdout
-    assert stdout.count('cannot write the recording') == 1   # once, not per message
+    from dualstage_bag.recorder_node import EXIT_WRITE_FAILED
+    assert rec.returncode == EXIT_WRITE_FAILED, stdout
+    assert 'recording stopped: cannot write' in stdout and 'stopping (write error' in stdout, \
+        stdout
+    assert 'complete chunks' in stdout, stdout     # what the cut bag holds
+    assert stdout.count('recording stopped: cannot write') == 1   # once, not per message
     report = bag_reader.repair(out)
     assert report.messages > 0
     from rosbags.highlevel import AnyReader
