@@ -222,7 +222,12 @@ def test_recorder_sigkilled_in_the_graph_keeps_everything_it_had_flushed(tmp_pat
     # the stages were brought to rest before the graph went down (the governor first): seen
     # by the probe, since the recording is gone (the sim's exit status says SAFE_STOP)
     assert 'stopping governor first: the sim brakes both stages to rest' in text, text
-    assert probe.last.fault == 3 and abs(probe.last.coarse_vel_x_mps) <= 1e-6 and \
+    # The sim names the governor (its coarse_ref missing at a period start) or, when the stop
+    # lands between two ref samples of a period (the governor spreads them over the period),
+    # the fine command the fine node cannot compute without its sample (README, What happens
+    # when: lost ref samples). Which one depends on where the stop lands, i.e. on the
+    # machine's speed; both are the design's safe stop and end with both stages at rest.
+    assert probe.last.fault in (3, 2) and abs(probe.last.coarse_vel_x_mps) <= 1e-6 and \
         abs(probe.last.coarse_vel_y_mps) <= 1e-6, probe.last
     # bringup reindexed the cut bag: every reader opens it; the cut file is kept
     assert 'reindexed' in text, text
@@ -277,7 +282,10 @@ def test_ctrl_c_brings_the_stages_to_rest_before_the_graph_goes_down(tmp_path):
     assert report.complete
     events = [m for t, m in msgs if t == topics.EVENTS]
     assert any(e.kind == 5 and e.cause.startswith('SIGINT') for e in events), events[-3:]
-    assert events[-1].kind == 6 and 'governor silent' in events[-1].cause
+    # governor silent, or fine silent when the stop lands between two ref samples of a period
+    # (see the recorder test above): both are the design's safe stop
+    assert events[-1].kind == 6 and ('governor silent' in events[-1].cause
+                                     or 'fine silent' in events[-1].cause), events[-1]
     assert last_state_at_rest(msgs)
     # no FATAL from a node's callback on a shut-down context, in any log
     for log in (run.folder / 'logs').glob('*.log'):
