@@ -54,6 +54,9 @@ CHILD = textwrap.dedent("""
         write_json('event.json', {'kind': kind, 'step': 40, 'cause': cause,
                                   'sim_time_s': 1.0})
 
+    # polite unless told otherwise, even when started with SIGINT ignored (a background job of
+    # a non-interactive shell, e.g. `make test &` in a CI script, inherits SIG_IGN)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     if 'ignore_int' in behaviour or 'ignore_all' in behaviour:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     if 'ignore_all' in behaviour:
