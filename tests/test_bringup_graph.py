@@ -8,14 +8,14 @@ import sys
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.process]
 
 
-def bringup(tmp_path, mode, pattern):
+def bringup(tmp_path, mode, pattern, params=ROOT / 'config' / 'default.yaml'):
     """Run bringup; return the process and its run folder (OUT/run, OUT/latest -> it)."""
     out = tmp_path / mode
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
-           str(ROOT / 'config' / 'default.yaml'), '--pattern', str(pattern), '--out', str(out),
+           str(params), '--pattern', str(pattern), '--out', str(out),
            '--name', 'run', '--mode', mode, '--timeout', '300']
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
     assert (out / 'latest').resolve() == (out / 'run').resolve()
@@ -56,8 +56,13 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
 
 def test_realtime_bringup_completes_and_reports_deadline_misses(tmp_path):
     """Realtime on a busy machine may miss deadlines and break limits: the exit says which."""
+    # Misses are counted, not bounded (they measure the machine); the watchdogs are set so that
+    # a loaded machine cannot end the run in a safe stop (graph_harness).
     from dualstage_sim.verdict import run_problems, verdict_line
-    proc, out = bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv')
+    from graph_harness import LOADED_MACHINE_WATCHDOGS, params_file
+    params = params_file(tmp_path / 'params.yaml', **LOADED_MACHINE_WATCHDOGS)
+    proc, out = bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv',
+                        params)
     assert proc.returncode in (0, 1), proc.stderr[-2000:]
     metrics = json.loads((out / 'metrics.json').read_text())
     assert isinstance(metrics['deadline_misses'], int) and metrics['deadline_misses'] >= 0

@@ -11,7 +11,7 @@ import signal
 import struct
 import sys
 import time
-from typing import Dict, Optional, Sequence
+from typing import Callable, Dict, Optional, Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
@@ -28,6 +28,7 @@ from dualstage_common.run_scope import cdr_run_id, validate_run_id
 from dualstage_bag.bag_writer import BagWriteError, BagWriter, write_text_atomic
 from dualstage_bag.msg_definitions import full_definition
 from dualstage_bag.qos_profiles import QosProfile
+from dualstage_bag.step_gaps import message_step, StepGaps
 
 # Wall time between two forced chunk flushes, and the period of the timer that forces them
 # when no message arrives: a chunk is closed at most FLUSH_PERIOD_S + TIMER_PERIOD_S = 0.5 s
@@ -35,10 +36,18 @@ from dualstage_bag.qos_profiles import QosProfile
 FLUSH_PERIOD_S = 0.4
 TIMER_PERIOD_S = 0.1
 # Subscription queue depth: at least the topic's depth (topics.QOS_DEPTH). The recorder is not
-# in the control loop, so a deeper reader queue only absorbs its own scheduling hiccups; the
-# bag records the QoS the publishers offer (topics.QOS_DEPTH), which is what replay uses.
-DEFAULT_QUEUE_DEPTH = 1000
+# in the control loop, so a deeper reader queue only absorbs its own scheduling hiccups: 10,000
+# messages are 10 s of a 1 kHz topic (2.5 s of a replay at 4x) that the recorder may fall
+# behind by without losing one (1,000 lost 1,313 of 9,240 messages of a 4x replay with both
+# cores busy; the memory is taken only as messages queue). The bag records the QoS the
+# publishers offer (topics.QOS_DEPTH), which is what replay uses.
+DEFAULT_QUEUE_DEPTH = 10_000
 DEFAULT_GRACE_S = 1.0
+# On a stop (signal, end of run): keep taking what the subscriptions still hold until none
+# has come for DRAIN_QUIET_S (at most DRAIN_MAX_S), so that what arrived before the stop is
+# recorded, not left in the middleware's queues.
+DRAIN_QUIET_S = 0.2
+DRAIN_MAX_S = 10.0
 COUNTS_SUFFIX = '.counts.json'
 # --status FILE: a small JSON the recorder replaces (atomically) every STATUS_PERIOD_S while
 # anything changed: ready, publishers matched per topic, messages per topic, the run's sim
@@ -51,6 +60,19 @@ EXIT_USAGE = 2
 # A write to the recording failed (disk full, I/O error): the recording stopped at the first
 # failed write, the bag was closed with what was durable (README "What bad input gets").
 EXIT_WRITE_FAILED = 3
+EXIT_LOST = 4             # the recording is complete and closed, but messages were lost
+
+# Lost-message detection (step_gaps.StepGaps): every dualstage message carries a `step`.
+# These publishers publish every step in both modes (the sim's state at every tick, the
+# governor's ref samples and coarse_ref steps), so a step missing between two received ones
+# is a lost message. The commands answer every state in lockstep only (in realtime the fine
+# node computes only the newest state): their gaps are lost messages only with
+# --check-commands (lockstep runs), else they are reported as skipped steps. Events carry
+# the coarse step of their occasion and are not consecutive. Messages of another run
+# (foreign) are not counted.
+CONSECUTIVE_TOPICS = (topics.STATE, topics.REF, topics.COARSE_REF)
+COMMAND_TOPICS = (topics.COARSE_CMD, topics.FINE_CMD)
+STEPPED_TOPICS = CONSECUTIVE_TOPICS + COMMAND_TOPICS
 
 # Files of the run stored in the MCAP (attachments; rosbag2 ignores them, `report` reads them
 # to rebuild the scenario): --params FILE -> params.yaml, --pattern FILE -> pattern.csv.
@@ -126,6 +148,12 @@ class RecorderNode(Node):
     read on any topic, or before any, the node clock (sim time under use_sim_time): log times
     stay in the sim-time domain without subscribing to /clock. Chunks are flushed on a
     wall-clock (steady) timer, so that a killed recorder leaves a readable file.
+
+    Lost messages: the steps of each topic in STEPPED_TOPICS are tracked (StepGaps); a step
+    missing between two received ones of a topic in `checked_topics` (CONSECUTIVE_TOPICS,
+    plus COMMAND_TOPICS with check_commands) counts as lost, as does a loss the middleware
+    reports (message_lost event). close() reports both per topic; main() exits EXIT_LOST.
+    `monotonic` is the wall clock of the grace period (a test passes its own).
     """
 
     def __init__(self, out: Optional[str] = None, *, stop_on_finished: bool = False,
@@ -134,7 +162,8 @@ class RecorderNode(Node):
                  attachments: Optional[Dict[str, str]] = None,
                  announce: bool = False, run_id: Optional[str] = None,
                  status_file: Optional[str] = None, end_note: Optional[str] = None,
-                 **kwargs):
+                 check_commands: bool = False,
+                 monotonic: Callable[[], float] = time.monotonic, **kwargs):
         super().__init__('recorder', **kwargs)
         self.declare_parameter('output', 'out/run', ParameterDescriptor(
             description='recording to write: a bag directory (DIR/DIR_0.mcap + metadata.yaml) '
@@ -162,9 +191,12 @@ class RecorderNode(Node):
         self.write_errors: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self.stamp_fallbacks: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self.lost: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
+        self.steps: Dict[str, StepGaps] = {topic: StepGaps() for topic in STEPPED_TOPICS}
+        self.checked_topics = CONSECUTIVE_TOPICS + (COMMAND_TOPICS if check_commands else ())
         self.finished_kind: Optional[int] = None
+        self._monotonic = monotonic
         self._finished_at: Optional[float] = None
-        self._started = time.monotonic()
+        self._started = monotonic()
         self._matched: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self._counts: Optional[Dict[str, int]] = None
         self._last_stamp: Optional[int] = None
@@ -205,6 +237,7 @@ class RecorderNode(Node):
         write = self._write
         clock_now = self.get_clock().now
         is_events = topic == topics.EVENTS
+        steps = self.steps[topic].add if topic in self.steps else None
         is_state = topic == topics.STATE
         run_id = self.run_id
 
@@ -213,6 +246,8 @@ class RecorderNode(Node):
                 self.foreign[topic] += 1   # another graph on this domain: not this run's bag
                 return
             received[topic] += 1
+            if steps is not None:
+                steps(message_step(data))
             stamp = header_stamp_ns(data)
             if stamp is None:
                 self.stamp_fallbacks[topic] += 1
@@ -255,7 +290,7 @@ class RecorderNode(Node):
             return
         if event.kind in END_KIND_NAMES:
             self.finished_kind = int(event.kind)
-            self._finished_at = time.monotonic()
+            self._finished_at = self._monotonic()
             name = END_KIND_NAMES[event.kind]
             self.end_event = {
                 'kind': name, 'step': int(event.step), 'cause': event.cause,
@@ -366,7 +401,15 @@ class RecorderNode(Node):
     def done(self) -> bool:
         """Return True once --stop-on-finished applies: the end event plus the grace period."""
         return (self.stop_on_finished and self._finished_at is not None
-                and time.monotonic() - self._finished_at >= self.grace_s)
+                and self._monotonic() - self._finished_at >= self.grace_s)
+
+    def lost_messages(self, topic: str) -> int:
+        """
+        Return the messages of `topic` known lost: its missing steps (checked topics) or
+        what the middleware reported lost, whichever is larger (a loss shows in both).
+        """
+        gaps = self.steps[topic].missing if topic in self.checked_topics else 0
+        return max(gaps, self.lost[topic])
 
     def close(self) -> Dict[str, object]:
         """
@@ -385,6 +428,22 @@ class RecorderNode(Node):
                 self._on_write_failed(exc)
                 self._counts = self.writer.durable_counts
         written = self._counts
+        rows = {}
+        for topic in topics.TOPIC_TYPES:
+            row = {
+                'received': self.received[topic],
+                'written': written.get(topic, 0),
+                'lost': self.lost_messages(topic),
+                'write_errors': self.write_errors[topic],
+                'stamp_fallbacks': self.stamp_fallbacks[topic],
+                'lost_reported': self.lost[topic],
+                'foreign': self.foreign[topic],
+            }
+            if topic in self.steps:
+                row['steps_checked'] = topic in self.checked_topics
+                row['steps'] = self.steps[topic].report()
+            rows[topic] = row
+        lost_total = sum(row['lost'] for row in rows.values())
         report = {
             'bag': str(self.out),
             'mcap': str(self.writer.mcap_path),
@@ -393,18 +452,12 @@ class RecorderNode(Node):
             'run_id': self.run_id,
             'finished': END_KIND_NAMES.get(self.finished_kind),
             'end': self.end_event,
-            'wall_time_s': round(time.monotonic() - self._started, 3),
+            'wall_time_s': round(self._monotonic() - self._started, 3),
             'received_total': sum(self.received.values()),
             'written_total': sum(written.values()),
-            'topics': {
-                topic: {
-                    'received': self.received[topic],
-                    'written': written.get(topic, 0),
-                    'write_errors': self.write_errors[topic],
-                    'stamp_fallbacks': self.stamp_fallbacks[topic],
-                    'lost_reported': self.lost[topic],
-                    'foreign': self.foreign[topic],
-                } for topic in topics.TOPIC_TYPES},
+            'lost_total': lost_total,
+            'lossless': lost_total == 0,
+            'topics': rows,
         }
         path = counts_path(self.out)
         try:
@@ -428,12 +481,29 @@ def write_failure_note(writer: BagWriter) -> str:
 
 
 def format_counts(report: Dict[str, object]) -> str:
-    """Return the per-topic received/written table printed at the end of a recording."""
-    rows = [f'{"topic":<24} {"received":>9} {"written":>9}']
+    """Return the per-topic received/written/lost table printed at the end of a recording."""
+    rows = [f'{"topic":<24} {"received":>9} {"written":>9} {"lost":>7}']
     for topic, row in report['topics'].items():
-        rows.append(f'{topic:<24} {row["received"]:>9} {row["written"]:>9}')
-    rows.append(f'{"total":<24} {report["received_total"]:>9} {report["written_total"]:>9}')
+        rows.append(f'{topic:<24} {row["received"]:>9} {row["written"]:>9} {row["lost"]:>7}')
+    rows.append(f'{"total":<24} {report["received_total"]:>9} {report["written_total"]:>9} '
+                f'{report["lost_total"]:>7}')
     return '\n'.join(rows)
+
+
+def format_losses(report: Dict[str, object]) -> Optional[str]:
+    """Return the line that names every topic with lost messages, or None if none was lost."""
+    parts = []
+    for topic, row in report['topics'].items():
+        if not row['lost']:
+            continue
+        ranges = row.get('steps', {}).get('missing_ranges', [])
+        where = ', '.join(f'{a}' if a == b else f'{a}-{b}' for a, b in ranges[:5])
+        more = ', ...' if len(ranges) > 5 else ''
+        parts.append(f'{topic}: {row["lost"]}' + (f' (steps {where}{more})' if where else ''))
+    if not parts:
+        return None
+    return (f'recorder: LOST {report["lost_total"]} messages: ' + '; '.join(parts)
+            + ' (the recording is complete for what arrived)')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -467,6 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
                         'event was recorded, record an ABORTED event with that cause')
     parser.add_argument('--compression', choices=('auto', 'zstd', 'lz4', 'none'),
                         default='auto', help='MCAP chunk compression (default: %(default)s)')
+    parser.add_argument('--check-commands', action='store_true',
+                        help='also count missing steps of coarse_cmd and fine_cmd as lost '
+                        '(lockstep runs, where every state is answered)')
     parser.add_argument('--executor', choices=('events', 'single'), default='events',
                         help='rclpy executor: the experimental EventsExecutor (about 3x less '
                         'CPU per message, measured) or the SingleThreadedExecutor '
@@ -488,9 +561,29 @@ def make_executor(kind: str, context):
     return SingleThreadedExecutor(context=context)
 
 
+def drain(executor, node: RecorderNode, quiet_s: float = DRAIN_QUIET_S,
+          max_s: float = DRAIN_MAX_S) -> int:
+    """Spin until no message came for quiet_s (at most max_s); return how many came."""
+    before = total = sum(node.received.values())
+    end = time.monotonic() + max_s
+    quiet_since = time.monotonic()
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=quiet_s / 4)
+        now_total = sum(node.received.values())
+        if now_total != total:
+            total = now_total
+            quiet_since = time.monotonic()
+        elif time.monotonic() - quiet_since >= quiet_s:
+            break
+    return total - before
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """
     Run the recorder until SIGINT/SIGTERM (or the end of the run with --stop-on-finished).
+
+    Exit status: EXIT_OK, EXIT_USAGE, EXIT_ERROR, or EXIT_LOST when the closed recording
+    misses messages (format_losses names them; counts.json has them per topic).
 
     rclpy's own signal handlers are off: the first SIGINT or SIGTERM only sets a flag, the spin
     loop (0.1 s wake-ups) then closes the recording, prints and writes the counts, and exits 0.
@@ -518,7 +611,7 @@ def main(args: Sequence[str] | None = None) -> int:
                                 compression=options.compression, announce=True,
                                 attachments=_attachments(options), run_id=options.run_id,
                                 status_file=options.status, end_note=options.end_note,
-                                context=context)
+                                check_commands=options.check_commands, context=context)
         except BagWriteError as exc:
             print(f'recorder: error: {exc}', file=sys.stderr, flush=True)
             return EXIT_WRITE_FAILED
@@ -535,6 +628,8 @@ def main(args: Sequence[str] | None = None) -> int:
                   f'signal {signal.Signals(stop["signal"]).name}' if stop['signal'] else
                   'ROS shutdown')
         print(f'recorder: stopping ({reason})', flush=True)
+        if context.ok():
+            drain(executor, node)
     except Exception as exc:  # noqa: BLE001 - report, then still close the recording
         print(f'recorder: error: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
         status = EXIT_ERROR
@@ -546,6 +641,11 @@ def main(args: Sequence[str] | None = None) -> int:
                 print('recorder: error: the recording is incomplete; `reindex` makes it '
                       'readable', file=sys.stderr, flush=True)
             print(format_counts(report), flush=True)
+            losses = format_losses(report)
+            if losses is not None:
+                print(losses, file=sys.stderr, flush=True)
+                if status == EXIT_OK:
+                    status = EXIT_LOST
             print(f'recorder: wrote {node.writer.mcap_path}' + (
                 f' and {counts_path(node.out)}' if node.counts_written else ''), flush=True)
             if node.write_failure is not None:
