@@ -467,6 +467,7 @@ def test_graph_plan_command_lines(tmp_path):
     assert recorder[recorder.index('--run-id') + 1] == 'run_a-0123abcd'
     assert recorder[recorder.index('--status') + 1] == str(tmp_path / 's.json')
     assert recorder[recorder.index('--end-note') + 1] == str(tmp_path / 'n.json')
+    assert '--check-commands' not in recorder   # realtime: a late command is a miss, not lost
     assert plan.brake_first == 'governor' and plan.status_file == tmp_path / 's.json'
 
 
@@ -499,3 +500,9 @@ def test_plan_passes_any_file_name_unchanged_to_the_nodes(tmp_path):
     for command in (commands['governor'], commands['sim']):
         (arg,) = [a for a in command.argv if a.startswith('pattern_file:=')]
         assert yaml.safe_load(arg.split(':=', 1)[1]) == str(odd)   # rcl reads it as YAML
+
+
+def test_lockstep_plan_has_the_recorder_check_the_command_steps(tmp_path):
+    plan = bringup_cli.graph_plan(Path('/p.yaml'), Path('/g.csv'), tmp_path / 'run', 'lockstep',
+                                  find=lambda pkg, exe: Path('/x/lib') / pkg / exe)
+    assert '--check-commands' in plan.recorder.argv

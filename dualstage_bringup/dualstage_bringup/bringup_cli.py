@@ -106,6 +106,8 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
     # not the recorder, decides when the run is over (the sim's exit), so no --stop-on-finished
     recorder_argv = [exe['recorder'], '--out', str(bag), '--params', str(params),
                      '--pattern', str(pattern)] + (['--run-id', run_id] if run_id else [])
+    if mode == 'lockstep':   # every tick has its commands: a gap in them is a lost message
+        recorder_argv.append('--check-commands')
     if status_file is not None:
         recorder_argv += ['--status', str(status_file)]
     if end_note is not None:

@@ -41,6 +41,9 @@ def _child_preexec(parent_pid: int, sig: Optional[int], nice: int = 0) -> Callab
 
     def preexec() -> None:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _DEFERRED)
+        # a shell's background job starts with SIGINT ignored, which the children would
+        # inherit (and then only stop at SIGTERM): the stop sequence needs the default
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         if nice:
             try:
                 os.setpriority(os.PRIO_PROCESS, 0, nice)
