@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from dualstage_sim.metrics import beam_error_at_arrivals, compute_metrics, METRIC_KEYS
-from dualstage_sim.metrics import target_arrivals
+from dualstage_sim.metrics import position_peaks_m, RATIO_KEYS, target_arrivals
+from dualstage_sim.metrics import TARGET_RATIO_KEYS
 
 TF = 1e-3
 
@@ -22,7 +23,7 @@ def trajectory(ref, beam_offset=None):
         'coarse_acc_mps2': np.full((n, 2), -50.0), 'tf_s': np.array(TF),
         'coarse_pos_m': ref - 0.004, 'fine_pos_m': 0.004 + fine,
         'torque_nm': np.full((n, 2), 0.25), 'coarse_peak_speed_mps': np.full((n, 2), 0.19),
-        'fine_peak_speed_mps': np.full((n, 2), 1.5), 'fine_peak_acc_mps2': zeros + 50.0,
+        'fine_peak_speed_mps': np.full((n, 2), 2.4), 'fine_peak_acc_mps2': zeros + 70.0,
         'targets_m': np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01]]),
         'dwell_s': np.array([0.0, 0.0, 0.02]), 'target_tol_m': np.array(1e-5),
         'coarse_u_max_nm': np.array([0.5, 0.5]), 'coarse_v_max_mps': np.array([0.95, 0.95]),
@@ -72,11 +73,17 @@ def test_metrics_of_a_perfect_run():
     assert tuple(m) == METRIC_KEYS
     assert m['points_total'] == 3 and m['points_reached'] == 3
     assert m['inspection_time_s'] == pytest.approx(29 * TF + 0.02)
-    assert m['max_fine_stroke_ratio'] == pytest.approx(0.004 / 0.008)
+    # the limits, on the plants: fine y_f = 0.004 m plus the inter-tick bound of 70 m/s^2
+    assert m['max_fine_stroke_ratio'] == pytest.approx((0.004 + 70.0 * TF ** 2 / 8) / 0.008)
     assert m['max_coarse_torque_ratio'] == pytest.approx(0.5)
     assert m['max_coarse_speed_ratio'] == pytest.approx(0.2)
-    assert m['max_fine_speed_ratio'] == pytest.approx(0.5)
-    assert m['max_fine_accel_ratio'] == pytest.approx(0.5)
+    assert m['max_coarse_stroke_ratio'] == pytest.approx((0.006 + 50.0 * TF ** 2 / 8) / 0.25)
+    assert m['max_fine_speed_ratio'] == pytest.approx(2.4 / 3.0)
+    assert m['max_fine_accel_ratio'] == pytest.approx(70.0 / 100.0)
+    # the fine target ref - y_s under its own names
+    assert m['target_fine_stroke_ratio'] == pytest.approx(0.004 / 0.008)
+    assert m['target_fine_speed_ratio'] == pytest.approx(0.5)
+    assert m['target_fine_accel_ratio'] == pytest.approx(0.5)
     assert m['max_beam_error_m'] == pytest.approx(0.0, abs=1e-15)
     assert m['mpc_infeasible_steps'] == 1 and m['slowdown_steps'] == 1
     assert m['fallback_steps'] == 0 and m['deadline_misses'] == 1
@@ -102,3 +109,29 @@ def test_a_run_that_never_arrives_has_no_inspection_time():
     m = compute_metrics(trajectory(ref))
     assert m['inspection_time_s'] is None
     assert m['points_reached'] == 2
+
+
+def test_limit_ratios_are_the_plant_ones_and_target_ratios_are_not_limits():
+    assert set(RATIO_KEYS) <= set(METRIC_KEYS) and set(TARGET_RATIO_KEYS) <= set(METRIC_KEYS)
+    assert not set(RATIO_KEYS) & set(TARGET_RATIO_KEYS)
+
+
+def test_a_plant_acceleration_peak_inside_ticks_is_a_violation_the_target_hides():
+    # the target's acceleration is within the limit, the plant's substep peak is not
+    t = trajectory(path())
+    t['fine_peak_acc_mps2'][7, 0] = 140.0
+    m = compute_metrics(t)
+    assert m['max_fine_accel_ratio'] == pytest.approx(1.4)
+    assert m['target_fine_accel_ratio'] == pytest.approx(0.5)
+
+
+def test_position_peak_bound_covers_an_exact_motion_between_ticks():
+    # y = 0.5 a (t - t0)^2 with the apex inside a tick: the tick values miss the apex
+    a, tf = -100.0, 1e-3
+    t_fine = np.linspace(0.0, 10 * tf, 10001)
+    y = 0.002 + 0.5 * a * (t_fine - 4.5 * tf) ** 2
+    ticks = y[::1000]
+    pos = np.stack([ticks, np.zeros_like(ticks)], axis=1)
+    bound = position_peaks_m(pos, np.full(pos.shape, abs(a)), tf)
+    assert bound[:, 0].max() >= np.abs(y).max()
+    assert np.abs(ticks).max() < np.abs(y).max()

@@ -3,17 +3,23 @@ Run metrics (the JSON keys of DESIGN "Metrics") from a recorded trajectory.
 
 Definitions (fine tick i, axis a; a ratio above 1 is a violated limit; every ratio is the
 largest over both axes):
-- The fine ratios are those of the fine stage's target y_f_bar = ref - y_s (eq. 1), which is
-  what Problem 1 constrains: max_fine_stroke_ratio = max |ref - y_s| / d_max,f (DESIGN),
-  max_fine_speed_ratio = max |ref' - y_s'| / v_max,f, max_fine_accel_ratio =
-  max |ref'' - y_s''| / a_max,f (y_s'' of eq. 3 under the held torque). How well the fine
-  stage follows its target is max_beam_error_m. (The plant's own instantaneous peaks are in
-  the trajectory, fine_peak_*: a position command held over Tf makes the stage's
-  acceleration ripple by about w_f^2 |v| Tf / 2 inside each tick, a property of the hold,
-  reported by `report` beside these.)
-- max_coarse_torque_ratio = max |u_s| / u_max,s; max_coarse_stroke_ratio = max |y_s| /
-  d_max,s; max_coarse_speed_ratio = max |y_s'| / v_max,s with |y_s'| the per-tick peak over
-  the plant substeps.
+- Every limit ratio (RATIO_KEYS) is judged on the plant's own trajectory, inside ticks
+  included (DESIGN "Metrics"):
+  max_fine_stroke_ratio = max |y_f| / d_max,f, max_fine_speed_ratio = max |y_f'| / v_max,f,
+  max_fine_accel_ratio = max |y_f''| / a_max,f, max_coarse_stroke_ratio = max |y_s| / d_max,s,
+  max_coarse_speed_ratio = max |y_s'| / v_max,s, max_coarse_torque_ratio = max |u_s| /
+  u_max,s (u_s the torque the plant was given). The speeds and accelerations are the plants'
+  per-tick peaks over their substeps (fine_peak_*, coarse_peak_speed_mps). A position between
+  two ticks leaves the chord of its two tick values by at most max |y''| Tf^2 / 8 over the
+  tick, so the position peak of a tick is bounded by max(|y(i)|, |y(i+1)|) + peak |y''| Tf^2
+  / 8 (the coarse acceleration (L u - b y') / J decays monotonically inside a tick under a held
+  torque, so its tick-start value is its peak; the fine one is the substep peak).
+- The figures of the fine stage's target y_f_bar = ref - y_s (eq. 1), which is what Problem 1
+  constrains, stay under their own names (TARGET_RATIO_KEYS, not limits of the stage):
+  target_fine_stroke_ratio = max |ref - y_s| / d_max,f, target_fine_speed_ratio =
+  max |ref' - y_s'| / v_max,f, target_fine_accel_ratio = max |ref'' - y_s''| / a_max,f (y_s''
+  of eq. 3 under the held torque). How well the fine stage follows its target is
+  max_beam_error_m.
 - max_beam_error_m = max over ticks of the Euclidean norm of ref - (y_s + y_f).
 - Arrival of target j: ref reaches P(j) at rest, generally between two ticks. Its tick is the
   one nearest to P(j) (max-norm) in the first run of ticks, after the arrival of target j-1,
@@ -45,8 +51,15 @@ METRIC_KEYS = (
     'max_coarse_torque_ratio', 'max_coarse_speed_ratio', 'max_coarse_stroke_ratio',
     'max_fine_speed_ratio', 'max_fine_accel_ratio', 'max_beam_error_m',
     'mpc_infeasible_steps', 'slowdown_steps', 'fallback_steps', 'mpc_solve_ms_mean',
-    'mpc_solve_ms_p99', 'deadline_misses', 'coarse_peak_speed_mps')
-RATIO_KEYS = tuple(k for k in METRIC_KEYS if k.endswith('_ratio'))
+    'mpc_solve_ms_p99', 'deadline_misses', 'coarse_peak_speed_mps',
+    'target_fine_stroke_ratio', 'target_fine_speed_ratio', 'target_fine_accel_ratio')
+# The limits of the physical stages, judged on the plants' trajectories (a ratio above 1 is a
+# violated limit): what every gate (simulate's exit status, benches, tests) checks.
+RATIO_KEYS = ('max_fine_stroke_ratio', 'max_coarse_torque_ratio', 'max_coarse_speed_ratio',
+              'max_coarse_stroke_ratio', 'max_fine_speed_ratio', 'max_fine_accel_ratio')
+# The same figures of the fine target ref - y_s (eq. 1): what the governor constrains.
+TARGET_RATIO_KEYS = ('target_fine_stroke_ratio', 'target_fine_speed_ratio',
+                     'target_fine_accel_ratio')
 REF_AT_TARGET_M = 1e-9     # [m] rounding allowance of the arrival band
 
 
@@ -80,6 +93,22 @@ def _max_ratio(values: np.ndarray, limits: np.ndarray) -> float:
     return float(np.max(np.abs(values) / np.asarray(limits)[None, :]))
 
 
+def position_peaks_m(pos_m: np.ndarray, peak_acc_mps2: np.ndarray,
+                     tf_s: float) -> np.ndarray:
+    """
+    Return a bound on each tick's largest |position| [m] inside the tick, (n, 2).
+
+    pos_m (n, 2) holds the positions at the tick starts; the end of tick i is the start of
+    i + 1 (the last tick: its start). Between its ends a position leaves its chord by at most
+    max |y''| Tf^2 / 8, with peak_acc_mps2 (n, 2) that tick's peak |y''|.
+    """
+    pos = np.abs(np.asarray(pos_m, dtype=float))
+    if pos.size == 0:
+        return pos
+    ends = np.vstack([pos[1:], pos[-1:]])
+    return np.maximum(pos, ends) + np.abs(np.asarray(peak_acc_mps2)) * tf_s ** 2 / 8.0
+
+
 def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
     """Return the metrics dict (keys METRIC_KEYS, JSON-ready) of a closed-loop trajectory."""
     t = np.asarray(traj['t_s'])
@@ -111,17 +140,18 @@ def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
         'inspection_time_s': inspection,
         'points_total': int(len(targets)),
         'points_reached': int(reached),
-        'max_fine_stroke_ratio': _max_ratio(ref - ys, traj['fine_stroke_m']),
+        'max_fine_stroke_ratio': _max_ratio(
+            position_peaks_m(traj['fine_pos_m'], traj['fine_peak_acc_mps2'], tf),
+            traj['fine_stroke_m']),
         'max_coarse_torque_ratio': _max_ratio(np.asarray(traj['torque_nm']),
                                               traj['coarse_u_max_nm']),
         'max_coarse_speed_ratio': _max_ratio(coarse_vel_peak, traj['coarse_v_max_mps']),
-        'max_coarse_stroke_ratio': _max_ratio(ys, traj['coarse_stroke_m']),
-        'max_fine_speed_ratio': _max_ratio(
-            np.asarray(traj['ref_vel_mps']) - np.asarray(traj['coarse_vel_mps']),
-            traj['fine_v_max_mps']),
-        'max_fine_accel_ratio': _max_ratio(
-            np.asarray(traj['ref_acc_mps2']) - np.asarray(traj['coarse_acc_mps2']),
-            traj['fine_a_max_mps2']),
+        'max_coarse_stroke_ratio': _max_ratio(
+            position_peaks_m(ys, traj['coarse_acc_mps2'], tf), traj['coarse_stroke_m']),
+        'max_fine_speed_ratio': _max_ratio(np.asarray(traj['fine_peak_speed_mps']),
+                                           traj['fine_v_max_mps']),
+        'max_fine_accel_ratio': _max_ratio(np.asarray(traj['fine_peak_acc_mps2']),
+                                           traj['fine_a_max_mps2']),
         'max_beam_error_m': float(beam_err.max()) if beam_err.size else 0.0,
         'mpc_infeasible_steps': int(np.count_nonzero(~status_ok.all(axis=-1)))
         if status_ok.size else 0,
@@ -132,6 +162,13 @@ def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
         'deadline_misses': int(np.count_nonzero(compute > float(traj['ts_s']))),
         'coarse_peak_speed_mps': float(coarse_vel_peak.max()) if coarse_vel_peak.size
         else 0.0,
+        'target_fine_stroke_ratio': _max_ratio(ref - ys, traj['fine_stroke_m']),
+        'target_fine_speed_ratio': _max_ratio(
+            np.asarray(traj['ref_vel_mps']) - np.asarray(traj['coarse_vel_mps']),
+            traj['fine_v_max_mps']),
+        'target_fine_accel_ratio': _max_ratio(
+            np.asarray(traj['ref_acc_mps2']) - np.asarray(traj['coarse_acc_mps2']),
+            traj['fine_a_max_mps2']),
     }
     for key, value in metrics.items():
         if isinstance(value, float) and not math.isfinite(value):
