@@ -100,6 +100,8 @@ class CoarseStep:
     ref_*: the Nf fine samples i = k Nf + j, j = 0..Nf-1, of the coming period [k Ts, (k+1) Ts]
     (shape (Nf, 2), columns x, y) that the fine stage tracks; ref_max_m / ref_min_m (2,): the
     bounds of that period (eq. 18); horizon: what the MPC needs at step k.
+    next_ref_pos_m (2,): ref of tick (k+1) Nf, the next period's first sample (already
+    committed): the target of the period's last fine tick one tick ahead (None: unknown).
     """
 
     k: int
@@ -112,6 +114,7 @@ class CoarseStep:
     status: GovernorStatus
     speed_scale: float = 1.0
     events: tuple[GovernorEvent, ...] = field(default_factory=tuple)
+    next_ref_pos_m: np.ndarray | None = None   # (2,)
 
     @property
     def finished(self) -> bool:

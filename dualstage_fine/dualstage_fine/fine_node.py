@@ -122,7 +122,11 @@ class FineNode(Node):
         period = [self.refs.get(k * self.nf + n) for n in range(self.nf)]
         offset = self.next_tick - k * self.nf
         refs_missing = any(r is None for r in period[offset:])
-        if not refs_missing:
+        nxt = self.refs.get((k + 1) * self.nf)
+        # lockstep: the next period's first sample (published with this period's) is the
+        # target of the last tick one tick ahead; without it only once the governor is gone
+        next_missing = nxt is None and not self.realtime and not self.governor_silent
+        if not refs_missing and not next_missing:
             self.refs_awaited_since = None
         if self.hold is None and refs_missing:
             if k == 0 or self.last_ref is None:
@@ -135,6 +139,10 @@ class FineNode(Node):
                                       self.tf_s)
             self.get_logger().warning(f'no reference for period {k} (governor silent): '
                                       'holding the last reference')
+        if self.hold is None and next_missing:
+            if self.refs_awaited_since is None:
+                self.refs_awaited_since = time.perf_counter()
+            return False
         if k in self.torques:
             torque = self.torques.pop(k)
         elif self.realtime:
@@ -149,12 +157,16 @@ class FineNode(Node):
                 self.hold_refs[self.next_tick + n] = (pos[n], vel[n])
             vel = np.vstack([np.repeat(vel[:1], offset, axis=0), vel])
             acc = np.vstack([np.repeat(acc[:1], offset, axis=0), acc])
-            self.tracker.begin_period(vel, acc, torque)
+            pos = np.vstack([np.repeat(pos[:1], offset, axis=0), pos])
+            self.tracker.begin_period(vel, acc, torque, pos)   # last tick: extrapolated
         else:
             first = period[0] if period[0] is not None else period[offset]
             period = [r if r is not None else first for r in period]
-            self.tracker.begin_period(np.array([r.velocity_mps for r in period]),
-                                      np.array([r.acceleration_mps2 for r in period]), torque)
+            self.tracker.begin_period(
+                np.array([r.velocity_mps for r in period]),
+                np.array([r.acceleration_mps2 for r in period]), torque,
+                np.array([r.position_m for r in period]),
+                None if nxt is None else np.array(nxt.position_m))
         self.period_k = k
         self.last_torque = torque
         self.refs_awaited_since = None
@@ -192,7 +204,8 @@ class FineNode(Node):
                 j, ref_pos, ref_vel,
                 (state.coarse_pos_x_m, state.coarse_pos_y_m),
                 (state.coarse_vel_x_mps, state.coarse_vel_y_mps),
-                (state.fine_pos_x_m, state.fine_pos_y_m))
+                (state.fine_pos_x_m, state.fine_pos_y_m),
+                (state.fine_vel_x_mps, state.fine_vel_y_mps))
             out = FineCommand()
             out.header.stamp = state.header.stamp
             out.step = i

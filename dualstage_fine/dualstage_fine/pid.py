@@ -9,6 +9,7 @@ import numpy as np
 from dualstage_common.plant_config import FineAxisConfig, PlantConfig
 from dualstage_fine.config import FinePidConfig
 from dualstage_common.fine_model import admissible_command_bound_m, inverse_command_m
+from dualstage_fine.zoh_inverse import ZohInverse
 
 
 def _clip(value: float, bound: float) -> float:
@@ -41,6 +42,7 @@ class FineController:
         tau = cfg.derivative_filter_s
         self._d_pole = tau / (tau + self.tf_s)
         self._d_gain = cfg.kd_s / (tau + self.tf_s)
+        self.inverse = ZohInverse(axis, self.tf_s)
         self.reset()
 
     def reset(self) -> None:
@@ -49,7 +51,10 @@ class FineController:
         self.derivative_m = 0.0
         self.last_command_m = 0.0
         self.saturated = False
+        self.acc_limited = 0       # ticks whose command the acceleration interval moved
+        self.acc_infeasible = 0    # ticks from which no command could hold a_max,f
         self._prev_error_m: float | None = None
+        self._pred_m: float | None = None      # step_exact: the model's y_f(i+1)
 
     def step(self, target_m: float, target_vel_mps: float, target_acc_mps2: float,
              measured_m: float) -> float:
@@ -78,6 +83,45 @@ class FineController:
         self.last_command_m = command
         return command
 
+    def step_exact(self, next_target_m: float, measured_m: float,
+                   measured_vel_mps: float) -> float:
+        """
+        Return the command u_f [m] for the coming tick from the target of tick i+1.
+
+        The feedforward is the exact one-step inverse of the ZOH plant (zoh_inverse): from the
+        measured state (y_f, y_f')(i) it puts y_f(i+1) on the target of i+1, so the model's
+        beam error at every tick is zero. The P and D terms act on top of it on the model's
+        miss, e = y_f,predicted(i) - y_f(i) (the one-step prediction from the previous state
+        and command): zero while the model is exact, whatever the limits did to the command,
+        and a damping of a model error's transient otherwise. No integral: eq. 6 has unit DC
+        gain whatever w_f and zeta_f, so the inverse from the measured state leaves no static
+        offset, and an integral of transient misses would leave one. The command
+        is then clamped to the command limit and moved into the interval that holds the
+        plant's own acceleration within a_max,f over the whole tick
+        (ZohInverse.safe_command); after such a move the inverse recovers the target from the
+        next measured state.
+        """
+        ax = self.axis
+        nxt = _clip(float(next_target_m), ax.stroke_m)
+        meas, meas_v = float(measured_m), float(measured_vel_mps)
+        error = (self._pred_m - meas) if self._pred_m is not None else 0.0
+        if self._prev_error_m is not None:
+            self.derivative_m = (self._d_pole * self.derivative_m
+                                 + self._d_gain * (error - self._prev_error_m))
+        self._prev_error_m = error
+        feedforward = self.inverse.command_to(nxt, meas, meas_v) if self.cfg.feedforward \
+            else 0.0
+        unclamped = feedforward + self.cfg.kp * error + self.derivative_m
+        limited = _clip(unclamped, self.command_limit_m)
+        safe = self.inverse.safe_command(limited, meas, meas_v, ax.a_max_mps2)
+        command = _clip(safe.command_m, self.command_limit_m)
+        self.acc_limited += int(safe.limited)
+        self.acc_infeasible += int(not safe.feasible)
+        self.saturated = command != unclamped
+        self._pred_m = self.inverse.next_state(meas, meas_v, command)[0]
+        self.last_command_m = command
+        return command
+
 
 class DualFineController:
     """Both fine axes (X, Y), independent, same gains, each with its own plant parameters."""
@@ -95,3 +139,9 @@ class DualFineController:
         """Return the commands (x, y) [m] for the coming tick."""
         return np.array([c.step(target_m[i], target_vel_mps[i], target_acc_mps2[i],
                                 measured_m[i]) for i, c in enumerate(self.axes)])
+
+    def step_exact(self, next_target_m: Sequence[float], measured_m: Sequence[float],
+                   measured_vel_mps: Sequence[float]) -> np.ndarray:
+        """Return the commands (x, y) [m] of FineController.step_exact for both axes."""
+        return np.array([c.step_exact(next_target_m[i], measured_m[i], measured_vel_mps[i])
+                         for i, c in enumerate(self.axes)])

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from dualstage_common.plant_config import PlantConfig
 from dualstage_fine.config import FinePidConfig
 from dualstage_fine.pid import DualFineController
+from dualstage_common import coarse_model
 from dualstage_common.coarse_model import coarse_acceleration_mps2
 from dualstage_fine.target import tick_mean_acceleration
 
@@ -17,9 +18,18 @@ class FineTracker:
     """
     What runs every Tf on the fine stage, shared by the fine node and the offline loop.
 
-    begin_period() takes the Nf ref samples of coarse period k and the coarse torque held over
-    it; tick() takes the measured state of one tick and returns the fine command. Only data
-    that the topics carry goes in (docs/internals.md: bit-exact reproduction).
+    begin_period() takes the Nf ref samples of coarse period k, the first sample of period
+    k+1 (committed by the governor one period ahead) and the coarse torque held over it;
+    tick() takes the measured state of one tick and returns the fine command. Only data that
+    the topics carry goes in (docs/internals.md: bit-exact reproduction).
+
+    Exact at the tick (when the period's positions and the measured fine velocity are given):
+    the target of tick i+1 is ref(i+1) - y_s(i+1), with y_s(i+1) the exact ZOH step of eq. 3
+    from the measured coarse state under the held torque, and the fine command is the one-step
+    inverse of the ZOH fine plant onto it (FineController.step_exact), kept inside the plant's
+    acceleration limit. ref(i+1) of the period's last tick is the next period's first sample;
+    without it (a realtime node that has not got it yet) the tick extrapolates ref by its
+    sampled velocity and acceleration.
     """
 
     def __init__(self, plant: PlantConfig, cfg: FinePidConfig) -> None:
@@ -28,30 +38,67 @@ class FineTracker:
         self.controller = DualFineController(plant, cfg)
         self.acc_ff_mps2 = np.zeros((plant.timing.nf, 2))
         self.torque_nm = (0.0, 0.0)
+        self._coarse_ab = tuple(coarse_model.discretize(c, self.tf_s) for c in plant.coarse)
+        self.ref_pos_m: Optional[np.ndarray] = None    # (Nf + 1, 2): the period + the next
 
     def reset(self) -> None:
         """Reset the PID states."""
         self.controller.reset()
 
     def begin_period(self, ref_vel_mps: np.ndarray, ref_acc_mps2: np.ndarray,
-                     torque_nm: Sequence[float]) -> None:
-        """Take the period's ref velocity/acceleration (Nf, 2) and the held torque (x, y)."""
-        self.acc_ff_mps2 = tick_mean_acceleration(ref_vel_mps, ref_acc_mps2, self.tf_s)
+                     torque_nm: Sequence[float], ref_pos_m: Optional[np.ndarray] = None,
+                     next_ref_pos_m: Optional[Sequence[float]] = None) -> None:
+        """
+        Take the period's ref samples (Nf, 2), the held torque (x, y) and ref(i+1) of its end.
+
+        ref_pos_m (the period's positions) selects the exact one-step inverse; next_ref_pos_m
+        is the first sample of the next period (None: extrapolated at the last tick).
+        """
+        vel = np.asarray(ref_vel_mps, dtype=float)
+        acc = np.asarray(ref_acc_mps2, dtype=float)
+        self.acc_ff_mps2 = tick_mean_acceleration(vel, acc, self.tf_s)
         self.torque_nm = (float(torque_nm[0]), float(torque_nm[1]))
+        if ref_pos_m is None:
+            self.ref_pos_m = None
+            return
+        pos = np.asarray(ref_pos_m, dtype=float)
+        if next_ref_pos_m is None:
+            nxt = pos[-1] + self.tf_s * vel[-1] + 0.5 * self.tf_s ** 2 * acc[-1]
+        else:
+            nxt = np.asarray(next_ref_pos_m, dtype=float)
+        self.ref_pos_m = np.vstack([pos, nxt[None, :]])
+
+    def next_coarse_pos_m(self, coarse_pos_m: Sequence[float],
+                          coarse_vel_mps: Sequence[float]) -> tuple[float, float]:
+        """Return y_s one tick ahead (x, y) [m]: the exact ZOH step of eq. 3, torque held."""
+        out = []
+        for ax, (a, b) in enumerate(self._coarse_ab):
+            out.append(a[0, 0] * coarse_pos_m[ax] + a[0, 1] * coarse_vel_mps[ax]
+                       + b[0] * self.torque_nm[ax])
+        return out[0], out[1]
 
     def tick(self, j: int, ref_pos_m: Sequence[float], ref_vel_mps: Sequence[float],
              coarse_pos_m: Sequence[float], coarse_vel_mps: Sequence[float],
-             fine_pos_m: Sequence[float]) -> tuple[np.ndarray, tuple[float, float]]:
+             fine_pos_m: Sequence[float], fine_vel_mps: Optional[Sequence[float]] = None
+             ) -> tuple[np.ndarray, tuple[float, float]]:
         """
         Return (fine command (x, y) [m], coarse acceleration (x, y) [m/s^2]) for tick j.
 
-        Target y_f_bar = ref - y_s (eq. 1), velocity ref' - y_s', acceleration the tick-mean
-        ref acceleration minus the coarse acceleration of eq. 3 under the held torque.
+        Target y_f_bar = ref - y_s (eq. 1). Exact mode (begin_period had the positions and
+        fine_vel_mps is given): the one-step inverse onto ref(i+1) - y_s(i+1). Otherwise the
+        continuous feedforward: velocity ref' - y_s', acceleration the tick-mean ref
+        acceleration minus the coarse acceleration of eq. 3 under the held torque.
         """
         acc_c = (coarse_acceleration_mps2(self.coarse_axes[0], coarse_vel_mps[0],
                                           self.torque_nm[0]),
                  coarse_acceleration_mps2(self.coarse_axes[1], coarse_vel_mps[1],
                                           self.torque_nm[1]))
+        if self.ref_pos_m is not None and fine_vel_mps is not None:
+            nxt_c = self.next_coarse_pos_m(coarse_pos_m, coarse_vel_mps)
+            nxt_r = self.ref_pos_m[j + 1]
+            cmd = self.controller.step_exact((nxt_r[0] - nxt_c[0], nxt_r[1] - nxt_c[1]),
+                                             fine_pos_m, fine_vel_mps)
+            return cmd, acc_c
         a_ff = self.acc_ff_mps2[j]
         cmd = self.controller.step(
             (ref_pos_m[0] - coarse_pos_m[0], ref_pos_m[1] - coarse_pos_m[1]),

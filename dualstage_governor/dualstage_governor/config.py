@@ -97,6 +97,12 @@ class GovernorConfig(ParamGroup):
         1.0, 'braking time of the preferred (soft) stopping tail in units of N_fir Tf; the '
         'full-deceleration tail is the backup; 0: full-deceleration tail only [-]', lb=0.0,
         ub=100.0)
+    ref_accel_share: float = param_field(
+        0.5, 'share of the fine target\'s acceleration budget a_max,f - a_bound,s that ref '
+        'may use [-]; the rest is the headroom the fine stage needs under the 1/Tf command '
+        'hold (ripple w_f^2 |y_f\'| Tf / 2, damping, phase changes) to follow its target '
+        'exactly at the ticks without its own acceleration passing a_max,f', lb=0.0,
+        lb_open=True, ub=1.0)
     stall_steps: int = param_field(400, 'coarse steps at rest without resuming before the '
                                    'governor reports STALLED', lb=1, ub=10000000)
     settle_steps: int = param_field(0, 'coarse steps the reference horizon must stay at rest '

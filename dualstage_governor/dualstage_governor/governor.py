@@ -170,7 +170,7 @@ class Governor:
                     raise PatternError(
                         f'{pattern.source}: target {i}: {AXES[ax]}={p[ax]} m is outside the '
                         f'governor reach +-{reach[ax]:.6g} m (coarse stroke - delta_pos)')
-        v_ref, a_ref = ref_limits(plant)
+        v_ref, a_ref = ref_limits(plant, cfg.ref_accel_share)
         if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
             v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
         self.route = Route.build(pattern.targets_m, pattern.dwell_s, v_ref, a_ref)
@@ -504,7 +504,9 @@ class Governor:
                          ref_acc_mps2=ref[:, 4:6].copy(), ref_max_m=boxes[0, 4:6].copy(),
                          ref_min_m=boxes[0, 6:8].copy(),
                          horizon=CoarseHorizon(k, axes[0], axes[1]), status=status,
-                         speed_scale=scale, events=tuple(events))
+                         speed_scale=scale, events=tuple(events),
+                         next_ref_pos_m=self._ref.view((k + 1) * nf, (k + 1) * nf + 1)[0, 0:2]
+                         .copy())
         self.k = k + 1
         self._ref.drop_before(min((k + 1) * nf, (k + n + 2) * nf - self.n_fir) - nf)
         self._boxes.drop_before(k + 1)

@@ -162,10 +162,19 @@ def _tick_aligned_phases(s0_m: float, v0_mps: float, goal_m: float, v_lim_mps: f
     return phases
 
 
-def ref_limits(plant: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Return the ref limits per axis (v [m/s] (2,), a [m/s^2] (2,)) of PlantConfig."""
+def ref_limits(plant: PlantConfig,
+               accel_share: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the ref limits per axis (v [m/s] (2,), a [m/s^2] (2,)).
+
+    v = v_max,f - v_max,s and a = accel_share (a_max,f - a_bound,s) (PlantConfig): the share
+    below 1 is the headroom the fine stage needs to follow its target exactly at the ticks
+    under the 1/Tf command hold (GovernorConfig.ref_accel_share).
+    """
+    if not 0.0 < accel_share <= 1.0:
+        raise ValueError(f'accel_share must be in (0, 1], got {accel_share}')
     v = np.array([plant.ref_v_max_mps(a) for a in AXES])
-    a = np.array([plant.ref_a_max_mps2(a) for a in AXES])
+    a = accel_share * np.array([plant.ref_a_max_mps2(a) for a in AXES])
     return v, a
 
 

@@ -196,12 +196,14 @@ def run(scenario: Scenario, pattern: Pattern,
         steps['ys_bar_next_m'].append([h.ys_bar_m[0] for h in cs.horizon])
         events.extend(cs.events)
         u0, u1 = applied_torques_nm(results, coarse_axes)
-        fine.begin_period(cs.ref_vel_mps, cs.ref_acc_mps2, (u0, u1))
+        fine.begin_period(cs.ref_vel_mps, cs.ref_acc_mps2, (u0, u1), cs.ref_pos_m,
+                          cs.next_ref_pos_m)
         for j in range(nf):
             pos_c = (cp[0].pos_m, cp[1].pos_m)
             vel_c = (cp[0].vel_mps, cp[1].vel_mps)
             r_pos, r_vel, r_acc = cs.ref_pos_m[j], cs.ref_vel_mps[j], cs.ref_acc_mps2[j]
-            cmd, acc_c = fine.tick(j, r_pos, r_vel, pos_c, vel_c, (fp[0].pos_m, fp[1].pos_m))
+            cmd, acc_c = fine.tick(j, r_pos, r_vel, pos_c, vel_c, (fp[0].pos_m, fp[1].pos_m),
+                                   (fp[0].vel_mps, fp[1].vel_mps))
             ticks['ref_pos_m'].append((r_pos[0], r_pos[1]))
             ticks['ref_vel_mps'].append((r_vel[0], r_vel[1]))
             ticks['ref_acc_mps2'].append((r_acc[0], r_acc[1]))

@@ -1,0 +1,126 @@
+"""
+Exact one-step inverse of the ZOH fine plant and the commands that hold its acceleration limit.
+
+The fine stage (eq. 6) under a command u held over one tick Tf is exactly
+x(i+1) = A x(i) + B u(i), x = (position [m], velocity [m/s]) (dualstage_common.fine_model).
+- One-step inverse: the u that puts the position at i+1 exactly on a given value from the
+  measured state x(i): u = (y*(i+1) - A[0] x(i)) / B[0] (B[0] > 0 for every admissible plant).
+  With one input the velocity at i+1 is what follows; its deviation from the target's decays
+  by the plant's sampling zero, A[1, 1] - B[1] A[0, 1] / B[0] (-0.74 with the defaults).
+- Acceleration interval: inside the tick, y''(t) = c(t) . x(i) + d(t) u is affine in u (eq. 6:
+  y'' = w^2 (u - y) - 2 zeta w y' along the exact motion). At the sample instants
+  t_m = m Tf / M, m = 0..M, each |y''(t_m)| <= a_lim is an interval of u; their intersection
+  holds the limit at every sample. Between samples a = y'' solves a'' + 2 zeta w a' + w^2 a
+  = 0 (eq. 6 differentiated twice under a held u), so it leaves its chord by at most
+  max |a''| h^2 / 8 <= (1 + 2 zeta) w^2 S h^2 / 8 with h = Tf / M and
+  S = sqrt(a(0)^2 + (a'(0) / w)^2) >= |a|, |a'| / w, the oscillator's amplitude, which does not
+  grow: d(a^2 + a'^2 / w^2)/dt = -4 zeta a'^2 / w <= 0. `safe_command` checks that bound for the command it returns and shrinks a_lim
+  by it, so the returned command keeps |y''(t)| <= a_max,f for every t in the tick, whenever
+  the interval is not empty.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from dualstage_common import fine_model
+from dualstage_common.plant_config import FineAxisConfig
+
+ACC_SAMPLES = 32           # [-] sample instants per tick of the acceleration interval (M)
+
+
+@dataclass(frozen=True)
+class SafeCommand:
+    """A command [m] and whether the acceleration interval had to move it or was empty."""
+
+    command_m: float
+    limited: bool          # the wanted command broke a_max,f somewhere in the tick
+    feasible: bool         # some command holds a_max,f over the whole tick from this state
+
+
+class ZohInverse:
+    """One fine axis: the one-step inverse and the acceleration-safe command interval."""
+
+    def __init__(self, axis: FineAxisConfig, tf_s: float, samples: int = ACC_SAMPLES) -> None:
+        if not tf_s > 0.0:
+            raise ValueError(f'tf_s must be > 0, got {tf_s}')
+        if int(samples) != samples or samples < 1:
+            raise ValueError(f'samples must be an integer >= 1, got {samples}')
+        self.axis = axis
+        self.tf_s = float(tf_s)
+        a, b = fine_model.discretize(axis, self.tf_s)
+        self.a_matrix, self.b_vector = a, b
+        if not b[0] > 0.0:
+            raise ValueError(f'fine plant: B[0] = {b[0]} is not > 0 (no one-step inverse)')
+        w, z = axis.omega_radps, axis.zeta
+        row = np.array([-w * w, -2.0 * z * w])          # y'' = row . x + w^2 u (eq. 6)
+        c = [row.copy()]
+        d = [w * w]
+        for m in range(1, int(samples) + 1):
+            phi, gam = fine_model.discretize(axis, self.tf_s * m / samples)
+            c.append(row @ phi)
+            d.append(float(row @ gam) + w * w)
+        self._c = np.array(c)                           # (M+1, 2)
+        self._d = np.array(d)                           # (M+1,)
+        if not np.all(self._d > 0.0):
+            raise ValueError('fine plant: the acceleration does not rise with the command '
+                             'over a whole tick (w_f Tf too large for the interval)')
+        h = self.tf_s / samples
+        # chord excursion of y'' per unit of oscillator amplitude S (module docstring)
+        self._excursion_per_amp = (1.0 + 2.0 * z) * (w * h) ** 2 / 8.0
+
+    def command_to(self, next_pos_m: float, pos_m: float, vel_mps: float) -> float:
+        """Return the u [m] that brings the position from (pos, vel) to next_pos_m in Tf."""
+        a, b = self.a_matrix, self.b_vector
+        return (next_pos_m - a[0, 0] * pos_m - a[0, 1] * vel_mps) / b[0]
+
+    def next_state(self, pos_m: float, vel_mps: float, u_m: float) -> tuple[float, float]:
+        """Return the state after one tick with u held (the exact ZOH step)."""
+        a, b = self.a_matrix, self.b_vector
+        return (a[0, 0] * pos_m + a[0, 1] * vel_mps + b[0] * u_m,
+                a[1, 0] * pos_m + a[1, 1] * vel_mps + b[1] * u_m)
+
+    def acceleration_interval(self, pos_m: float, vel_mps: float,
+                              a_lim_mps2: float) -> tuple[float, float]:
+        """Return [lo, hi] of u keeping |y''| <= a_lim at every sample instant (lo > hi: none)."""
+        free = self._c @ np.array([pos_m, vel_mps])
+        lo = float(np.max((-a_lim_mps2 - free) / self._d))
+        hi = float(np.min((a_lim_mps2 - free) / self._d))
+        return lo, hi
+
+    def excursion_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
+        """Return the bound on how far y'' leaves its sampled chord inside the tick [m/s^2]."""
+        ax = self.axis
+        w, z = ax.omega_radps, ax.zeta
+        acc = fine_model.acceleration_mps2(ax, pos_m, vel_mps, u_m)
+        jerk = -w * w * vel_mps - 2.0 * z * w * acc     # y''' of eq. 6 under a held u
+        return self._excursion_per_amp * math.hypot(acc, jerk / w)
+
+    def peak_acceleration_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
+        """Return a bound on max |y''| over the tick from (pos, vel) under u [m/s^2]."""
+        sampled = self._c @ np.array([pos_m, vel_mps]) + self._d * u_m
+        return float(np.max(np.abs(sampled))) + self.excursion_mps2(pos_m, vel_mps, u_m)
+
+    def safe_command(self, wanted_m: float, pos_m: float, vel_mps: float,
+                     a_max_mps2: float) -> SafeCommand:
+        """
+        Return the command nearest to wanted_m whose tick keeps |y''(t)| <= a_max_mps2.
+
+        If no command can (the stage too fast for its acceleration limit under the hold),
+        return the one that minimises the largest sampled |y''| (the interval's midpoint).
+        """
+        a_lim = a_max_mps2
+        u = wanted_m
+        for _ in range(3):
+            lo, hi = self.acceleration_interval(pos_m, vel_mps, a_lim)
+            if lo > hi:
+                return SafeCommand(0.5 * (lo + hi), True, False)
+            u = min(max(wanted_m, lo), hi)
+            if self.peak_acceleration_mps2(pos_m, vel_mps, u) <= a_max_mps2:
+                return SafeCommand(u, u != wanted_m, True)
+            a_lim = a_max_mps2 - 1.01 * self.excursion_mps2(pos_m, vel_mps, u)
+        lo, hi = self.acceleration_interval(pos_m, vel_mps, a_lim)
+        return SafeCommand(u, True, lo <= hi)
