@@ -79,14 +79,16 @@
                                   #     arrival tick, without 54/80 (beam error up to 31 um).
       soft_stop_factor: 1.0       # [N_fir Tf] braking time of the preferred soft stopping
                                   #     tail (0.25 s); the full-deceleration tail is the backup.
-      ref_accel_share: 0.5        # [-] ref accelerates at up to 0.5 (a_max,f - a_bound,s) =
-                                  #     40 m/s^2: the fine stage's own acceleration under the
-                                  #     1 ms command hold ripples by w_f^2 |y_f'| Tf / 2 (20 m/s^2
-                                  #     at 0.1 m/s) on top of its target's. Grid, exact one-step
-                                  #     inverse: share 0.25 / 0.5 / 0.6 / 0.7: 13.35 / 12.72 /
-                                  #     12.73 / 12.66 s, plant a/a_max 0.64 / 0.89 / 0.98 /
-                                  #     1.00 (the acceleration-safe command binds), beam error at
-                                  #     the ticks 0 / 0 / 0 / 6 um.
+      ref_accel_share: 0.45       # [-] ref accelerates at up to 0.45 (a_max,f - a_bound,s) =
+                                  #     36 m/s^2: the fine stage's own acceleration under the
+                                  #     1 ms command hold is about |a| (1 + zeta w Tf) +
+                                  #     w^2 |y_f'| Tf / 2 (39 m/s^2 of ripple at 0.2 m/s).
+                                  #     Exact one-step inverse, share 0.4 / 0.45 / 0.5 / 0.6:
+                                  #     grid 12.94 / 12.79 / 12.72 / 12.73 s, plant a/a_max
+                                  #     0.81 / 0.90 / 0.89 / 0.98, beam error at the ticks 0 on
+                                  #     all; random.csv: the acceleration-safe command binds at
+                                  #     each (beam error 1.5 / 1.7 / 5.1 / 23 um); at 0.5 and
+                                  #     above most grid slowdowns no longer fail eq. 19 first.
       stall_steps: 400            # [coarse steps] 10 s at rest without resuming: STALLED.
       settle_steps: 0             # [coarse steps] FINISHED as soon as the horizon rests on the
                                   #     last target; simulate keeps sim.settle_time_s more.

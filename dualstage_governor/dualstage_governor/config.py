@@ -98,7 +98,7 @@ class GovernorConfig(ParamGroup):
         'full-deceleration tail is the backup; 0: full-deceleration tail only [-]', lb=0.0,
         ub=100.0)
     ref_accel_share: float = param_field(
-        0.5, 'share of the fine target\'s acceleration budget a_max,f - a_bound,s that ref '
+        0.45, 'share of the fine target\'s acceleration budget a_max,f - a_bound,s that ref '
         'may use [-]; the rest is the headroom the fine stage needs under the 1/Tf command '
         'hold (ripple w_f^2 |y_f\'| Tf / 2, damping, phase changes) to follow its target '
         'exactly at the ticks without its own acceleration passing a_max,f', lb=0.0,
