@@ -422,3 +422,19 @@ def test_random_scenarios_are_feasible_and_finish(scenario):
     assert gov.finished, f'not finished after {len(steps)} steps'
     recheck(plant, cfg, pattern, steps)
     assert reached_targets(plant, pattern, steps) == list(range(len(pattern)))
+
+
+@pytest.mark.parametrize('points', [
+    [(0.0, 0.0), ('+x', 0.0)], [('+x', 0.0), (0.0, 0.0)], [(0.0, 0.0), (0.0, '-y')],
+    [('-x', '+y'), (0.0, 0.0)]], ids=['to-edge', 'from-edge', 'to-y-edge', 'corner'])
+def test_targets_on_the_reach_boundary_finish(points):
+    # the reach d_max,s - delta_pos included: ys_bar at rest there is the FIR of a constant,
+    # a few ulps off, and must not fail its own box-in-stroke check (issue 16.5)
+    cfg = GovernorConfig()
+    reach = pattern_reach_m(PLANT, cfg)
+    sign = {'+x': reach[0], '-x': -reach[0], '+y': reach[1], '-y': -reach[1]}
+    pattern = Pattern.from_points([[sign.get(c, c) for c in p] for p in points])
+    gov, steps = run(PLANT, cfg, pattern)
+    assert gov.finished and not gov.stalled
+    recheck(PLANT, cfg, pattern, steps)
+    assert reached_targets(PLANT, pattern, steps) == list(range(len(pattern)))

@@ -20,6 +20,8 @@ from dualstage_common.params import ParamError
 from dualstage_common.plant_config import PlantConfig
 from dualstage_common.coarse_model import discretize
 
+ROUNDING_REL = 1e-12   # [-] of a limit: floating-point allowance of the box-in-limits rows
+
 # Vertex offsets (sign of delta_pos, sign of delta_vel) of a terminal box.
 VERTEX_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
 
@@ -100,10 +102,27 @@ def reachable(model: AxisFeasibilityModel, x_prev: np.ndarray, x_next: np.ndarra
     return bool(np.all(lo <= hi))
 
 
+def stroke_room_m(model: AxisFeasibilityModel) -> float:
+    """
+    Return the largest |x_bar position| [m] whose terminal box lies inside the stroke (5a).
+
+    d_max,s - delta_pos, the governor's reach (pattern_reach_m), plus ROUNDING_REL d_max,s:
+    ys_bar at rest on a target is the FIR (eq. 10) of a constant, exact only to a few ulps
+    (2.8e-17 m above 0.247 m seen), so a target on the reach boundary must not fail its own
+    check by rounding. The allowance (0.25 pm at 0.25 m) is no physical length; the coarse
+    plant's own stroke ratio is measured on its trajectory.
+    """
+    return model.stroke_m - model.delta_pos_m + ROUNDING_REL * model.stroke_m
+
+
+def speed_room_mps(model: AxisFeasibilityModel) -> float:
+    """Return the largest |x_bar velocity| [m/s] whose box lies inside v_max,s (5b)."""
+    return model.v_max_mps - model.delta_vel_mps + ROUNDING_REL * model.v_max_mps
+
+
 def box_within_limits(model: AxisFeasibilityModel, x: np.ndarray) -> bool:
     """Return True if the terminal box around x lies inside the coarse limits (5a)."""
-    return bool(abs(x[0]) + model.delta_pos_m <= model.stroke_m
-                and abs(x[1]) + model.delta_vel_mps <= model.v_max_mps)
+    return bool(abs(x[0]) <= stroke_room_m(model) and abs(x[1]) <= speed_room_mps(model))
 
 
 def intersample_margins(ref_max_m: float, ref_min_m: float, ys_prev_m: float,
@@ -180,9 +199,9 @@ class ChainChecker:
             feature({p: rp_prev[p] - rv_prev[p], v: rp_prev[v] - rv_prev[v]},
                     {p: 1.0 / b[0], v: -1.0 / b[1]}, np.max(p_hi - v_lo), np.min(p_lo - v_hi),
                     Violation.REACH, ax)
-            room = m.stroke_m - m.delta_pos_m
+            room = stroke_room_m(m)
             feature({}, {p: 1.0}, -room, room, Violation.STROKE, ax)
-            room = m.v_max_mps - m.delta_vel_mps
+            room = speed_room_mps(m)
             feature({}, {v: 1.0}, -room, room, Violation.SPEED, ax)
             # eq. 19 with +-delta_pos: |R - ys| + delta_pos <= d for R in {ref_max(m),
             # ref_min(m)} and ys in {ys_bar(m-1), ys_bar(m)}.
