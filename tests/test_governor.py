@@ -438,3 +438,39 @@ def test_targets_on_the_reach_boundary_finish(points):
     assert gov.finished and not gov.stalled
     recheck(PLANT, cfg, pattern, steps)
     assert reached_targets(PLANT, pattern, steps) == list(range(len(pattern)))
+
+
+def _cursor_steps(gov, cursors):
+    """Feed cursors to the liveness rule one committed step each; return the STALLED step."""
+    for n, c in enumerate(cursors):
+        gov._cursor = c
+        if gov._no_progress(n, c.target, []):
+            return n
+    return None
+
+
+def test_a_creeping_or_cycling_reference_ends_in_stalled_in_bounded_steps():
+    # issue 16.6: a commit -> fallback -> rest cycle creeps by far less than a micrometre per
+    # step; it is no progress, so STALLED comes after stall_steps steps, not at the run's end
+    from dualstage_governor.governor import PROGRESS_MIN_M
+    from dualstage_governor.profile import RefCursor
+    cfg = GovernorConfig(stall_steps=20)
+    gov = Governor(PLANT, cfg, Pattern.from_points([(0.0, 0.0), (0.01, 0.0)]))
+    creep = [RefCursor(1, 1e-3 + n * 1e-3 * PROGRESS_MIN_M, 0.0 if n % 3 else 1e-4, False)
+             for n in range(100)]
+    stalled_at = _cursor_steps(gov, creep)
+    assert stalled_at is not None and stalled_at <= cfg.stall_steps + 1
+    assert gov.stalled
+
+
+def test_steady_progress_or_a_new_target_never_stalls():
+    from dualstage_governor.governor import PROGRESS_MIN_M
+    from dualstage_governor.profile import RefCursor
+    cfg = GovernorConfig(stall_steps=20)
+    pattern = Pattern.from_points([(0.0, 0.0), (0.01, 0.0), (0.02, 0.0)])
+    gov = Governor(PLANT, cfg, pattern)
+    slow = [RefCursor(1, n * 1.5 * PROGRESS_MIN_M, 1e-4, False) for n in range(100)]
+    assert _cursor_steps(gov, slow) is None
+    # resting 15 steps, then the next target: the count starts again
+    rest = [RefCursor(1, 5e-3, 0.0, False)] * 15 + [RefCursor(2, 0.0, 0.0, True)] * 15
+    assert _cursor_steps(gov, rest) is None

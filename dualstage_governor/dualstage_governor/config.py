@@ -103,8 +103,9 @@ class GovernorConfig(ParamGroup):
         'hold (ripple w_f^2 |y_f\'| Tf / 2, damping, phase changes) to follow its target '
         'exactly at the ticks without its own acceleration passing a_max,f', lb=0.0,
         lb_open=True, ub=1.0)
-    stall_steps: int = param_field(400, 'coarse steps at rest without resuming before the '
-                                   'governor reports STALLED', lb=1, ub=10000000)
+    stall_steps: int = param_field(400, 'coarse steps without progress toward the next '
+                                   'target (1 um along the move, a new target or dwell) '
+                                   'before the governor reports STALLED', lb=1, ub=10000000)
     settle_steps: int = param_field(0, 'coarse steps the reference horizon must stay at rest '
                                     'on the last target before FINISHED', lb=0, ub=100000)
 

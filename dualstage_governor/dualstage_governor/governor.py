@@ -24,8 +24,9 @@ only shape the candidates (tighter ref limits, the same checks). If no candidate
 within the evaluation budget, the governor follows the verified stopping tail of the
 previous commit: its steps are checked already and its remainder is again a verified
 stopping tail, so it never hands out an unchecked step. From rest the search retries every
-step (down to the slowest scale); after stall_steps steps at rest without resuming it
-reports STALLED.
+step (down to the slowest scale). Liveness: after stall_steps committed steps without
+progress toward the next target (a new target, dwell held, or PROGRESS_MIN_M along the move)
+it reports STALLED, whether it rests, creeps or cycles commit -> fallback -> rest.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ from dualstage_governor.feasibility import AxisFeasibilityModel, ChainChecker, V
 from dualstage_governor.fir import fir_taps
 from dualstage_governor.profile import (PiecewiseReference, plan_reference, ref_limits,
                                         RefCursor, Route, stopping_plan)
+
+PROGRESS_MIN_M = 1e-6   # [m] path advance that counts as progress toward the next target
 
 _VIOLATION_TEXT = {
     Violation.REACH: 'reachability (Prop. 1)',
@@ -238,6 +241,7 @@ class Governor:
         self._finished = False
         self._stalled = False
         self._stall_count = 0
+        self._progress_mark = self._cursor
         self._last_scale = 1.0
         self._pending: list[GovernorEvent] = []
         self.evaluations = 0          # candidate profiles evaluated so far (for benchmarks)
@@ -440,7 +444,8 @@ class Governor:
         if cand is not None:
             self._accept(ctx, cand)
             self._last_scale = cand.scale
-            self._stall_count = 0
+            if self._no_progress(k, target, events):
+                return GovernorStatus.STALLED, 0.0, events
             if failed is not None:
                 events.append(GovernorEvent(
                     EventKind.SLOWDOWN, k, target, cand.scale,
@@ -453,15 +458,40 @@ class Governor:
             EventKind.FALLBACK, k, target, 0.0,
             f'scale {failed.scale:.4g} fails at {failed.cause}; no feasible scale in {evals} '
             f'evaluation(s); following the verified stopping tail'))
-        if self._cursor.v_mps == 0.0 and not self._cursor.done(self.route):
-            self._stall_count += 1
-            if self._stall_count > self.cfg.stall_steps:
-                self._stalled = True
-                events.append(GovernorEvent(
-                    EventKind.STALLED, k, target, 0.0,
-                    f'at rest for {self._stall_count} steps without a feasible resume'))
-                return GovernorStatus.STALLED, 0.0, events
+        if self._no_progress(k, target, events):
+            return GovernorStatus.STALLED, 0.0, events
         return GovernorStatus.FALLBACK, 0.0, events
+
+    def _no_progress(self, k: int, target: int, events: list[GovernorEvent]) -> bool:
+        """
+        Count a committed step without progress toward the next target; True once STALLED.
+
+        Progress is a new target reached, dwell held on one, or the path coordinate along the
+        current move grown by PROGRESS_MIN_M since the last progress. So a commit -> fallback
+        -> rest cycle that creeps (or does not move) ends in STALLED after stall_steps steps,
+        whatever it commits on the way.
+        """
+        c = self._cursor
+        mark = self._progress_mark
+        if c.done(self.route):
+            self._stall_count = 0
+            return False
+        if (c.target != mark.target or c.arrived != mark.arrived
+                or c.dwell_left_s < mark.dwell_left_s
+                or c.s_m >= mark.s_m + PROGRESS_MIN_M):
+            self._progress_mark = c
+            self._stall_count = 0
+            return False
+        self._stall_count += 1
+        if self._stall_count <= self.cfg.stall_steps:
+            return False
+        self._stalled = True
+        events.append(GovernorEvent(
+            EventKind.STALLED, k, target, 0.0,
+            f'{self._stall_count} steps without {PROGRESS_MIN_M:g} m of progress toward '
+            f'target {c.target} (at {c.s_m:.9g} m of {self.route.distance_m[c.target]:.9g} m '
+            f'of its move)'))
+        return True
 
     # ------------------------------------------------------------------------------ step
 
