@@ -98,7 +98,8 @@
       r: 4.0               # [1/(N m)^2] R on u_s^2: 1/u_max^2.
       solver: osqp         # [-] osqp (sparse ADMM, the default) or pqp (eq. 27-28).
       warm_start: true     # [-] start from the previous plan shifted by one step.
-      feas_tol: 1.0e-5     # [-] row violation allowed, in units of each row's limit.
+      feas_tol: 1.0e-5     # [-] tightening of every QP row for the solver, in units of each
+                           #     row's limit; the applied plan meets the rows exactly.
       osqp_max_iter: 4000  # [-] ADMM iteration cap (a solve normally takes far fewer).
       osqp_eps_abs: 1.0e-6 # [-] OSQP absolute tolerance, normalised units.
       osqp_eps_rel: 1.0e-6 # [-] OSQP relative tolerance.

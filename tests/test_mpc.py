@@ -13,7 +13,7 @@ from dualstage_common.horizon import AxisHorizon, CoarseHorizon
 from dualstage_common.params import ParamError
 from dualstage_common.plant_config import AxisPair, CoarseAxisConfig, TimingConfig
 from dualstage_mpc.config import MpcConfig
-from dualstage_mpc.mpc import CoarseMpc, DualAxisMpc, MpcStatus, SafeAction
+from dualstage_mpc.mpc import CoarseMpc, DualAxisMpc, MpcStatus, SafeAction, tightened
 from dualstage_mpc.solver import SolveResult, SolverStatus
 from mpc_reference import make_reference
 
@@ -44,7 +44,8 @@ def closed_loop(mpc, ref, steps, x0):
 
 def has_active_row(mpc, x0, horizon, plan_u):
     """Return True if some row of the plan is within 1e-6 (normalised) of its bound."""
-    p = mpc.qp.parameters(x0, horizon)
+    # the bounds the solver gets: every row tightened by feas_tol (mpc.tightened)
+    p = tightened(mpc.qp.parameters(x0, horizon), mpc.cfg.feas_tol)
     rows = mpc.qp.rows(x0, plan_u)
     return bool(np.min(np.minimum(rows - p.lo, p.hi - rows)) < 1e-6)
 
@@ -333,3 +334,30 @@ def test_closed_loop_with_the_governor_keeps_ref_within_the_fine_stroke(solver_n
     assert k > 500
     assert np.all(worst <= 1.0), worst
     assert np.all(worst > 0.1), worst      # the check is not vacuous: ref leaves y_s
+
+
+@pytest.mark.parametrize('solver_name', SOLVERS)
+def test_an_applied_plan_meets_every_row_exactly(solver_name):
+    # issue 16.7: the solver's tolerance is spent inside the rows (tightened by feas_tol), so
+    # every plan applied as SOLVED has zero violation of the untightened rows, terminal box
+    # included, as Proposition 1 assumes
+    n = 40
+    mpc = CoarseMpc(AXIS, timing(n), MpcConfig(solver=solver_name))
+    ref = make_reference(AXIS, mpc.timing.ts_s, 300 + n + 2, 7, ys_offset_m=0.004)
+    x, u, results = closed_loop(mpc, ref, 300, ref.x_true[0] + (0.002, -0.03))
+    solved = [(k, r) for k, r in enumerate(results) if r.status == MpcStatus.SOLVED]
+    assert len(solved) > 250
+    for k, r in solved:
+        p = mpc.qp.parameters(x[k], ref.horizon(k, n))
+        assert np.max(mpc.qp.violation(p, r.plan_u)) == 0.0
+        box = ref.horizon(k, n)
+        assert abs(r.plan_x[n, 0] - box.terminal[0]) <= box.delta_pos_m
+        assert abs(r.plan_x[n, 1] - box.terminal[1]) <= box.delta_vel_mps
+
+
+def test_tightened_rows_shrink_by_the_tolerance_and_a_narrow_row_to_its_middle():
+    from dualstage_mpc.qp import QpParameters
+    p = QpParameters(np.zeros(3), np.array([-1.0, 0.2, 0.5]), np.array([1.0, 0.2 + 1e-6, 0.6]))
+    t = tightened(p, 1e-5)
+    np.testing.assert_allclose(t.lo, [-1.0 + 1e-5, 0.2 + 5e-7, 0.5 + 1e-5])
+    np.testing.assert_allclose(t.hi, [1.0 - 1e-5, 0.2 + 5e-7, 0.6 - 1e-5])

@@ -24,7 +24,8 @@ class MpcConfig(ParamGroup):
     Scaling: the solvers work on variables and rows normalised by the coarse limits (5):
     u / u_max, y / d_max,s, v / v_max, so every quantity is O(1) and one tolerance fits all
     rows. `feas_tol` is in those normalised units: with the default limits 1e-5 means 2.5 um of
-    position (0.03 % of a 9 mm tightened fine stroke), 9.5 um/s and 5 uN m.
+    position (0.03 % of a 9 mm tightened fine stroke), 9.5 um/s and 5 uN m. The solver gets
+    every row tightened by it and the applied plan must meet the untightened rows exactly.
 
     Tolerances were chosen on this machine (see bench/mpc.py): OSQP at 1e-6 without polishing
     keeps every row within feas_tol and needs about 30 ADMM iterations per warm-started step;
@@ -44,8 +45,10 @@ class MpcConfig(ParamGroup):
     warm_start: bool = param_field(
         True, 'start each solve from the previous solution shifted by one step')
     feas_tol: float = param_field(
-        1e-5, 'allowed row violation of the returned plan, in units of the limit of the row '
-        '(u_max, d_max,s, v_max) [-]', lb=0.0, lb_open=True, ub=1e-2)
+        1e-5, 'tightening of every row of the QP handed to the solver, in units of the limit '
+        'of the row (u_max, d_max,s, v_max) [-]: the solver\'s tolerance is spent inside the '
+        'rows, and the plan applied must meet the rows themselves exactly', lb=0.0,
+        lb_open=True, ub=1e-2)
     osqp_max_iter: int = param_field(4000, 'OSQP: ADMM iteration limit', lb=1, ub=1000000)
     osqp_eps_abs: float = param_field(
         1e-6, 'OSQP: absolute primal/dual residual tolerance (normalised units) [-]', lb=0.0,

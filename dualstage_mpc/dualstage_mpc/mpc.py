@@ -2,7 +2,11 @@
 Coarse-stage MPC (Problem 2): solve QP (25) each step, apply the first torque or a safe action.
 
 Safe action. A torque is applied from a fresh plan only if the solver reports SOLVED and the plan
-passes an independent check of every row of (25) (`CoarseQp.violation`, to `feas_tol`).
+passes an independent check of every row of (25) (`CoarseQp.evaluate`), exactly: the solver
+gets every interval row tightened by `feas_tol` (`tightened`), so its tolerance is spent inside
+the rows, and the plan applied must meet the rows themselves with no violation at all. So the
+plan's x(k+N) lies in the terminal box as Proposition 1 assumes, not only within a solver
+tolerance of it (issue 16.7).
 Otherwise the status says why (MAX_ITER, INFEASIBLE, SAFE_ACTION for a plan that failed the
 check, ERROR) and the safe action is applied instead:
 
@@ -60,7 +64,7 @@ class MpcResult:
     u_nm: the torque to apply over [k Ts, (k+1) Ts) [N m]; plan_u (N,) [N m] and plan_x
     (N+1, 2) (position [m], velocity [m/s]) the plan it starts, predicted from x0 (plan_x[0]);
     cost: J (21) of the plan; max_violation: largest row violation of the plan against this
-    step's QP, normalised by the row's limit (<= feas_tol when SOLVED).
+    step's QP, normalised by the row's limit (0 when SOLVED: the rows hold exactly).
     """
 
     u_nm: float
@@ -118,7 +122,7 @@ class CoarseMpc:
             # an empty interval: infeasible by inspection, no solver call needed
             return self._fallback(x0, params, MpcStatus.INFEASIBLE, 0, t0)
         try:
-            self.solver.update(params)
+            self.solver.update(tightened(params, self.cfg.feas_tol))
             if self.cfg.warm_start:
                 self.solver.warm_start()
             else:
@@ -134,7 +138,7 @@ class CoarseMpc:
             return self._fallback(x0, params, _FROM_SOLVER[res.status], iterations, t0)
         plan_u = np.clip(res.u_n * self.axis.u_max_nm, -self.axis.u_max_nm, self.axis.u_max_nm)
         plan_x, cost, violation = self.qp.evaluate(params, plan_u)
-        if not violation <= self.cfg.feas_tol:
+        if not violation <= 0.0:
             self.solver.cold_start()
             return self._fallback(x0, params, MpcStatus.SAFE_ACTION, iterations, t0)
         self._plan_u = plan_u
@@ -202,6 +206,19 @@ class CoarseMpc:
             cost, violation = float('nan'), float('nan')
         return MpcResult(float(plan_u[0]), status, iterations, time.perf_counter() - t0,
                          plan_u, plan_x, cost, violation, kind)
+
+
+def tightened(params: QpParameters, tol: float) -> QpParameters:
+    """
+    Return params with every interval row shrunk by tol on both sides (normalised units).
+
+    A row narrower than 2 tol is shrunk to its midpoint. A solver result within tol of the
+    tightened rows then meets the rows of params exactly.
+    """
+    mid = 0.5 * (params.lo + params.hi)
+    lo = np.minimum(params.lo + tol, mid)
+    hi = np.maximum(params.hi - tol, mid)
+    return QpParameters(params.theta, lo, hi)
 
 
 class DualAxisMpc:
