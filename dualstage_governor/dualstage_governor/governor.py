@@ -163,9 +163,15 @@ class Governor:
                 raise ParamError(f'governor.delta_vel_mps ({cfg.delta_vel_mps}) must be below '
                                  f'coarse.{name}.v_max_mps ({m.v_max_mps})')
         self.checker = ChainChecker(self.models)
-        if not self.checker.feasible(np.zeros((2, 8))):
-            raise ParamError('governor.delta_vel_mps is too large for the coarse torque limit: '
-                             'the terminal box at rest cannot be kept (Prop. 1)')
+        bad = self.checker.first_violation(np.zeros((2, 8)))
+        if bad is not None:
+            name = AXES[bad[1]]
+            raise ParamError(
+                f'governor.delta_vel_mps ({cfg.delta_vel_mps}) is too large for the coarse '
+                f'torque limit of axis {name}: the terminal box at rest cannot be kept '
+                f'(Prop. 1; from coarse.{name}.u_max_nm, coarse.{name}.gain_n_per_nm, '
+                f'coarse.{name}.inertia_kg, coarse.{name}.damping_nspm, '
+                f'governor.delta_pos_m, timing.ts_s)')
         reach = pattern_reach_m(plant, cfg)
         for i, p in enumerate(pattern.targets_m):
             for ax in range(2):
@@ -249,7 +255,10 @@ class Governor:
         hold = stopping_plan(self._cursor, self.route)
         cand = self._evaluate(self._context(1), hold, self._cursor, [], 0.0)
         if not cand.ok:
-            raise ParamError(f'the first target cannot be held at rest: {cand.cause}')
+            name = next((a for a in AXES if f'axis {a}' in cand.cause), 'x')
+            raise ParamError(
+                f'the first target cannot be held at rest: {cand.cause} (governor.delta_pos_m, '
+                f'governor.delta_vel_mps, coarse.{name}.stroke_m, coarse.{name}.v_max_mps)')
         self._tail = _Tail(hold, 1, cand.rows)
         for m in range(1, self.horizon_n + 1):
             self._pending += self._commit(m, 0)[2]

@@ -46,15 +46,17 @@ def limits_met(metrics: dict) -> bool:
 def simulate_main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with argv (sys.argv[1:] if None); return the exit status."""
     args = _parser().parse_args(argv)
-    from dualstage_sim.closed_loop import metrics_json, run
+    from dualstage_sim.closed_loop import default_governor, metrics_json, run
     from dualstage_sim.scenario import Scenario
     try:
         scenario = Scenario.from_yaml(args.params)
         pattern = scenario.load_pattern(args.pattern)
+        # the governor's coupled checks (terminal box, first target) refuse before any run
+        governor = default_governor(scenario, pattern)
     except (ParamError, PatternError) as exc:
         print(f'simulate: {exc}', file=sys.stderr)
         return EXIT_USAGE
-    result = run(scenario, pattern, progress=args.progress)
+    result = run(scenario, pattern, progress=args.progress, reference=governor)
     out = result.save(args.out)
     (Path(out) / 'params.json').write_text(json.dumps(
         {'params_file': str(args.params), 'pattern_file': str(args.pattern),
