@@ -25,8 +25,8 @@ largest over both axes):
   one nearest to P(j) (max-norm) in the first run of ticks, after the arrival of target j-1,
   that lie within a_ref Tf^2 / 2 of P(j) (how far a ref at rest on P(j) moves in one tick;
   a_ref is the largest |ref''| recorded). Target 0 is arrived at t = 0 (the run starts on it).
-- points_reached: targets arrived at whose beam error |ref - (y_s + y_f)| (Euclidean) at the
-  arrival tick is <= target_tol_m.
+- points_reached: targets arrived at whose beam error |P(j) - (y_s + y_f)| (Euclidean) at the
+  arrival tick is <= target_tol_m (dualstage_sim.arrivals, the per-target record).
 - inspection_time_s: from the run start t = 0 (the ref rests N_fir Tf on P(0) first), the
   first tick at or after the last target's arrival at which the beam is within target_tol_m
   of that target (where ref rests), plus its dwell; null if the ref never arrived at every
@@ -46,6 +46,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from dualstage_sim.arrivals import arrivals_of_trajectory, REF_AT_TARGET_M
+
 METRIC_KEYS = (
     'inspection_time_s', 'points_total', 'points_reached', 'max_fine_stroke_ratio',
     'max_coarse_torque_ratio', 'max_coarse_speed_ratio', 'max_coarse_stroke_ratio',
@@ -60,7 +62,6 @@ RATIO_KEYS = ('max_fine_stroke_ratio', 'max_coarse_torque_ratio', 'max_coarse_sp
 # The same figures of the fine target ref - y_s (eq. 1): what the governor constrains.
 TARGET_RATIO_KEYS = ('target_fine_stroke_ratio', 'target_fine_speed_ratio',
                      'target_fine_accel_ratio')
-REF_AT_TARGET_M = 1e-9     # [m] rounding allowance of the arrival band
 
 
 def target_arrivals(ref_pos_m: np.ndarray, ref_acc_mps2: np.ndarray, targets_m: np.ndarray,
@@ -121,10 +122,10 @@ def compute_metrics(traj: Mapping[str, Any]) -> dict[str, Any]:
     beam_err = np.linalg.norm(ref - beam, axis=1) if t.size else np.zeros(0)
 
     tf = float(traj['tf_s'])
-    arrivals = target_arrivals(ref, np.asarray(traj['ref_acc_mps2']), targets, tf)
-    reached = int(np.count_nonzero(beam_err[arrivals[arrivals >= 0]] <= tol))
+    arrived = arrivals_of_trajectory(traj) if t.size else []
+    reached = sum(a.reached for a in arrived)
     inspection = None
-    last = arrivals[-1]
+    last = arrived[-1].tick if len(arrived) == len(targets) and arrived else -1
     if last >= 0:
         settled = np.flatnonzero(np.linalg.norm(beam[last:] - targets[-1], axis=1) <= tol)
         if settled.size:

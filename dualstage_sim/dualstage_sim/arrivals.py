@@ -1,0 +1,142 @@
+"""
+Target arrivals (issue 16.4): per target, its planned tick, the beam error per axis, reached.
+
+The planned tick of target j (visit order) is the tick at which the committed ref rests on
+P(j): ref reaches P(j) at rest, generally between two ticks, so it is the tick nearest to P(j)
+(max-norm) in the first run of ticks, from the arrival tick of target j-1 on, that lie within
+band_m of P(j) (how far a ref at rest on P(j) moves in one tick: a_ref Tf^2 / 2 plus
+rounding). Target 0 arrives at tick 0 (the run starts on it). The beam error is P(j) minus
+the beam y_s + y_f at that tick, per axis [m]; reached: its Euclidean norm is within tol_m.
+This is what a camera or a laser fires on.
+
+ArrivalDetector works on the tick stream (feed one tick at a time, finish at the end), so the
+sim node can publish one message per target as it happens (/dualstage/arrivals): at the tick
+where ref is exactly on the target (tick-aligned arrivals), else at the first tick that leaves
+the band. The offline run and `report` use `arrivals_of_trajectory` on the recorded arrays,
+the same code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+REF_AT_TARGET_M = 1e-9     # [m] rounding allowance of the arrival band
+
+
+@dataclass(frozen=True)
+class TargetArrival:
+    """One target's arrival: what /dualstage/arrivals carries."""
+
+    index: int                          # row of the pattern file (0-based)
+    visit: int                          # position in the visit order (0-based)
+    tick: int                           # planned arrival tick (ref at rest on the target)
+    beam_error_m: tuple[float, float]   # P - (y_s + y_f) at that tick, x and y [m]
+    reached: bool                       # |beam_error_m| <= tol_m (Euclidean)
+
+
+def arrival_band_m(a_ref_mps2: float, tf_s: float) -> float:
+    """Return the band [m] around a target within which a ref at rest on it stays a tick."""
+    return 0.5 * abs(a_ref_mps2) * tf_s ** 2 + REF_AT_TARGET_M
+
+
+class ArrivalDetector:
+    """Streaming arrival detection over ticks (module docstring)."""
+
+    def __init__(self, targets_m: np.ndarray, band_m: float, tol_m: float,
+                 file_index: Optional[Sequence[int]] = None) -> None:
+        self.targets_m = np.asarray(targets_m, dtype=float).reshape(-1, 2)
+        if not band_m >= 0.0 or not tol_m >= 0.0:
+            raise ValueError(f'band_m and tol_m must be >= 0, got {band_m}, {tol_m}')
+        self.band_m = float(band_m)
+        self.tol_m = float(tol_m)
+        n = len(self.targets_m)
+        self.file_index = list(range(n)) if file_index is None else [int(i) for i in file_index]
+        if len(self.file_index) != n:
+            raise ValueError(f'file_index has {len(self.file_index)} entries for {n} targets')
+        self._next = 0                       # visit index of the target awaited
+        self._first = 0                      # tick of _buf[0]
+        self._buf: list[tuple[np.ndarray, np.ndarray]] = []   # (ref, beam) per tick
+
+    @property
+    def done(self) -> bool:
+        """Return True once every target has arrived."""
+        return self._next >= len(self.targets_m)
+
+    def _arrival(self, tick: int) -> TargetArrival:
+        j = self._next
+        beam = self._buf[tick - self._first][1]
+        err = self.targets_m[j] - beam
+        self._next += 1
+        drop = tick - self._first            # the next search starts at this tick
+        del self._buf[:drop]
+        self._first = tick
+        return TargetArrival(self.file_index[j], j, tick, (float(err[0]), float(err[1])),
+                             bool(np.hypot(err[0], err[1]) <= self.tol_m))
+
+    def _resolve(self, final: bool) -> list[TargetArrival]:
+        out = []
+        while not self.done and self._buf:
+            if self._next == 0:
+                out.append(self._arrival(self._first))
+                continue
+            p = self.targets_m[self._next]
+            dist = np.array([np.max(np.abs(r - p)) for r, _ in self._buf])
+            inside = np.flatnonzero(dist <= self.band_m)
+            if inside.size == 0:
+                if final:
+                    break
+                # nothing in band yet: keep only the last tick (a run may start there)
+                keep = 0
+                self._first += len(self._buf) - keep
+                del self._buf[:len(self._buf) - keep]
+                break
+            start = int(inside[0])
+            outside = np.flatnonzero(dist[start:] > self.band_m)
+            if outside.size == 0 and not final:
+                exact = np.flatnonzero(dist[start:] == 0.0)
+                if exact.size:               # on the target: no later tick is nearer
+                    out.append(self._arrival(self._first + start + int(exact[0])))
+                    continue
+                break                        # the run may go on: wait for more ticks
+            end = start + (int(outside[0]) if outside.size else dist.size - start)
+            out.append(self._arrival(self._first + start + int(np.argmin(dist[start:end]))))
+        return out
+
+    def feed(self, tick: int, ref_pos_m: Sequence[float],
+             beam_pos_m: Sequence[float]) -> list[TargetArrival]:
+        """Take tick `tick` (consecutive from 0); return the arrivals it settles."""
+        if tick != self._first + len(self._buf):
+            raise ValueError(f'tick {tick} out of order (expected '
+                             f'{self._first + len(self._buf)})')
+        self._buf.append((np.asarray(ref_pos_m, dtype=float).copy(),
+                          np.asarray(beam_pos_m, dtype=float).copy()))
+        return self._resolve(final=False)
+
+    def finish(self) -> list[TargetArrival]:
+        """End the stream: close an open run; targets never in band stay unarrived."""
+        return self._resolve(final=True)
+
+
+def arrivals_of_trajectory(traj: Mapping[str, Any],
+                           band_m: Optional[float] = None) -> list[TargetArrival]:
+    """
+    Return the arrivals of a recorded trajectory (visit order; missing ones left out).
+
+    band_m defaults to arrival_band_m of the largest |ref''| recorded (what metrics uses).
+    """
+    ref = np.asarray(traj['ref_pos_m'], dtype=float)
+    beam = np.asarray(traj['coarse_pos_m'], dtype=float) + np.asarray(traj['fine_pos_m'])
+    tf = float(traj['tf_s'])
+    if band_m is None:
+        acc = np.asarray(traj['ref_acc_mps2'])
+        band_m = arrival_band_m(float(np.max(np.abs(acc))) if acc.size else 0.0, tf)
+    file_index = traj.get('target_file_index')
+    det = ArrivalDetector(np.asarray(traj['targets_m']), band_m, float(traj['target_tol_m']),
+                          None if file_index is None else np.asarray(file_index))
+    out: list[TargetArrival] = []
+    for i in range(ref.shape[0]):
+        out += det.feed(i, ref[i], beam[i])
+    return out + det.finish()
