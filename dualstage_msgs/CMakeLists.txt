@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FineCommand.msg"
   "msg/StageState.msg"
   "msg/GovernorEvent.msg"
+  "msg/TargetArrival.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -13,7 +13,7 @@ import pytest
 pytestmark = pytest.mark.ros
 
 EXPECTED = {'FineReference', 'CoarseReference', 'CoarseCommand', 'FineCommand', 'StageState',
-            'GovernorEvent'}
+            'GovernorEvent', 'TargetArrival'}
 ROOT = Path(__file__).resolve().parent.parent
 MSG_NAMES = sorted(p.stem for p in (ROOT / 'dualstage_msgs' / 'msg').glob('*.msg'))
 
