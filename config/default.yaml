@@ -121,7 +121,9 @@
       derivative_filter_s: 0.002  # [s] derivative filter time constant: 2 Tf, keeps the
                                   #     derivative's high-frequency gain at kd/tau = 0.05.
       antiwindup_per_s: 500.0     # [1/s] back-calculation gain: T_t = 2 ms < 1/ki.
-      feedforward: true    # [-] model feedforward u = y + 2 zeta/w y' + y''/w^2 on the target.
+      feedforward: true    # [-] model feedforward: the exact one-step inverse of the ZOH fine
+                           #     plant onto the next tick's target (P and D on the model's
+                           #     miss; the integral serves only the continuous form).
       command_limit_scale: 1.0    # [-] clamp at the largest command an admissible target
                                   #     needs (d + 2 zeta v/w + a/w^2 = 16.9 mm).
       ref_timeout_s: 0.5   # [s] node, lockstep: a period's refs not there 0.5 s (wall) after
