@@ -166,14 +166,15 @@ def _nested(flat: dict[str, Any]) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------- one case
 
-def run_case(family: str, seed: int, base: dict[str, Any], work: Path) -> dict[str, Any]:
+def run_case(family: str, seed: int, base: dict[str, Any], work: Path,
+             points: tuple[int, int] = (POINTS_LO, POINTS_HI)) -> dict[str, Any]:
     """Draw and run one case; return its record (outcome, metrics, what was drawn)."""
     from dualstage_sim.closed_loop import default_governor, run
     from dualstage_sim.scenario import Scenario
     from dualstage_sim.simulate_cli import simulate_main
     rng = np.random.default_rng(seed)
     flat = scaled_params(rng, base)
-    n = int(rng.integers(POINTS_LO, POINTS_HI + 1))
+    n = int(rng.integers(points[0], points[1] + 1))
     rec: dict[str, Any] = {'family': family, 'seed': seed, 'points': n,
                            'delta_pos_m': flat['governor.delta_pos_m'],
                            'delta_vel_mps': flat['governor.delta_vel_mps']}
