@@ -149,3 +149,25 @@ def test_step_exact_pid_corrects_a_model_error_without_offset():
     for _ in range(300):
         plant.advance(ctrl.step_exact(2e-4, plant.pos_m, plant.vel_mps))
     assert plant.pos_m == pytest.approx(2e-4, abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(pos=st.floats(-0.005, 0.005), vel=st.floats(-0.2, 0.2), wanted=st.floats(-0.01, 0.01))
+def test_a_fast_light_stage_whose_acceleration_gain_changes_sign_in_a_tick(pos, vel, wanted):
+    # w_f Tf = 2.5 rad at zeta 0.3: d(t) = dy''/du turns negative inside the tick
+    axis = FineAxisConfig(omega_radps=2500.0, zeta=0.3)
+    inv = ZohInverse(axis, TF_S)
+    assert np.min(inv._d) < 0.0 < np.max(inv._d)
+    safe = inv.safe_command(wanted, pos, vel, axis.a_max_mps2)
+    if safe.feasible:
+        assert tick_peak_acceleration(axis, pos, vel, safe.command_m) <= \
+            axis.a_max_mps2 * (1 + 1e-12)
+
+
+def test_the_fast_light_stage_at_rest_gets_a_moved_but_safe_command():
+    axis = FineAxisConfig(omega_radps=2500.0, zeta=0.3)
+    inv = ZohInverse(axis, TF_S)
+    safe = inv.safe_command(1e-4, 0.0, 0.0, axis.a_max_mps2)   # w^2 0.1 mm = 625 m/s^2
+    assert safe.feasible and safe.limited and 0.0 < safe.command_m < 1e-4
+    assert tick_peak_acceleration(axis, 0.0, 0.0, safe.command_m) <= axis.a_max_mps2
+    assert tick_peak_acceleration(axis, 0.0, 0.0, 1e-4) > axis.a_max_mps2

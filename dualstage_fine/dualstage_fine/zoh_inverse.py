@@ -65,9 +65,11 @@ class ZohInverse:
             d.append(float(row @ gam) + w * w)
         self._c = np.array(c)                           # (M+1, 2)
         self._d = np.array(d)                           # (M+1,)
-        if not np.all(self._d > 0.0):
-            raise ValueError('fine plant: the acceleration does not rise with the command '
-                             'over a whole tick (w_f Tf too large for the interval)')
+        # d(t) > 0 while w_f t is below the step response's first acceleration zero (1.11 at
+        # zeta 0.7); beyond it the inequality of that instant flips, and at d = 0 it holds
+        # or fails whatever u is
+        self._d_sign = np.sign(self._d)
+        self._d_safe = np.where(self._d != 0.0, self._d, 1.0)
         h = self.tf_s / samples
         # chord excursion of y'' per unit of oscillator amplitude S (module docstring)
         self._excursion_per_amp = (1.0 + 2.0 * z) * (w * h) ** 2 / 8.0
@@ -87,9 +89,14 @@ class ZohInverse:
                               a_lim_mps2: float) -> tuple[float, float]:
         """Return [lo, hi] of u keeping |y''| <= a_lim at every sample instant (lo > hi: none)."""
         free = self._c @ np.array([pos_m, vel_mps])
-        lo = float(np.max((-a_lim_mps2 - free) / self._d))
-        hi = float(np.min((a_lim_mps2 - free) / self._d))
-        return lo, hi
+        b1 = (-a_lim_mps2 - free) / self._d_safe
+        b2 = (a_lim_mps2 - free) / self._d_safe
+        lo_m = np.where(self._d_sign > 0, b1, np.where(self._d_sign < 0, b2, -np.inf))
+        hi_m = np.where(self._d_sign > 0, b2, np.where(self._d_sign < 0, b1, np.inf))
+        flat = self._d_sign == 0
+        if np.any(flat & (np.abs(free) > a_lim_mps2)):
+            return math.inf, -math.inf               # an instant no command can help
+        return float(np.max(lo_m)), float(np.min(hi_m))
 
     def excursion_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
         """Return the bound on how far y'' leaves its sampled chord inside the tick [m/s^2]."""
