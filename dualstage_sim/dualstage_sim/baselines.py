@@ -24,7 +24,7 @@ from dualstage_common.pattern import Pattern
 from dualstage_common.plant_config import PlantConfig
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.fir import filter_valid, fir_taps
-from dualstage_governor.profile import nominal_reference, Route
+from dualstage_governor.profile import nominal_reference, ref_limits, Route
 
 STROKE_ROWS_OFF_M = 1.0e3     # a stroke bound no ref - y_s reaches: rows 25f-25i inactive
 
@@ -74,8 +74,7 @@ class UngovernedReference:
         timing = plant.timing
         self.nf, self.n = timing.nf, timing.horizon_n
         self.cfg = cfg
-        v = np.array([plant.ref_v_max_mps(a) for a in ('x', 'y')])
-        a = np.array([plant.ref_a_max_mps2(a) for a in ('x', 'y')])
+        v, a = ref_limits(plant, cfg.ref_accel_share)     # what the governor starts from
         route = Route.build(pattern.targets_m, pattern.dwell_s, v, a)
         ref, arrivals = nominal_reference(route)
         t_done = arrivals[-1][0] + float(pattern.dwell_s[-1])
@@ -117,4 +116,5 @@ class UngovernedReference:
         status = GovernorStatus.FINISHED if k >= self.done_step else GovernorStatus.NOMINAL
         self.k += 1
         return CoarseStep(k, self._pos[sl].copy(), self._vel[sl].copy(), self._acc[sl].copy(),
-                          period[0], period[1], CoarseHorizon(k, *axes), status)
+                          period[0], period[1], CoarseHorizon(k, *axes), status,
+                          next_ref_pos_m=self._pos[i0 + nf].copy())
