@@ -14,9 +14,11 @@ x(i+1) = A x(i) + B u(i), x = (position [m], velocity [m/s]) (dualstage_common.f
   = 0 (eq. 6 differentiated twice under a held u), so it leaves its chord by at most
   max |a''| h^2 / 8 <= (1 + 2 zeta) w^2 S h^2 / 8 with h = Tf / M and
   S = sqrt(a(0)^2 + (a'(0) / w)^2) >= |a|, |a'| / w, the oscillator's amplitude, which does not
-  grow: d(a^2 + a'^2 / w^2)/dt = -4 zeta a'^2 / w <= 0. `safe_command` checks that bound for the command it returns and shrinks a_lim
-  by it, so the returned command keeps |y''(t)| <= a_max,f for every t in the tick, whenever
-  the interval is not empty.
+  grow: d(a^2 + a'^2 / w^2)/dt = -4 zeta a'^2 / w <= 0. `safe_command` checks that bound for
+  the command it returns and shrinks a_lim by it, so the returned command keeps
+  |y''(t)| <= a_max,f for every t in the tick, whenever the interval is not empty. At an
+  instant whose gain d(t) is negative the inequality flips; at d(t) = 0 it holds or fails
+  whatever u is.
 """
 
 from __future__ import annotations
