@@ -2,7 +2,7 @@
 """
 Run every bench section in one run and write bench/results.json and bench/results.md.
 
-Sections, in order: throughput, realtime, lockstep_speed, mpc, governor, table1; each is
+Sections, in order: throughput, realtime, lockstep_speed, mpc, governor, table1, sweep; each is
 bench/<name>.py's bench_section(quick) (bench/report_format.py describes the dict). A module
 that does not exist is reported as missing, a section that raises or returns a malformed
 dict as an error; the others still run. Each section's tables are printed (markdown) as soon
@@ -43,7 +43,7 @@ if str(BENCH) not in sys.path:
 from report_format import check_section, goal_rows, markdown_table  # noqa: E402
 from report_format import section_markdown  # noqa: E402
 
-SECTIONS = ('throughput', 'realtime', 'lockstep_speed', 'mpc', 'governor', 'table1')
+SECTIONS = ('throughput', 'realtime', 'lockstep_speed', 'mpc', 'governor', 'table1', 'sweep')
 RESULTS_JSON = 'results.json'
 RESULTS_MD = 'results.md'
 SCHEMA = 1

@@ -251,6 +251,59 @@ def table(records: list[dict[str, Any]]) -> str:
     return '\n'.join(lines)
 
 
+def sweep(cases: int, seed: int, params: str, fams: list[str] | None = None,
+          progress: bool = True) -> tuple[list[dict[str, Any]], float]:
+    """Run `cases` cases from seed on; return their records and the wall time [s]."""
+    base = load_params_yaml(params)
+    fams = fams or list(FAMILIES)
+    records = []
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix='dualstage-sweep-') as tmp:
+        for c in range(cases):
+            family, case_seed = fams[c % len(fams)], seed + c
+            try:
+                rec = run_case(family, case_seed, base, Path(tmp))
+            except Exception:  # noqa: B902 - a crash is an outcome of the sweep
+                rec = {'family': family, 'seed': case_seed, 'outcome': 'crashed',
+                       'message': traceback.format_exc(limit=3)}
+            records.append(rec)
+            if rec['outcome'] in FAILURES:
+                print(f'sweep: case {c} ({family}, seed {case_seed}): {rec["outcome"]}: '
+                      f'{rec.get("message", rec.get("metrics"))}', file=sys.stderr)
+            if progress and (c + 1) % 10 == 0:
+                print(f'sweep: {c + 1}/{cases} cases, {time.perf_counter() - t0:.0f} s',
+                      file=sys.stderr, flush=True)
+    return records, time.perf_counter() - t0
+
+
+def bench_section(quick: bool = False) -> dict:
+    """Run the sweep (quick: 16 cases, else 200) as a bench/run_all.py section."""
+    from report_format import goal, section
+    cases = 16 if quick else 200
+    records, wall = sweep(cases, 1, str(bench_paths.DEFAULT_PARAMS), progress=False)
+    fams = sorted({r['family'] for r in records})
+    rows = []
+    for fam in fams + ['all']:
+        rs = [r for r in records if fam in ('all', r['family'])]
+        rows.append([fam, len(rs)] + [sum(r['outcome'] == o for r in rs) for o in OUTCOMES]
+                    + [round(max((r.get('worst_ratio', 0.0) for r in rs), default=0.0), 3)])
+    accepted = [r for r in records if r['outcome'] != 'refused']
+    goals = []
+    for outcome in FAILURES:
+        n = sum(r['outcome'] == outcome for r in records)
+        goals.append(goal(f'sweep: 0 {outcome} among {len(accepted)} accepted cases',
+                          str(n), n == 0))
+    n = len(records)
+    tab = {'title': f'Guarantee sweep: {n} cases (seeds 1..{n}), {wall:.0f} s wall',
+           'columns': ['family', 'cases'] + list(OUTCOMES) + ['worst plant ratio'],
+           'rows': rows,
+           'notes': ['machines: every coarse/fine limit, inertia and damping x log-uniform '
+                     '[0.3, 3]; delta_pos, delta_vel drawn; refused = exit 2 naming the key '
+                     'and axis (or file and row)']}
+    return section('sweep', 'Guarantee sweep (issue 16)', [tab], goals,
+                   {'records': records, 'wall_s': wall})
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the sweep; print the table and each failure; return the exit status."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -260,32 +313,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--family', nargs='*', choices=sorted(FAMILIES), default=None)
     p.add_argument('--json', default=None, help='write every case record to this file')
     args = p.parse_args(argv)
-    base = load_params_yaml(args.params)
-    fams = args.family or list(FAMILIES)
-    records = []
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix='dualstage-sweep-') as tmp:
-        for c in range(args.cases):
-            family, seed = fams[c % len(fams)], args.seed + c
-            try:
-                rec = run_case(family, seed, base, Path(tmp))
-            except Exception:  # noqa: B902 - a crash is an outcome of the sweep
-                rec = {'family': family, 'seed': seed, 'outcome': 'crashed',
-                       'message': traceback.format_exc(limit=3)}
-            records.append(rec)
-            if rec['outcome'] in FAILURES:
-                print(f'sweep: case {c} ({family}, seed {seed}): {rec["outcome"]}: '
-                      f'{rec.get("message", rec.get("metrics"))}', file=sys.stderr)
-            if (c + 1) % 10 == 0:
-                print(f'sweep: {c + 1}/{args.cases} cases, {time.perf_counter() - t0:.0f} s',
-                      file=sys.stderr, flush=True)
+    records, wall = sweep(args.cases, args.seed, args.params, args.family)
     print(table(records))
     if args.json:
         Path(args.json).write_text(json.dumps(records, indent=1, default=float) + '\n')
     failed = [r for r in records if r['outcome'] in FAILURES]
     print(f'\n{len(records)} cases, {sum(r["outcome"] == "ok" for r in records)} ok, '
           f'{sum(r["outcome"] == "refused" for r in records)} refused (exit 2, key named), '
-          f'{len(failed)} failed; wall {time.perf_counter() - t0:.0f} s')
+          f'{len(failed)} failed; wall {wall:.0f} s')
     return 1 if failed else 0
 
 
