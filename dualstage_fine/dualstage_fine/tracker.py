@@ -38,8 +38,11 @@ class FineTracker:
         self.controller = DualFineController(plant, cfg)
         self.acc_ff_mps2 = np.zeros((plant.timing.nf, 2))
         self.torque_nm = (0.0, 0.0)
-        self._coarse_ab = tuple(coarse_model.discretize(c, self.tf_s) for c in plant.coarse)
-        self.ref_pos_m: Optional[np.ndarray] = None    # (Nf + 1, 2): the period + the next
+        # first row of the coarse ZOH step over Tf, per axis, as plain floats (per tick)
+        self._coarse_row = tuple(
+            (float(a[0, 0]), float(a[0, 1]), float(b[0]))
+            for a, b in (coarse_model.discretize(c, self.tf_s) for c in plant.coarse))
+        self.ref_pos_m: Optional[list] = None    # Nf + 1 rows (x, y): the period + the next
 
     def reset(self) -> None:
         """Reset the PID states."""
@@ -66,16 +69,14 @@ class FineTracker:
             nxt = pos[-1] + self.tf_s * vel[-1] + 0.5 * self.tf_s ** 2 * acc[-1]
         else:
             nxt = np.asarray(next_ref_pos_m, dtype=float)
-        self.ref_pos_m = np.vstack([pos, nxt[None, :]])
+        self.ref_pos_m = np.vstack([pos, nxt[None, :]]).tolist()   # plain floats per tick
 
     def next_coarse_pos_m(self, coarse_pos_m: Sequence[float],
                           coarse_vel_mps: Sequence[float]) -> tuple[float, float]:
         """Return y_s one tick ahead (x, y) [m]: the exact ZOH step of eq. 3, torque held."""
-        out = []
-        for ax, (a, b) in enumerate(self._coarse_ab):
-            out.append(a[0, 0] * coarse_pos_m[ax] + a[0, 1] * coarse_vel_mps[ax]
-                       + b[0] * self.torque_nm[ax])
-        return out[0], out[1]
+        (ax0, ax1, bx), (ay0, ay1, by) = self._coarse_row
+        return (ax0 * coarse_pos_m[0] + ax1 * coarse_vel_mps[0] + bx * self.torque_nm[0],
+                ay0 * coarse_pos_m[1] + ay1 * coarse_vel_mps[1] + by * self.torque_nm[1])
 
     def tick(self, j: int, ref_pos_m: Sequence[float], ref_vel_mps: Sequence[float],
              coarse_pos_m: Sequence[float], coarse_vel_mps: Sequence[float],

@@ -57,7 +57,12 @@ class ZohInverse:
         self.a_matrix, self.b_vector = a, b
         if not b[0] > 0.0:
             raise ValueError(f'fine plant: B[0] = {b[0]} is not > 0 (no one-step inverse)')
+        # plain floats for the per-tick scalar arithmetic (numpy scalars are slower)
+        self._a00, self._a01 = float(a[0, 0]), float(a[0, 1])
+        self._a10, self._a11 = float(a[1, 0]), float(a[1, 1])
+        self._b0, self._b1 = float(b[0]), float(b[1])
         w, z = axis.omega_radps, axis.zeta
+        self._w, self._w2, self._2zw = float(w), float(w * w), float(2.0 * z * w)
         row = np.array([-w * w, -2.0 * z * w])          # y'' = row . x + w^2 u (eq. 6)
         c = [row.copy()]
         d = [w * w]
@@ -72,20 +77,20 @@ class ZohInverse:
         # or fails whatever u is
         self._d_sign = np.sign(self._d)
         self._d_safe = np.where(self._d != 0.0, self._d, 1.0)
+        self._c_pos = self._c[:, 0].copy()
+        self._c_vel = self._c[:, 1].copy()
         h = self.tf_s / samples
         # chord excursion of y'' per unit of oscillator amplitude S (module docstring)
         self._excursion_per_amp = (1.0 + 2.0 * z) * (w * h) ** 2 / 8.0
 
     def command_to(self, next_pos_m: float, pos_m: float, vel_mps: float) -> float:
         """Return the u [m] that brings the position from (pos, vel) to next_pos_m in Tf."""
-        a, b = self.a_matrix, self.b_vector
-        return (next_pos_m - a[0, 0] * pos_m - a[0, 1] * vel_mps) / b[0]
+        return (next_pos_m - self._a00 * pos_m - self._a01 * vel_mps) / self._b0
 
     def next_state(self, pos_m: float, vel_mps: float, u_m: float) -> tuple[float, float]:
         """Return the state after one tick with u held (the exact ZOH step)."""
-        a, b = self.a_matrix, self.b_vector
-        return (a[0, 0] * pos_m + a[0, 1] * vel_mps + b[0] * u_m,
-                a[1, 0] * pos_m + a[1, 1] * vel_mps + b[1] * u_m)
+        return (self._a00 * pos_m + self._a01 * vel_mps + self._b0 * u_m,
+                self._a10 * pos_m + self._a11 * vel_mps + self._b1 * u_m)
 
     def acceleration_interval(self, pos_m: float, vel_mps: float,
                               a_lim_mps2: float) -> tuple[float, float]:
@@ -102,16 +107,22 @@ class ZohInverse:
 
     def excursion_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
         """Return the bound on how far y'' leaves its sampled chord inside the tick [m/s^2]."""
-        ax = self.axis
-        w, z = ax.omega_radps, ax.zeta
-        acc = fine_model.acceleration_mps2(ax, pos_m, vel_mps, u_m)
-        jerk = -w * w * vel_mps - 2.0 * z * w * acc     # y''' of eq. 6 under a held u
-        return self._excursion_per_amp * math.hypot(acc, jerk / w)
+        return self._excursion_per_amp * self.amplitude_mps2(pos_m, vel_mps, u_m)
+
+    def amplitude_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
+        """
+        Return S = sqrt(y''^2 + (y''' / w)^2) at the tick's start under u [m/s^2].
+
+        |y''(t)| <= S for the whole tick (S does not grow; module docstring).
+        """
+        acc = self._w2 * (u_m - pos_m) - self._2zw * vel_mps    # eq. 6
+        jerk = -self._w2 * vel_mps - self._2zw * acc             # y''' under a held u
+        return math.hypot(acc, jerk / self._w)
 
     def peak_acceleration_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
         """Return a bound on max |y''| over the tick from (pos, vel) under u [m/s^2]."""
-        sampled = self._c @ np.array([pos_m, vel_mps]) + self._d * u_m
-        return float(np.max(np.abs(sampled))) + self.excursion_mps2(pos_m, vel_mps, u_m)
+        sampled = self._c_pos * pos_m + self._c_vel * vel_mps + self._d * u_m
+        return float(np.abs(sampled).max()) + self.excursion_mps2(pos_m, vel_mps, u_m)
 
     def safe_command(self, wanted_m: float, pos_m: float, vel_mps: float,
                      a_max_mps2: float) -> SafeCommand:
@@ -121,6 +132,9 @@ class ZohInverse:
         If no command can (the stage too fast for its acceleration limit under the hold),
         return the one that minimises the largest sampled |y''| (the interval's midpoint).
         """
+        if (self.amplitude_mps2(pos_m, vel_mps, wanted_m) <= a_max_mps2
+                or self.peak_acceleration_mps2(pos_m, vel_mps, wanted_m) <= a_max_mps2):
+            return SafeCommand(wanted_m, False, True)      # the usual case: nothing to do
         a_lim = a_max_mps2
         u = wanted_m
         for _ in range(3):
