@@ -190,8 +190,10 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
                 for p in bad)
             if mach == 'paper':
                 why += (' (beam error above sim.target_tol_m at the arrival tick of zero-dwell '
-                        'targets: the acceleration steps inside a tick, which the fine '
-                        'stage\'s tick-mean feedforward cannot follow; every ratio <= 1)')
+                        'targets: Algorithm 1 restarts at full speed each step, and following '
+                        'its acceleration steps exactly would take the fine stage past '
+                        'a_max,f, so the acceleration-safe command gives up exactness there; '
+                        'every plant ratio <= 1)')
         goals.append(goal(f'{mach}: no limit exceeded on any pattern (ratios <= 1, all '
                           f'targets reached)', f'{len(done) - len(bad)}/{len(done)} patterns',
                           not bad, why))
