@@ -135,3 +135,26 @@ def test_position_peak_bound_covers_an_exact_motion_between_ticks():
     bound = position_peaks_m(pos, np.full(pos.shape, abs(a)), tf)
     assert bound[:, 0].max() >= np.abs(y).max()
     assert np.abs(ticks).max() < np.abs(y).max()
+
+
+def test_peaks_inside_ticks_from_tick_states_match_the_plants_of_the_run():
+    # a closed-loop run records the plants' substep peaks; re-simulating each tick from its
+    # start state and held inputs (what `report` does for a recording) gives the same peaks
+    import warnings
+    from pathlib import Path
+    from dualstage_common.pattern import Pattern
+    from dualstage_sim.closed_loop import run
+    from dualstage_sim.metrics import plant_peaks_inside_ticks
+    from dualstage_sim.scenario import Scenario
+    root = Path(__file__).resolve().parent.parent
+    scenario = Scenario.from_yaml(root / 'config' / 'default.yaml')
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        result = run(scenario, Pattern.from_points([(0.0, 0.0), (0.004, 0.002)]),
+                     progress=False)
+    traj = result.trajectory
+    peaks = plant_peaks_inside_ticks(scenario.plant, traj, scenario.sim.substeps)
+    for key, value in peaks.items():
+        np.testing.assert_allclose(value, traj[key], rtol=1e-9, atol=1e-12, err_msg=key)
+    # and they are above the tick samples somewhere (the motion inside ticks matters)
+    assert np.max(peaks['fine_peak_acc_mps2'] - np.abs(traj['fine_acc_mps2'])) > 1.0

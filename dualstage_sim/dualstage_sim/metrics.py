@@ -193,3 +193,36 @@ def fine_plant_peak_ratios(traj: Mapping[str, Any]) -> tuple[float, float]:
     """Return the fine plant's own peak |y_f'| / v_max,f and |y_f''| / a_max,f (substeps)."""
     return (_max_ratio(np.asarray(traj['fine_peak_speed_mps']), traj['fine_v_max_mps']),
             _max_ratio(np.asarray(traj['fine_peak_acc_mps2']), traj['fine_a_max_mps2']))
+
+
+def plant_peaks_inside_ticks(plant: Any, traj: Mapping[str, Any],
+                             substeps: int) -> dict[str, np.ndarray]:
+    """
+    Return the plants' per-tick peaks re-simulated inside each tick, (n, 2) each.
+
+    From each tick's start state and the inputs held over it (torque_nm, fine_cmd_m), the exact
+    ZOH plants (dualstage_sim.plants) sample the motion at `substeps` instants: what a
+    recording (states at the ticks only) needs so that its limit ratios are the plants' own
+    inside ticks, as `simulate`'s are. Keys: coarse_peak_speed_mps, fine_peak_speed_mps,
+    fine_peak_acc_mps2. plant: the run's PlantConfig.
+    """
+    from dualstage_sim.plants import CoarsePlant, FinePlant
+    tf = plant.timing.tf_s
+    coarse = [CoarsePlant(c, tf, substeps) for c in plant.coarse]
+    fine = [FinePlant(f, tf, substeps) for f in plant.fine]
+    cp, cv = np.asarray(traj['coarse_pos_m']), np.asarray(traj['coarse_vel_mps'])
+    fp, fv = np.asarray(traj['fine_pos_m']), np.asarray(traj['fine_vel_mps'])
+    torque, cmd = np.asarray(traj['torque_nm']), np.asarray(traj['fine_cmd_m'])
+    n = cp.shape[0]
+    out = {k: np.zeros((n, 2)) for k in ('coarse_peak_speed_mps', 'fine_peak_speed_mps',
+                                         'fine_peak_acc_mps2')}
+    for i in range(n):
+        for a in range(2):
+            coarse[a].reset(cp[i, a], cv[i, a])
+            coarse[a].advance(torque[i, a])
+            fine[a].reset(fp[i, a], fv[i, a])
+            fine[a].advance(cmd[i, a])
+            out['coarse_peak_speed_mps'][i, a] = coarse[a].peak_speed_mps
+            out['fine_peak_speed_mps'][i, a] = fine[a].peak_speed_mps
+            out['fine_peak_acc_mps2'][i, a] = fine[a].peak_abs_acc_mps2
+    return out

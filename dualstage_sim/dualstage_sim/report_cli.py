@@ -59,8 +59,12 @@ def trajectory_from_recording(path: Path, params: str | None,
             Path(pattern).write_bytes(stored['pattern.csv'])
         scenario = Scenario.from_yaml(params)
         pat = scenario.load_pattern(pattern)
+    from dualstage_sim.metrics import plant_peaks_inside_ticks
     messages = [(m.topic, m.message) for m in decode(path)]
-    return trajectory_from_messages(scenario, pat, messages), deadline_misses(messages)
+    traj = trajectory_from_messages(scenario, pat, messages)
+    # the states are sampled at the ticks: the limits are judged inside them, on the plants
+    traj.update(plant_peaks_inside_ticks(scenario.plant, traj, scenario.sim.substeps))
+    return traj, deadline_misses(messages)
 
 
 def report_main(argv: Sequence[str] | None = None) -> int:
