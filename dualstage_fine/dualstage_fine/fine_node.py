@@ -23,7 +23,9 @@ class FineNode(Node):
     ROS adapter of dualstage_fine.tracker.FineTracker.
 
     Tick i is computed once its StageState, the FineReference samples of its coarse period
-    and (lockstep, at the period's first tick) the period's CoarseCommand are there; the
+    (lockstep: and the next period's first one, the last tick's target one tick ahead; the
+    governor publishes it with the period's own) and (lockstep, at the period's first tick)
+    the period's CoarseCommand are there; the
     command carries the state's stamp. Ticks are processed in order; a state older than the
     last one computed is ignored and counted. Realtime (sim.mode): only the newest state is
     computed (older ones are skipped and counted), and the torque in use is the latest one
