@@ -182,6 +182,8 @@ class Governor:
         v_ref, a_ref = ref_limits(plant, cfg.ref_accel_share)
         if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
             v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
+        if cfg.speed_search != 'paper':
+            v_ref = np.minimum(v_ref, self.hold_cap_mps())
         self.route = Route.build(pattern.targets_m, pattern.dwell_s, v_ref, a_ref)
         self.taps = fir_taps(self.n_fir)
         self._soft_stop_s = cfg.soft_stop_factor * self.n_fir * self.tf_s
@@ -202,6 +204,22 @@ class Governor:
         """
         return np.array([factor * (m.stroke_bound_m - self.cfg.delta_pos_m) / self.ts_s
                          for m in self.models])
+
+    def hold_cap_mps(self) -> np.ndarray:
+        """
+        Return the ref speed per axis the fine stage can follow under its command hold [m/s].
+
+        A position command held over Tf ripples the fine stage's own acceleration by about
+        w_f^2 |y_f'| Tf / 2 (docs/internals.md, Fine stage). What ref_accel_share leaves of
+        a_max,f, (1 - share) a_max,f, is given to that ripple at the fine speed y_f' = ref' -
+        y_s', which is about ref's speed (at an arrival ref rests and y_s' still carries the
+        FIR-smoothed cruise speed): v <= 2 (1 - share) a_max,f / (w_f^2 Tf). It shapes the
+        candidates only (the checks are the same); with the defaults it is 0.28 m/s, above
+        the cruise cap, so it changes nothing there.
+        """
+        share = self.cfg.ref_accel_share
+        return np.array([2.0 * (1.0 - share) * f.a_max_mps2 / (f.omega_radps ** 2 * self.tf_s)
+                         if share < 1.0 else np.inf for f in self.plant.fine])
 
     # ----------------------------------------------------------------------------- setup
 
