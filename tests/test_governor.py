@@ -474,3 +474,24 @@ def test_steady_progress_or_a_new_target_never_stalls():
     # resting 15 steps, then the next target: the count starts again
     rest = [RefCursor(1, 5e-3, 0.0, False)] * 15 + [RefCursor(2, 0.0, 0.0, True)] * 15
     assert _cursor_steps(gov, rest) is None
+
+
+def test_hold_cap_bounds_ref_speed_by_what_the_command_hold_leaves():
+    # 2 (1 - share) a_max,f / (w_f^2 Tf): 0.279 m/s with the defaults (above the cruise cap,
+    # so the default runs do not see it); a fine stage with a_max,f = 50 m/s^2 is capped at
+    # half of that, and ref never moves faster on any axis
+    cfg = GovernorConfig()
+    pattern = Pattern.from_points([(0.0, 0.0), (0.06, 0.03)])
+    gov = Governor(PLANT, cfg, pattern)
+    w, tf = PLANT.fine[0].omega_radps, PLANT.timing.tf_s
+    expected = 2 * (1 - cfg.ref_accel_share) * PLANT.fine[0].a_max_mps2 / (w * w * tf)
+    np.testing.assert_allclose(gov.hold_cap_mps(), [expected, expected])
+    assert np.all(gov.hold_cap_mps() > gov.cruise_cap_mps())
+    slow = PlantConfig.from_params({'fine.x.a_max_mps2': 50.0, 'fine.y.a_max_mps2': 50.0})
+    gov_s, steps = run(slow, cfg, pattern)
+    cap = gov_s.hold_cap_mps()
+    assert np.all(cap < gov_s.cruise_cap_mps())
+    vel = np.concatenate([s.ref_vel_mps for s in steps])
+    assert np.all(np.abs(vel) <= cap * (1 + 1e-12))
+    assert np.max(np.abs(vel[:, 0])) > 0.9 * cap[0]          # and the cap is what binds
+    assert gov_s.finished

@@ -90,7 +90,8 @@ class GovernorConfig(ParamGroup):
                                       '(bisect only)', lb=1.0, ub=1000.0)
     cruise_cap_factor: float = param_field(
         1.0, 'ref speed limit per axis: min(v_ref, factor (d - delta_pos) / Ts), the steady '
-        'cruise eq. 19 admits (bisect only; 0: off) [-]', lb=0.0, ub=10.0)
+        'cruise eq. 19 admits, and the fine stage\'s hold cap (Governor.hold_cap_mps) '
+        '(bisect only; 0: both off) [-]', lb=0.0, ub=10.0)
     align_arrivals: bool = param_field(
         True, 'final deceleration and arrival of every move on fine ticks (bisect only)')
     soft_stop_factor: float = param_field(

@@ -181,8 +181,8 @@ class Governor:
                         f'governor reach +-{reach[ax]:.6g} m (coarse stroke - delta_pos)')
         v_ref, a_ref = ref_limits(plant, cfg.ref_accel_share)
         if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
+            # the speed shaping of bisect: eq. 19's steady cruise and the fine stage's hold
             v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
-        if cfg.speed_search != 'paper':
             v_ref = np.minimum(v_ref, self.hold_cap_mps())
         self.route = Route.build(pattern.targets_m, pattern.dwell_s, v_ref, a_ref)
         self.taps = fir_taps(self.n_fir)
@@ -214,8 +214,9 @@ class Governor:
         a_max,f, (1 - share) a_max,f, is given to that ripple at the fine speed y_f' = ref' -
         y_s', which is about ref's speed (at an arrival ref rests and y_s' still carries the
         FIR-smoothed cruise speed): v <= 2 (1 - share) a_max,f / (w_f^2 Tf). It shapes the
-        candidates only (the checks are the same); with the defaults it is 0.28 m/s, above
-        the cruise cap, so it changes nothing there.
+        candidates only (the checks are the same), with the cruise cap (cruise_cap_factor 0
+        turns both off); with the defaults it is 0.28 m/s, above the cruise cap, so it changes
+        nothing there.
         """
         share = self.cfg.ref_accel_share
         return np.array([2.0 * (1.0 - share) * f.a_max_mps2 / (f.omega_radps ** 2 * self.tf_s)
