@@ -83,6 +83,16 @@
                                   #     (open path from the first target) to the shortest
                                   #     dual-stage move time (dualstage_governor.visit_order);
                                   #     random.csv: see bench/results.md (throughput).
+      ref_accel_share: 0.45       # [-] ref accelerates at up to 0.45 (a_max,f - a_bound,s) =
+                                  #     36 m/s^2: the fine stage's own acceleration under the
+                                  #     1 ms command hold is about |a| (1 + zeta w Tf) +
+                                  #     w^2 |y_f'| Tf / 2 (39 m/s^2 of ripple at 0.2 m/s).
+                                  #     Exact one-step inverse, share 0.4 / 0.45 / 0.5 / 0.6:
+                                  #     grid 12.94 / 12.79 / 12.72 / 12.73 s, plant a/a_max
+                                  #     0.81 / 0.90 / 0.89 / 0.98, beam error at the ticks 0 on
+                                  #     all; random.csv: the acceleration-safe command binds at
+                                  #     each (beam error 1.5 / 1.7 / 5.1 / 23 um); at 0.5 and
+                                  #     above most grid slowdowns no longer fail eq. 19 first.
       stall_steps: 400            # [coarse steps] 10 s at rest without resuming: STALLED.
       settle_steps: 0             # [coarse steps] FINISHED as soon as the horizon rests on the
                                   #     last target; simulate keeps sim.settle_time_s more.
@@ -92,7 +102,8 @@
       r: 4.0               # [1/(N m)^2] R on u_s^2: 1/u_max^2.
       solver: osqp         # [-] osqp (sparse ADMM, the default) or pqp (eq. 27-28).
       warm_start: true     # [-] start from the previous plan shifted by one step.
-      feas_tol: 1.0e-5     # [-] row violation allowed, in units of each row's limit.
+      feas_tol: 1.0e-5     # [-] tightening of every QP row for the solver, in units of each
+                           #     row's limit; the applied plan meets the rows exactly.
       osqp_max_iter: 4000  # [-] ADMM iteration cap (a solve normally takes far fewer).
       osqp_eps_abs: 1.0e-6 # [-] OSQP absolute tolerance, normalised units.
       osqp_eps_rel: 1.0e-6 # [-] OSQP relative tolerance.
@@ -114,7 +125,9 @@
       derivative_filter_s: 0.002  # [s] derivative filter time constant: 2 Tf, keeps the
                                   #     derivative's high-frequency gain at kd/tau = 0.05.
       antiwindup_per_s: 500.0     # [1/s] back-calculation gain: T_t = 2 ms < 1/ki.
-      feedforward: true    # [-] model feedforward u = y + 2 zeta/w y' + y''/w^2 on the target.
+      feedforward: true    # [-] model feedforward: the exact one-step inverse of the ZOH fine
+                           #     plant onto the next tick's target (P and D on the model's
+                           #     miss; the integral serves only the continuous form).
       command_limit_scale: 1.0    # [-] clamp at the largest command an admissible target
                                   #     needs (d + 2 zeta v/w + a/w^2 = 16.9 mm).
       ref_timeout_s: 0.5   # [s] node, lockstep: a period's refs not there 0.5 s (wall) after

@@ -159,15 +159,15 @@ def test_regression_against_stored_trajectory(exact_qp_run, scenario):
 
 
 def test_regression_tolerances_see_the_smallest_change(exact_qp_run, scenario):
-    # The tolerances above must not hide a real change: kp 0.5 -> 0.4 moves the fine stage
-    # by about 0.13 um, 1000x POS_ATOL_M.
-    fine_pid = dataclasses.replace(scenario.fine_pid, kp=0.8 * scenario.fine_pid.kp)
-    exact = dataclasses.replace(scenario, fine_pid=fine_pid,
-                                mpc=dataclasses.replace(scenario.mpc, **EXACT_QP))
+    # The tolerances above must not hide a real change: the MPC's torque weight r 10 % higher
+    # moves the coarse stage by micrometres, far above POS_ATOL_M. (The fine loop is exact
+    # at the tick, so its gains no longer move the stage.)
+    mpc = dataclasses.replace(scenario.mpc, r=1.1 * scenario.mpc.r, **EXACT_QP)
+    exact = dataclasses.replace(scenario, mpc=mpc)
     changed = run(exact, exact.load_pattern(IRREGULAR), progress=False)
     nf = scenario.plant.timing.nf
-    moved = np.abs(changed.trajectory.fine_pos_m[::nf]
-                   - exact_qp_run.trajectory.fine_pos_m[::nf]).max()
+    moved = np.abs(changed.trajectory.coarse_pos_m[::nf]
+                   - exact_qp_run.trajectory.coarse_pos_m[::nf]).max()
     assert moved > 100 * POS_ATOL_M
 
 

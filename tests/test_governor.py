@@ -424,3 +424,76 @@ def test_random_scenarios_are_feasible_and_finish(scenario):
     assert gov.finished, f'not finished after {len(steps)} steps'
     recheck(plant, cfg, pattern, steps)
     assert reached_targets(plant, pattern, steps) == list(range(len(pattern)))
+
+
+@pytest.mark.parametrize('points', [
+    [(0.0, 0.0), ('+x', 0.0)], [('+x', 0.0), (0.0, 0.0)], [(0.0, 0.0), (0.0, '-y')],
+    [('-x', '+y'), (0.0, 0.0)]], ids=['to-edge', 'from-edge', 'to-y-edge', 'corner'])
+def test_targets_on_the_reach_boundary_finish(points):
+    # the reach d_max,s - delta_pos included: ys_bar at rest there is the FIR of a constant,
+    # a few ulps off, and must not fail its own box-in-stroke check (issue 16.5)
+    cfg = GovernorConfig()
+    reach = pattern_reach_m(PLANT, cfg)
+    sign = {'+x': reach[0], '-x': -reach[0], '+y': reach[1], '-y': -reach[1]}
+    pattern = Pattern.from_points([[sign.get(c, c) for c in p] for p in points])
+    gov, steps = run(PLANT, cfg, pattern)
+    assert gov.finished and not gov.stalled
+    recheck(PLANT, cfg, pattern, steps)
+    assert reached_targets(PLANT, pattern, steps) == list(range(len(pattern)))
+
+
+def _cursor_steps(gov, cursors):
+    """Feed cursors to the liveness rule one committed step each; return the STALLED step."""
+    for n, c in enumerate(cursors):
+        gov._cursor = c
+        if gov._no_progress(n, c.target, []):
+            return n
+    return None
+
+
+def test_a_creeping_or_cycling_reference_ends_in_stalled_in_bounded_steps():
+    # issue 16.6: a commit -> fallback -> rest cycle creeps by far less than a micrometre per
+    # step; it is no progress, so STALLED comes after stall_steps steps, not at the run's end
+    from dualstage_governor.governor import PROGRESS_MIN_M
+    from dualstage_governor.profile import RefCursor
+    cfg = GovernorConfig(stall_steps=20)
+    gov = Governor(PLANT, cfg, Pattern.from_points([(0.0, 0.0), (0.01, 0.0)]))
+    creep = [RefCursor(1, 1e-3 + n * 1e-3 * PROGRESS_MIN_M, 0.0 if n % 3 else 1e-4, False)
+             for n in range(100)]
+    stalled_at = _cursor_steps(gov, creep)
+    assert stalled_at is not None and stalled_at <= cfg.stall_steps + 1
+    assert gov.stalled
+
+
+def test_steady_progress_or_a_new_target_never_stalls():
+    from dualstage_governor.governor import PROGRESS_MIN_M
+    from dualstage_governor.profile import RefCursor
+    cfg = GovernorConfig(stall_steps=20)
+    pattern = Pattern.from_points([(0.0, 0.0), (0.01, 0.0), (0.02, 0.0)])
+    gov = Governor(PLANT, cfg, pattern)
+    slow = [RefCursor(1, n * 1.5 * PROGRESS_MIN_M, 1e-4, False) for n in range(100)]
+    assert _cursor_steps(gov, slow) is None
+    # resting 15 steps, then the next target: the count starts again
+    rest = [RefCursor(1, 5e-3, 0.0, False)] * 15 + [RefCursor(2, 0.0, 0.0, True)] * 15
+    assert _cursor_steps(gov, rest) is None
+
+
+def test_hold_cap_bounds_ref_speed_by_what_the_command_hold_leaves():
+    # 2 (1 - share) a_max,f / (w_f^2 Tf): 0.279 m/s with the defaults (above the cruise cap,
+    # so the default runs do not see it); a fine stage with a_max,f = 50 m/s^2 is capped at
+    # half of that, and ref never moves faster on any axis
+    cfg = GovernorConfig()
+    pattern = Pattern.from_points([(0.0, 0.0), (0.06, 0.03)])
+    gov = Governor(PLANT, cfg, pattern)
+    w, tf = PLANT.fine[0].omega_radps, PLANT.timing.tf_s
+    expected = 2 * (1 - cfg.ref_accel_share) * PLANT.fine[0].a_max_mps2 / (w * w * tf)
+    np.testing.assert_allclose(gov.hold_cap_mps(), [expected, expected])
+    assert np.all(gov.hold_cap_mps() > gov.cruise_cap_mps())
+    slow = PlantConfig.from_params({'fine.x.a_max_mps2': 50.0, 'fine.y.a_max_mps2': 50.0})
+    gov_s, steps = run(slow, cfg, pattern)
+    cap = gov_s.hold_cap_mps()
+    assert np.all(cap < gov_s.cruise_cap_mps())
+    vel = np.concatenate([s.ref_vel_mps for s in steps])
+    assert np.all(np.abs(vel) <= cap * (1 + 1e-12))
+    assert np.max(np.abs(vel[:, 0])) > 0.9 * cap[0]          # and the cap is what binds
+    assert gov_s.finished

@@ -97,7 +97,8 @@ class GovernorConfig(ParamGroup):
                                       '(bisect only)', lb=1.0, ub=1000.0)
     cruise_cap_factor: float = param_field(
         1.0, 'ref speed limit per axis: min(v_ref, factor (d - delta_pos) / Ts), the steady '
-        'cruise eq. 19 admits (bisect only; 0: off) [-]', lb=0.0, ub=10.0)
+        'cruise eq. 19 admits, and the fine stage\'s hold cap (Governor.hold_cap_mps) '
+        '(bisect only; 0: both off) [-]', lb=0.0, ub=10.0)
     align_arrivals: bool = param_field(
         True, 'final deceleration and arrival of every move on fine ticks (bisect only)')
     soft_stop_factor: float = param_field(
@@ -107,8 +108,15 @@ class GovernorConfig(ParamGroup):
     visit_order: str = param_field(
         'given', 'given: the targets in file order; optimized: reordered (from the first '
         'target, open path) to the shortest dual-stage move time', choices=VISIT_ORDERS)
-    stall_steps: int = param_field(400, 'coarse steps at rest without resuming before the '
-                                   'governor reports STALLED', lb=1, ub=10000000)
+    ref_accel_share: float = param_field(
+        0.45, 'share of the fine target\'s acceleration budget a_max,f - a_bound,s that ref '
+        'may use [-]; the rest is the headroom the fine stage needs under the 1/Tf command '
+        'hold (ripple w_f^2 |y_f\'| Tf / 2, damping, phase changes) to follow its target '
+        'exactly at the ticks without its own acceleration passing a_max,f', lb=0.0,
+        lb_open=True, ub=1.0)
+    stall_steps: int = param_field(400, 'coarse steps without progress toward the next '
+                                   'target (1 um along the move, a new target or dwell) '
+                                   'before the governor reports STALLED', lb=1, ub=10000000)
     settle_steps: int = param_field(0, 'coarse steps the reference horizon must stay at rest '
                                     'on the last target before FINISHED', lb=0, ub=100000)
 

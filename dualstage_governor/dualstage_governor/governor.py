@@ -24,8 +24,9 @@ only shape the candidates (tighter ref limits, the same checks). If no candidate
 within the evaluation budget, the governor follows the verified stopping tail of the
 previous commit: its steps are checked already and its remainder is again a verified
 stopping tail, so it never hands out an unchecked step. From rest the search retries every
-step (down to the slowest scale); after stall_steps steps at rest without resuming it
-reports STALLED.
+step (down to the slowest scale). Liveness: after stall_steps committed steps without
+progress toward the next target (a new target, dwell held, or PROGRESS_MIN_M along the move)
+it reports STALLED, whether it rests, creeps or cycles commit -> fallback -> rest.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ from dualstage_governor.fir import fir_taps
 from dualstage_governor.profile import (PiecewiseReference, plan_reference, ref_limits,
                                         RefCursor, Route, stopping_plan)
 from dualstage_governor.visit_order import apply_visit_order
+
+PROGRESS_MIN_M = 1e-6   # [m] path advance that counts as progress toward the next target
 
 _VIOLATION_TEXT = {
     Violation.REACH: 'reachability (Prop. 1)',
@@ -164,9 +167,15 @@ class Governor:
                 raise ParamError(f'governor.delta_vel_mps ({cfg.delta_vel_mps}) must be below '
                                  f'coarse.{name}.v_max_mps ({m.v_max_mps})')
         self.checker = ChainChecker(self.models)
-        if not self.checker.feasible(np.zeros((2, 8))):
-            raise ParamError('governor.delta_vel_mps is too large for the coarse torque limit: '
-                             'the terminal box at rest cannot be kept (Prop. 1)')
+        bad = self.checker.first_violation(np.zeros((2, 8)))
+        if bad is not None:
+            name = AXES[bad[1]]
+            raise ParamError(
+                f'governor.delta_vel_mps ({cfg.delta_vel_mps}) is too large for the coarse '
+                f'torque limit of axis {name}: the terminal box at rest cannot be kept '
+                f'(Prop. 1; from coarse.{name}.u_max_nm, coarse.{name}.gain_n_per_nm, '
+                f'coarse.{name}.inertia_kg, coarse.{name}.damping_nspm, '
+                f'governor.delta_pos_m, timing.ts_s)')
         reach = pattern_reach_m(plant, cfg)
         for i, p in enumerate(pattern.targets_m):
             for ax in range(2):
@@ -175,9 +184,11 @@ class Governor:
                         f'{pattern.source}: target {pattern.file_index[i]}: {AXES[ax]}={p[ax]} m '
                         f'is outside the governor reach +-{reach[ax]:.6g} m '
                         '(coarse stroke - delta_pos)')
-        v_ref, a_ref = ref_limits(plant)
+        v_ref, a_ref = ref_limits(plant, cfg.ref_accel_share)
         if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
+            # the speed shaping of bisect: eq. 19's steady cruise and the fine stage's hold
             v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
+            v_ref = np.minimum(v_ref, self.hold_cap_mps())
         self.route = Route.build(pattern.targets_m, pattern.dwell_s, v_ref, a_ref)
         self.taps = fir_taps(self.n_fir)
         self._soft_stop_s = cfg.soft_stop_factor * self.n_fir * self.tf_s
@@ -198,6 +209,23 @@ class Governor:
         """
         return np.array([factor * (m.stroke_bound_m - self.cfg.delta_pos_m) / self.ts_s
                          for m in self.models])
+
+    def hold_cap_mps(self) -> np.ndarray:
+        """
+        Return the ref speed per axis the fine stage can follow under its command hold [m/s].
+
+        A position command held over Tf ripples the fine stage's own acceleration by about
+        w_f^2 |y_f'| Tf / 2 (docs/internals.md, Fine stage). What ref_accel_share leaves of
+        a_max,f, (1 - share) a_max,f, is given to that ripple at the fine speed y_f' = ref' -
+        y_s', which is about ref's speed (at an arrival ref rests and y_s' still carries the
+        FIR-smoothed cruise speed): v <= 2 (1 - share) a_max,f / (w_f^2 Tf). It shapes the
+        candidates only (the checks are the same), with the cruise cap (cruise_cap_factor 0
+        turns both off); with the defaults it is 0.28 m/s, above the cruise cap, so it changes
+        nothing there.
+        """
+        share = self.cfg.ref_accel_share
+        return np.array([2.0 * (1.0 - share) * f.a_max_mps2 / (f.omega_radps ** 2 * self.tf_s)
+                         if share < 1.0 else np.inf for f in self.plant.fine])
 
     # ----------------------------------------------------------------------------- setup
 
@@ -243,6 +271,7 @@ class Governor:
         self._finished = False
         self._stalled = False
         self._stall_count = 0
+        self._progress_mark = self._cursor
         self._last_scale = 1.0
         self._pending: list[GovernorEvent] = []
         self.evaluations = 0          # candidate profiles evaluated so far (for benchmarks)
@@ -250,7 +279,10 @@ class Governor:
         hold = stopping_plan(self._cursor, self.route)
         cand = self._evaluate(self._context(1), hold, self._cursor, [], 0.0)
         if not cand.ok:
-            raise ParamError(f'the first target cannot be held at rest: {cand.cause}')
+            name = next((a for a in AXES if f'axis {a}' in cand.cause), 'x')
+            raise ParamError(
+                f'the first target cannot be held at rest: {cand.cause} (governor.delta_pos_m, '
+                f'governor.delta_vel_mps, coarse.{name}.stroke_m, coarse.{name}.v_max_mps)')
         self._tail = _Tail(hold, 1, cand.rows)
         for m in range(1, self.horizon_n + 1):
             self._pending += self._commit(m, 0)[2]
@@ -445,7 +477,8 @@ class Governor:
         if cand is not None:
             self._accept(ctx, cand)
             self._last_scale = cand.scale
-            self._stall_count = 0
+            if self._no_progress(k, target, events):
+                return GovernorStatus.STALLED, 0.0, events
             if failed is not None:
                 events.append(GovernorEvent(
                     EventKind.SLOWDOWN, k, target, cand.scale,
@@ -458,15 +491,40 @@ class Governor:
             EventKind.FALLBACK, k, target, 0.0,
             f'scale {failed.scale:.4g} fails at {failed.cause}; no feasible scale in {evals} '
             f'evaluation(s); following the verified stopping tail'))
-        if self._cursor.v_mps == 0.0 and not self._cursor.done(self.route):
-            self._stall_count += 1
-            if self._stall_count > self.cfg.stall_steps:
-                self._stalled = True
-                events.append(GovernorEvent(
-                    EventKind.STALLED, k, target, 0.0,
-                    f'at rest for {self._stall_count} steps without a feasible resume'))
-                return GovernorStatus.STALLED, 0.0, events
+        if self._no_progress(k, target, events):
+            return GovernorStatus.STALLED, 0.0, events
         return GovernorStatus.FALLBACK, 0.0, events
+
+    def _no_progress(self, k: int, target: int, events: list[GovernorEvent]) -> bool:
+        """
+        Count a committed step without progress toward the next target; True once STALLED.
+
+        Progress is a new target reached, dwell held on one, or the path coordinate along the
+        current move grown by PROGRESS_MIN_M since the last progress. So a commit -> fallback
+        -> rest cycle that creeps (or does not move) ends in STALLED after stall_steps steps,
+        whatever it commits on the way.
+        """
+        c = self._cursor
+        mark = self._progress_mark
+        if c.done(self.route):
+            self._stall_count = 0
+            return False
+        if (c.target != mark.target or c.arrived != mark.arrived
+                or c.dwell_left_s < mark.dwell_left_s
+                or c.s_m >= mark.s_m + PROGRESS_MIN_M):
+            self._progress_mark = c
+            self._stall_count = 0
+            return False
+        self._stall_count += 1
+        if self._stall_count <= self.cfg.stall_steps:
+            return False
+        self._stalled = True
+        events.append(GovernorEvent(
+            EventKind.STALLED, k, target, 0.0,
+            f'{self._stall_count} steps without {PROGRESS_MIN_M:g} m of progress toward '
+            f'target {c.target} (at {c.s_m:.9g} m of {self.route.distance_m[c.target]:.9g} m '
+            f'of its move)'))
+        return True
 
     # ------------------------------------------------------------------------------ step
 
@@ -511,7 +569,9 @@ class Governor:
                          ref_acc_mps2=ref[:, 4:6].copy(), ref_max_m=boxes[0, 4:6].copy(),
                          ref_min_m=boxes[0, 6:8].copy(),
                          horizon=CoarseHorizon(k, axes[0], axes[1]), status=status,
-                         speed_scale=scale, events=tuple(events))
+                         speed_scale=scale, events=tuple(events),
+                         next_ref_pos_m=self._ref.view((k + 1) * nf, (k + 1) * nf + 1)[0, 0:2]
+                         .copy())
         if not self.pattern.in_file_order:
             out = replace(out, events=tuple(self._in_file_terms(e) for e in out.events))
         self.k = k + 1

@@ -181,12 +181,14 @@ def run(scenario: Scenario, pattern: Pattern,
             ys_bar_next_m=[h.ys_bar_m[0] for h in cs.horizon])
         events.extend(cs.events)
         u0, u1 = applied_torques_nm(results, coarse_axes)
-        fine.begin_period(cs.ref_vel_mps, cs.ref_acc_mps2, (u0, u1))
+        fine.begin_period(cs.ref_vel_mps, cs.ref_acc_mps2, (u0, u1), cs.ref_pos_m,
+                          cs.next_ref_pos_m)
         for j in range(nf):
             pos_c = (cp[0].pos_m, cp[1].pos_m)
             vel_c = (cp[0].vel_mps, cp[1].vel_mps)
             r_pos, r_vel, r_acc = cs.ref_pos_m[j], cs.ref_vel_mps[j], cs.ref_acc_mps2[j]
-            cmd, acc_c = fine.tick(j, r_pos, r_vel, pos_c, vel_c, (fp[0].pos_m, fp[1].pos_m))
+            cmd, acc_c = fine.tick(j, r_pos, r_vel, pos_c, vel_c, (fp[0].pos_m, fp[1].pos_m),
+                                   (fp[0].vel_mps, fp[1].vel_mps))
             pos_f = (fp[0].pos_m, fp[1].pos_m)
             vel_f = (fp[0].vel_mps, fp[1].vel_mps)
             plants.advance((u0, u1), cmd)

@@ -136,6 +136,16 @@ class Trajectory:
         """Return the number of fine ticks n."""
         return int(self.t_s.shape[0])
 
+    def __getitem__(self, name: str) -> Any:
+        """Return the field `name` (the npz key): the cores read a Trajectory or a dict alike."""
+        if name not in self.FIELDS:
+            raise KeyError(name)
+        return getattr(self, name)
+
+    def __contains__(self, name: object) -> bool:
+        """Return True if `name` is one of the fields."""
+        return name in self.FIELDS
+
     def arrays(self) -> dict[str, np.ndarray]:
         """Return every field as a numpy array (scalars 0-d), the contents of the npz file."""
         return {name: np.asarray(getattr(self, name)) for name in self.FIELDS}
