@@ -1,7 +1,7 @@
 """
 Faults in the multi-process graph: a node process SIGKILLed mid-run, the recorder SIGKILLed.
 
-The run must end in the documented safe state with a readable recording (README, "What
+The run must end in the documented safe state with a readable recording (docs/operations.md, "What
 happens when").
 """
 
@@ -224,7 +224,7 @@ def test_recorder_sigkilled_in_the_graph_keeps_everything_it_had_flushed(tmp_pat
     assert 'stopping governor first: the sim brakes both stages to rest' in text, text
     # The sim names the governor (its coarse_ref missing at a period start) or, when the stop
     # lands between two ref samples of a period (the governor spreads them over the period),
-    # the fine command the fine node cannot compute without its sample (README, What happens
+    # the fine command the fine node cannot compute without its sample (docs/operations.md, What happens
     # when: lost ref samples). Which one depends on where the stop lands, i.e. on the
     # machine's speed; both are the design's safe stop and end with both stages at rest.
     assert probe.last.fault in (3, 2) and abs(probe.last.coarse_vel_x_mps) <= 1e-6 and \

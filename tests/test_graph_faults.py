@@ -1,6 +1,6 @@
 """
 Faults in the node graph (one executor, lockstep): a node gone mid-run, a lossy transport,
-duplicated and out-of-order messages. Each ends in the documented safe state (README, "What
+duplicated and out-of-order messages. Each ends in the documented safe state (docs/operations.md, "What
 happens when") with every limit of both stages respected.
 """
 

@@ -1,7 +1,7 @@
 """
 The sim's supervisor without ROS (dualstage_sim.supervisor), on a simulated clock.
 
-Every fault path of README "What happens when" that the sim detects: the start gate and its
+Every fault path of docs/operations.md "What happens when" that the sim detects: the start gate and its
 timeout, the lockstep gate (which commands a tick waits for), duplicates and stale commands,
 re-sends, the lockstep timeouts and the realtime watchdogs of mpc, fine and governor, the
 safe stop ending at rest or after sim.safe_stop_time_s, realtime pacing, and the RunEnd of

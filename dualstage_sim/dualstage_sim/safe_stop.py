@@ -15,7 +15,7 @@ word for the faulty stage and drives the plants itself, tick by tick, with the i
   ramp (``NeutralRamp``) slow enough that the fine plant (eq. 6) stays inside its speed and
   acceleration limits, then stays at 0.
 
-The faults and who acts are listed in the README ("What happens when").
+The faults and who acts are listed in docs/operations.md ("What happens when").
 """
 
 from __future__ import annotations
