@@ -6,7 +6,8 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from dualstage_sim.arrivals import ArrivalDetector, arrival_band_m, arrivals_of_trajectory
+from dualstage_sim.arrivals import ArrivalDetector, arrival_band_m, ArrivalStream
+from dualstage_sim.arrivals import arrivals_of_trajectory
 from dualstage_sim.metrics import compute_metrics, target_arrivals
 from test_metrics import path, TF, trajectory
 
@@ -67,3 +68,109 @@ def test_offline_detector_agrees_with_the_metric_arrivals(seed, n_targets):
     ticks = [a.tick for a in arrivals_of_trajectory(traj)]
     expected = target_arrivals(ref, traj['ref_acc_mps2'], pts, TF)
     assert ticks == [int(t) for t in expected if t >= 0]
+
+
+def stream_of(traj, band_m=None, file_index=None):
+    """Return an ArrivalStream over traj's targets (band: arrival_band_m(0, TF))."""
+    band = arrival_band_m(0.0, TF) if band_m is None else band_m
+    return ArrivalStream(ArrivalDetector(traj['targets_m'], band, float(traj['target_tol_m']),
+                                         file_index=file_index))
+
+
+def test_stream_pairs_ref_and_beam_whichever_comes_first():
+    # the ref of a period comes ahead of its states, or (late) after them: same arrivals
+    traj = trajectory(path())
+    ref = traj['ref_pos_m']
+    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
+    expected = arrivals_of_trajectory(traj)
+    for lead in (10, 0, -7):            # ref this many ticks ahead of the beam (< 0: behind)
+        stream = stream_of(traj)
+        got = []
+        n = len(ref)
+        for t in range(-abs(lead), n + abs(lead)):
+            if 0 <= t + max(lead, 0) < n:
+                got += stream.on_ref(t + max(lead, 0), ref[t + max(lead, 0)])
+            if 0 <= t - max(-lead, 0) < n:
+                got += stream.on_beam(t - max(-lead, 0), beam[t - max(-lead, 0)])
+        got += stream.finish()
+        assert got == expected, lead
+        assert stream.next_tick == n and stream.pending == 0 and stream.ignored == 0
+
+
+def test_stream_settles_an_arrival_at_its_tick_once_both_halves_are_there():
+    traj = trajectory(path())
+    ref = traj['ref_pos_m']
+    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
+    stream = stream_of(traj, file_index=[4, 7, 2])
+    for i in range(15):
+        assert [a.index for a in stream.on_ref(i, ref[i])] == []
+    settled = {}
+    for i in range(15):
+        for a in stream.on_beam(i, beam[i]):
+            settled[i] = a.index
+    # target 0 at tick 0, target 1 (file row 7) as soon as tick 14 (ref on it) is paired
+    assert settled == {0: 4, 14: 7}
+
+
+def test_stream_ignores_duplicates_and_old_ticks_and_finishes_once():
+    traj = trajectory(path())
+    ref = traj['ref_pos_m']
+    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
+    stream = stream_of(traj)
+    assert len(stream.on_ref(0, ref[0]) + stream.on_beam(0, beam[0])) == 1
+    assert stream.on_beam(0, beam[0]) == [] and stream.on_ref(0, ref[0]) == []
+    stream.on_ref(3, ref[3])
+    assert stream.on_ref(3, (9.0, 9.0)) == []      # a second sample of tick 3: ignored
+    assert stream.ignored == 3 and stream.pending == 1 and stream.next_tick == 1
+    with pytest.raises(ValueError, match='negative'):
+        stream.on_beam(-1, (0.0, 0.0))
+    for i in range(1, len(ref)):
+        stream.on_ref(i, ref[i])
+        stream.on_beam(i, beam[i])
+    assert stream.finish() == [] and stream.finish() == []
+    assert stream.on_beam(len(ref), beam[-1]) == []    # after the end: ignored
+
+
+def test_stream_drops_unpaired_ticks_at_the_end_and_leaves_their_target_out():
+    # the governor went silent before target 2's arrival: no ref, no arrival for it
+    traj = trajectory(path())
+    ref = traj['ref_pos_m']
+    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
+    stream = stream_of(traj)
+    got = []
+    for i in range(len(ref)):
+        if i < 20:
+            got += stream.on_ref(i, ref[i])
+        got += stream.on_beam(i, beam[i])
+    got += stream.finish()
+    assert [a.visit for a in got] == [0, 1] and stream.pending == 0
+
+
+@pytest.fixture(scope='module')
+def irregular_run():
+    """Return (Trajectory, Pattern) of the offline run of the irregular config pattern."""
+    from dualstage_sim.closed_loop import run
+    from dualstage_sim.scenario import Scenario
+    from graph_harness import DEFAULT_PARAMS, IRREGULAR
+    scenario = Scenario.from_yaml(DEFAULT_PARAMS)
+    pattern = scenario.load_pattern(IRREGULAR)
+    return run(scenario, pattern, progress=False).trajectory, pattern
+
+
+@pytest.mark.parametrize('extra_band_m', [0.0, 5e-6])
+def test_a_wider_stream_band_gives_the_offline_arrivals(irregular_run, extra_band_m):
+    # The sim's band is fixed before the run (from the governor's ref acceleration limit),
+    # the offline one from the largest |ref''| recorded (here the same): a band that wide or
+    # wider settles the same arrivals on the irregular pattern (a revisit included).
+    t, pattern = irregular_run
+    offline = arrivals_of_trajectory(t)
+    acc = float(np.max(np.abs(t.ref_acc_mps2)))
+    band = arrival_band_m(acc, float(t.tf_s)) + extra_band_m
+    stream = ArrivalStream(ArrivalDetector(t.targets_m, band, float(t.target_tol_m),
+                                           file_index=t.visit_order))
+    beam = t.coarse_pos_m + t.fine_pos_m
+    got = []
+    for i in range(t.ticks):
+        got += stream.on_beam(i, beam[i]) + stream.on_ref(i, t.ref_pos_m[i])
+    got += stream.finish()
+    assert len(offline) == len(pattern) and got == offline

@@ -13,7 +13,9 @@ ArrivalDetector works on the tick stream (feed one tick at a time, finish at the
 sim node can publish one message per target as it happens (/dualstage/arrivals): at the tick
 where ref is exactly on the target (tick-aligned arrivals), else at the first tick that leaves
 the band. The offline run and `report` use `arrivals_of_trajectory` on the recorded arrays,
-the same code.
+the same code. ArrivalStream is what the sim node runs: it pairs the ref sample of each tick
+(/dualstage/ref, which may come before or after the tick's state) with the beam of that tick
+and feeds the detector in tick order.
 """
 
 from __future__ import annotations
@@ -118,6 +120,67 @@ class ArrivalDetector:
     def finish(self) -> list[TargetArrival]:
         """End the stream: close an open run; targets never in band stay unarrived."""
         return self._resolve(final=True)
+
+
+class ArrivalStream:
+    """
+    Pair ref and beam per tick from two unordered streams, feed an ArrivalDetector in order.
+
+    The sim knows the beam of tick i when it publishes the tick's state, and the ref sample
+    of tick i when /dualstage/ref brings it (the governor publishes a period ahead, but a
+    late or re-ordered sample may come after the state). Tick i goes to the detector once
+    both are known and every tick before it went. A duplicate (a tick re-sent, a sample
+    delivered twice) or a sample of a tick already fed is ignored and counted.
+    """
+
+    def __init__(self, detector: ArrivalDetector) -> None:
+        self.detector = detector
+        self.next_tick = 0                    # the next tick to feed the detector
+        self.ignored = 0                      # duplicates and samples of ticks already fed
+        self.finished = False
+        self._ref: dict[int, tuple[float, float]] = {}
+        self._beam: dict[int, tuple[float, float]] = {}
+
+    @property
+    def pending(self) -> int:
+        """Return how many samples wait for their other half (or for an earlier tick)."""
+        return len(self._ref) + len(self._beam)
+
+    def _take(self, store: dict, tick: int, pos: Sequence[float]) -> list[TargetArrival]:
+        if tick < 0:
+            raise ValueError(f'tick {tick} is negative')
+        if self.finished or tick < self.next_tick or tick in store:
+            self.ignored += 1
+            return []
+        store[tick] = (float(pos[0]), float(pos[1]))
+        out: list[TargetArrival] = []
+        while self.next_tick in self._ref and self.next_tick in self._beam:
+            i = self.next_tick
+            out += self.detector.feed(i, self._ref.pop(i), self._beam.pop(i))
+            self.next_tick += 1
+        return out
+
+    def on_ref(self, tick: int, ref_pos_m: Sequence[float]) -> list[TargetArrival]:
+        """Take the ref position [m] (x, y) of tick; return the arrivals that settles."""
+        return self._take(self._ref, int(tick), ref_pos_m)
+
+    def on_beam(self, tick: int, beam_pos_m: Sequence[float]) -> list[TargetArrival]:
+        """Take the beam position y_s + y_f [m] (x, y) of tick; return the arrivals settled."""
+        return self._take(self._beam, int(tick), beam_pos_m)
+
+    def finish(self) -> list[TargetArrival]:
+        """
+        End the run: flush the detector over the ticks fed (once; later calls return []).
+
+        Samples still without their other half (the ticks after a silent governor) are
+        dropped: a target whose arrival they would decide stays unarrived.
+        """
+        if self.finished:
+            return []
+        self.finished = True
+        self._ref.clear()
+        self._beam.clear()
+        return self.detector.finish()
 
 
 def arrivals_of_trajectory(traj: Mapping[str, Any],
