@@ -204,3 +204,49 @@ def arrivals_of_trajectory(traj: Mapping[str, Any],
     for i in range(ref.shape[0]):
         out += det.feed(i, ref[i], beam[i])
     return out + det.finish()
+
+
+def arrival_disagreements(recorded: Sequence[TargetArrival], computed: Sequence[TargetArrival],
+                          tol_m: float = 1e-9) -> list[str]:
+    """
+    Return how the arrivals a run published differ from those computed from its trajectory.
+
+    Compared per visit index: the file index, the tick and reached exactly, the beam error
+    per axis to tol_m [m]. An empty list: they agree.
+    """
+    rec = {a.visit: a for a in recorded}
+    com = {a.visit: a for a in computed}
+    out = []
+    for v in sorted(set(rec) | set(com)):
+        a, b = rec.get(v), com.get(v)
+        if a is None or b is None:
+            which = 'recorded' if a is None else 'computed from the trajectory'
+            target = (b or a).index       # type: ignore[union-attr]
+            out.append(f'target {target} (visit {v}): no arrival {which}')
+        elif (a.index, a.tick, a.reached) != (b.index, b.tick, b.reached) or max(
+                abs(a.beam_error_m[0] - b.beam_error_m[0]),
+                abs(a.beam_error_m[1] - b.beam_error_m[1])) > tol_m:
+            out.append(f'visit {v}: recorded target {a.index} tick {a.tick} reached '
+                       f'{a.reached} error {a.beam_error_m}, computed target {b.index} '
+                       f'tick {b.tick} reached {b.reached} error {b.beam_error_m}')
+    return out
+
+
+def missed_targets(arrivals: Sequence[TargetArrival], file_index: Sequence[int]) -> list[str]:
+    """
+    Return one line per target not reached, by pattern file row, in visit order.
+
+    file_index: the file row of each target in visit order; a target with no arrival at
+    all (the run ended first) is named too.
+    """
+    by_visit = {a.visit: a for a in arrivals}
+    out = []
+    for v, row in enumerate(file_index):
+        a = by_visit.get(v)
+        if a is None:
+            out.append(f'row {int(row)}: never arrived')
+        elif not a.reached:
+            ex, ey = a.beam_error_m
+            out.append(f'row {a.index}: beam error ({ex * 1e6:.3f}, {ey * 1e6:.3f}) um at '
+                       f'tick {a.tick}')
+    return out
