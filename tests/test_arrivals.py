@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from dualstage_sim.arrivals import ArrivalDetector, arrival_band_m, ArrivalStream
-from dualstage_sim.arrivals import arrivals_of_trajectory
+from dualstage_sim.arrivals import arrival_disagreements, arrivals_of_trajectory
+from dualstage_sim.arrivals import missed_targets, TargetArrival
 from dualstage_sim.metrics import compute_metrics, target_arrivals
 from test_metrics import path, TF, trajectory
 
@@ -174,3 +175,59 @@ def test_a_wider_stream_band_gives_the_offline_arrivals(irregular_run, extra_ban
         got += stream.on_beam(i, beam[i]) + stream.on_ref(i, t.ref_pos_m[i])
     got += stream.finish()
     assert len(offline) == len(pattern) and got == offline
+
+
+def test_disagreements_name_each_visit_that_differs():
+    a = [TargetArrival(0, 0, 0, (0.0, 0.0), True), TargetArrival(3, 1, 14, (1e-6, 0.0), True)]
+    assert arrival_disagreements(a, a) == []
+    near = [a[0], dataclasses.replace(a[1], beam_error_m=(1e-6 + 5e-10, 0.0))]
+    assert arrival_disagreements(a, near) == []          # within 1e-9 m
+    far = [a[0], dataclasses.replace(a[1], beam_error_m=(1e-6 + 2e-9, 0.0))]
+    assert len(arrival_disagreements(a, far)) == 1
+    late = [a[0], dataclasses.replace(a[1], tick=15)]
+    assert arrival_disagreements(a, late)[0].startswith('visit 1: recorded target 3 tick 14')
+    assert arrival_disagreements(a[:1], a) == ['target 3 (visit 1): no arrival recorded']
+    assert arrival_disagreements(a, a[:1]) == [
+        'target 3 (visit 1): no arrival computed from the trajectory']
+
+
+def test_missed_targets_are_named_by_file_row_in_visit_order():
+    arrivals = [TargetArrival(5, 0, 0, (0.0, 0.0), True),
+                TargetArrival(2, 1, 14, (2e-5, -1e-6), False)]
+    assert missed_targets(arrivals, [5, 2, 7]) == [
+        'row 2: beam error (20.000, -1.000) um at tick 14', 'row 7: never arrived']
+    assert missed_targets(arrivals[:1], [5]) == []
+
+
+def test_arrivals_from_messages_in_visit_order_duplicates_dropped_none_without_topic():
+    from types import SimpleNamespace
+
+    from dualstage_common import topics
+    from dualstage_sim.recording import arrivals_from_messages
+
+    def msg(index, visit, tick, reached=True):
+        return SimpleNamespace(target_index=index, visit_index=visit, tick=tick,
+                               beam_error_x_m=1e-7 * visit, beam_error_y_m=-2e-7,
+                               reached=reached)
+    state = SimpleNamespace(step=0)
+    messages = [(topics.STATE, state), (topics.ARRIVALS, msg(4, 1, 30, False)),
+                (topics.ARRIVALS, msg(0, 0, 0)), (topics.ARRIVALS, msg(9, 1, 31))]
+    assert arrivals_from_messages(messages) == [
+        TargetArrival(0, 0, 0, (0.0, -2e-7), True), TargetArrival(4, 1, 30, (1e-7, -2e-7), False)]
+    assert arrivals_from_messages([(topics.STATE, state)]) is None
+
+
+def test_report_lines_warn_on_disagreement_and_name_missed_rows():
+    from dualstage_sim.report_cli import arrival_lines
+    offset = np.zeros((len(path()), 2))
+    offset[29, 1] = 2e-5
+    traj = trajectory(path(), offset)
+    own = arrivals_of_trajectory(traj)
+    assert arrival_lines(traj, None) == [
+        'target missed (from the trajectory arrivals, pattern file row): row 2: beam error '
+        '(0.000, -20.000) um at tick 29']
+    recorded = own[:2]                    # the sim published no arrival for the last target
+    lines = arrival_lines(traj, recorded)
+    assert lines[0].startswith('warning: the recorded arrivals differ') and 'visit 2' in lines[0]
+    assert lines[1] == ('target missed (recorded arrivals, pattern file row): row 2: never '
+                        'arrived')
