@@ -31,7 +31,7 @@ TOPIC_TYPES = {
 # carry one sample per coarse step and are consumed before the next. /arrivals carries one
 # message per target, each a trigger that must not be lost: it comes one at a time, but a late
 # burst of ref samples (or the end of a run) settles several at once, so it holds 100
-# targets. Volatile like the rest: the recorder subscribes before tick 0.
+# targets.
 QOS_DEPTH = {
     REF: 200,
     COARSE_REF: 10,
@@ -41,3 +41,9 @@ QOS_DEPTH = {
     EVENTS: 100,
     ARRIVALS: 100,
 }
+
+# Durability: volatile, except /arrivals, transient-local: target 0 arrives at tick 0, when
+# the sim has just seen its state publisher matched, not necessarily its arrivals publisher
+# (endpoint discovery is per topic); a subscriber matched a little later (the recorder of a
+# multi-process bringup, a camera node) still gets the last QOS_DEPTH arrivals.
+TRANSIENT_LOCAL_TOPICS = (ARRIVALS,)
