@@ -44,6 +44,8 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
         received = c['received'] if isinstance(c, dict) else c
         written = c['written'] if isinstance(c, dict) else c
         assert received == written == seen.get(topic, 0), topic
+    # one arrival per target across processes, target 0's (tick 0) included
+    assert seen['/dualstage/arrivals'] == metrics['points_total']
     assert sorted(out.glob('*.png'))
     # progress lines while it ran; a clean shutdown: no FATAL callback on a dead context
     assert 'bringup: run: sim time' in proc.stdout
