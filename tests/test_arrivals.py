@@ -120,16 +120,54 @@ def test_stream_ignores_duplicates_and_old_ticks_and_finishes_once():
     stream = stream_of(traj)
     assert len(stream.on_ref(0, ref[0]) + stream.on_beam(0, beam[0])) == 1
     assert stream.on_beam(0, beam[0]) == [] and stream.on_ref(0, ref[0]) == []
-    stream.on_ref(3, ref[3])
+    for i in (1, 2, 3):
+        stream.on_ref(i, ref[i])
     assert stream.on_ref(3, (9.0, 9.0)) == []      # a second sample of tick 3: ignored
-    assert stream.ignored == 3 and stream.pending == 1 and stream.next_tick == 1
+    assert stream.ignored == 3 and stream.pending == 3 and stream.next_tick == 1
     with pytest.raises(ValueError, match='negative'):
         stream.on_beam(-1, (0.0, 0.0))
     for i in range(1, len(ref)):
-        stream.on_ref(i, ref[i])
+        if i > 3:
+            stream.on_ref(i, ref[i])
         stream.on_beam(i, beam[i])
+    assert stream.lost_refs == 0
     assert stream.finish() == [] and stream.finish() == []
     assert stream.on_beam(len(ref), beam[-1]) == []    # after the end: ignored
+
+
+def test_a_lost_ref_sample_never_stalls_the_stream():
+    # refs of ticks 12-16 lost (an overflowing queue): target 1, on which ref rests exactly
+    # at tick 14, is settled among the ticks received, and target 2 still arrives
+    traj = trajectory(path())
+    ref = traj['ref_pos_m']
+    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
+    stream = stream_of(traj)
+    got = []
+    for i in range(len(ref)):
+        got += stream.on_beam(i, beam[i])
+        if not 12 <= i <= 16:
+            got += stream.on_ref(i, ref[i])
+    got += stream.finish()
+    assert [a.visit for a in got] == [0, 1, 2] and stream.lost_refs == 5
+    assert got[1].tick not in range(12, 17) and got[2] == arrivals_of_trajectory(traj)[2]
+
+
+def test_a_late_ref_sample_replaces_the_lost_one_before_its_tick_is_fed():
+    traj = trajectory(path())
+    ref = traj['ref_pos_m']
+    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
+    stream = stream_of(traj)
+    got = []
+    for i in range(len(ref)):          # the refs first (the governor runs ahead) ...
+        if i != 14:
+            got += stream.on_ref(i, ref[i])
+        if i == 20:
+            got += stream.on_ref(14, ref[14])     # ... tick 14's out of order
+    assert got == [] and stream.pending == len(ref)
+    for i in range(len(ref)):
+        got += stream.on_beam(i, beam[i])
+    got += stream.finish()
+    assert got == arrivals_of_trajectory(traj) and stream.lost_refs == 0
 
 
 def test_stream_drops_unpaired_ticks_at_the_end_and_leaves_their_target_out():

@@ -21,6 +21,7 @@ and feeds the detector in tick order.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
@@ -128,18 +129,29 @@ class ArrivalStream:
 
     The sim knows the beam of tick i when it publishes the tick's state, and the ref sample
     of tick i when /dualstage/ref brings it (the governor publishes a period ahead, but a
-    late or re-ordered sample may come after the state). Tick i goes to the detector once
-    both are known and every tick before it went. A duplicate (a tick re-sent, a sample
-    delivered twice) or a sample of a tick already fed is ignored and counted.
+    late sample may come after the state). Tick i goes to the detector once both are known
+    and every tick before it went. A duplicate (a tick re-sent, a sample delivered twice) or
+    a sample of a tick already fed is ignored and counted.
+
+    Lost ref samples: the governor publishes them in tick order on one reliable topic, so a
+    sample of tick j means that a sample of an earlier tick not yet received was lost (a
+    subscriber queue that overflowed on a loaded machine). Such a tick is fed with ref at
+    infinity, i.e. outside every target's band (counted in lost_refs; a sample that still
+    comes before the tick is fed replaces it). An arrival whose run of ticks holds a lost
+    one is thus settled among the ticks received, and the stream never waits for a sample
+    that cannot come.
     """
 
     def __init__(self, detector: ArrivalDetector) -> None:
         self.detector = detector
         self.next_tick = 0                    # the next tick to feed the detector
         self.ignored = 0                      # duplicates and samples of ticks already fed
+        self.lost_refs = 0                    # ticks fed without their ref sample
         self.finished = False
         self._ref: dict[int, tuple[float, float]] = {}
         self._beam: dict[int, tuple[float, float]] = {}
+        self._lost: set[int] = set()          # ticks whose ref sample is taken as lost
+        self._newest_ref = -1
 
     @property
     def pending(self) -> int:
@@ -149,13 +161,24 @@ class ArrivalStream:
     def _take(self, store: dict, tick: int, pos: Sequence[float]) -> list[TargetArrival]:
         if tick < 0:
             raise ValueError(f'tick {tick} is negative')
-        if self.finished or tick < self.next_tick or tick in store:
+        replaces_lost = store is self._ref and tick in self._lost
+        if self.finished or tick < self.next_tick or (tick in store and not replaces_lost):
             self.ignored += 1
             return []
         store[tick] = (float(pos[0]), float(pos[1]))
+        self._lost.discard(tick)
+        if store is self._ref:
+            for lost in range(max(self._newest_ref + 1, self.next_tick), tick):
+                if lost not in self._ref:
+                    self._ref[lost] = (math.inf, math.inf)
+                    self._lost.add(lost)
+            self._newest_ref = max(self._newest_ref, tick)
         out: list[TargetArrival] = []
         while self.next_tick in self._ref and self.next_tick in self._beam:
             i = self.next_tick
+            if i in self._lost:
+                self._lost.discard(i)
+                self.lost_refs += 1
             out += self.detector.feed(i, self._ref.pop(i), self._beam.pop(i))
             self.next_tick += 1
         return out
@@ -180,6 +203,7 @@ class ArrivalStream:
         self.finished = True
         self._ref.clear()
         self._beam.clear()
+        self._lost.clear()
         return self.detector.finish()
 
 

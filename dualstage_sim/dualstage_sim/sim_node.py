@@ -30,6 +30,11 @@ from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
 STEADY = ClockType.STEADY_TIME
 START_GATE_PERIOD_S = 0.02    # wall time between two looks at the state's subscribers
+# The sim reads /dualstage/ref only to find the arrivals, outside the control loop: a reader
+# queue of 10 s of samples absorbs a loaded realtime loop that takes callbacks late (200, the
+# topic's depth, overflowed with both cores busy); a sample still lost is handled by
+# ArrivalStream (its tick counts as outside every band).
+REF_QUEUE_DEPTH = 10_000
 
 
 def target_arrival_msg(arrival: CoreArrival, stamp: Time) -> TargetArrival:
@@ -104,8 +109,10 @@ class SimNode(Node):
                                  qos_for(topics.COARSE_REF))
         self.events_pub = self.run.publisher(self.create_publisher(
             GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS)))
+        ref_qos = qos_for(topics.REF)
+        ref_qos.depth = max(ref_qos.depth, REF_QUEUE_DEPTH)
         self.create_subscription(FineReference, topics.REF, accept(topics.REF, self.on_ref),
-                                 qos_for(topics.REF))
+                                 ref_qos)
         self.arrivals_pub = self.run.publisher(self.create_publisher(
             TargetArrival, topics.ARRIVALS, qos_for(topics.ARRIVALS)))
         self.steady = Clock(clock_type=STEADY)
@@ -244,6 +251,10 @@ class SimNode(Node):
     def run_ended(self) -> None:
         """Publish the arrivals still open and write the realtime timing report."""
         self.publish_arrivals(self.arrivals.finish())
+        if self.arrivals.lost_refs:
+            self.get_logger().warning(
+                f'arrivals: {self.arrivals.lost_refs} ref samples never reached the sim; '
+                'their ticks counted as outside every target band')
         self.write_tick_log()
 
     def write_tick_log(self) -> None:
