@@ -83,6 +83,7 @@ def test_lockstep_graph_reproduces_simulate_on_default_scenario(rclpy_context):
                                                                         'events')
     metrics = compare(scenario, pattern, offline, sim, received)
     assert metrics['points_reached'] == metrics['points_total']
+    assert_arrivals_as_offline(offline, received)
 
 
 @pytest.mark.parametrize('executor_kind', ['single', 'events'])
