@@ -88,18 +88,12 @@ def declare_run_scope(node: Node) -> RunScope:
 
 
 def qos_for(topic: str) -> QoSProfile:
-    """
-    Return the QoS of a /dualstage topic: reliable, KEEP_LAST(depth of topic), volatile.
-
-    The topics of topics.TRANSIENT_LOCAL_TOPICS are transient-local (late joiners get what
-    the publisher still holds), for publisher and subscriber alike.
-    """
-    durable = topic in topics.TRANSIENT_LOCAL_TOPICS
+    """Return the QoS of a /dualstage topic: reliable, volatile, KEEP_LAST(depth of topic)."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=topics.QOS_DEPTH[topic],
         reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.VOLATILE,
     )
 
 
