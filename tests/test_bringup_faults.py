@@ -177,8 +177,12 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     text = run.text
     assert code == 1, text
     assert 'mpc died (killed by SIGKILL)' in text, text
-    assert re.search(r'the run ended in a safe stop: no coarse_cmd for step \d+ within '
-                     r'[\d.]+ s \(mpc silent\)', text), text
+    # The sim names the mpc (its coarse_cmd missing at a period start) or, when the kill lands
+    # after the period's torque reached the sim but not the fine node (one publish, two
+    # readers), the fine command the fine node cannot compute without that torque: both are
+    # the design's safe stop, the coarse stage braked (which one depends on the kill instant)
+    assert re.search(r'the run ended in a safe stop: no (coarse_cmd for step|fine_cmd for '
+                     r'tick) \d+ within [\d.]+ s \((mpc|fine) silent\)', text), text
     assert re.search(r'^bringup: FAILED: the run ended in a safe stop', text, re.M), text
     # the recording is complete (clean close), holds the fault and the report ran on it
     msgs, report = decoded(run)
@@ -186,13 +190,14 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     events = [m for t, m in msgs if t == topics.EVENTS]
     halted = [e for e in events if e.kind == 5]
     aborted = [e for e in events if e.kind == 6]
-    assert len(halted) == 1 and len(aborted) == 1 and 'mpc silent' in aborted[0].cause
+    assert len(halted) == 1 and len(aborted) == 1 and (
+        'mpc silent' in aborted[0].cause or 'fine silent' in aborted[0].cause)
     states = [m for t, m in msgs if t == topics.STATE]
-    fault_steps = [s.step for s in states if s.fault == 1]
+    fault_steps = [s.step for s in states if s.fault in (1, 2)]
     assert fault_steps and max(fault_steps) == max(s.step for s in states)
     plant = Scenario.from_yaml(PARAMS).plant
     ratios = state_limit_ratios(plant, [(t, m) for t, m in msgs if t != topics.STATE
-                                        or m.fault == 1])
+                                        or m.fault != 0])
     assert all(v <= 1.0 for v in ratios.values()), ratios
     assert last_state_at_rest(msgs)
     assert (run.folder / 'metrics.json').is_file()

@@ -196,7 +196,12 @@ def test_lossy_coarse_ref_and_state_to_mpc(rclpy_context, plant):
     # (by step: a command is published again when the sim re-sends the state it answers)
     no_ref = {m.step for t, m in received if t == topics.COARSE_CMD
               and m.status_x == CoarseCommand.STATUS_NO_REFERENCE}
-    assert mpc.lost_refs == dropped_refs == len(no_ref)
+    # a horizon dropped after the MPC's last solved step is never waited for (the run ended
+    # first: the governor publishes a period ahead); every other one is a lost horizon
+    last_solved = max(m.step for t, m in received if t == topics.COARSE_CMD)
+    awaited = [k for k in r.dropped_steps[topics.COARSE_REF] if k <= last_solved]
+    assert mpc.lost_refs == len(awaited) == len(no_ref)
+    assert dropped_refs - len(awaited) <= 2
     assert sim.resent >= 1
     from dualstage_sim.recording import trajectory_from_messages
     from dualstage_sim.metrics import compute_metrics, RATIO_KEYS
