@@ -44,6 +44,8 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
         received = c['received'] if isinstance(c, dict) else c
         written = c['written'] if isinstance(c, dict) else c
         assert received == written == seen.get(topic, 0), topic
+    # one arrival per target across processes, target 0's (tick 0) included
+    assert seen['/dualstage/arrivals'] == metrics['points_total']
     assert sorted(out.glob('*.png'))
     # progress lines while it ran; a clean shutdown: no FATAL callback on a dead context
     assert 'bringup: run: sim time' in proc.stdout
@@ -73,3 +75,10 @@ def test_realtime_bringup_completes_and_reports_deadline_misses(tmp_path):
         assert f'bringup: FAILED: {verdict_line(problems)}' in proc.stderr, proc.stderr[-2000:]
     sim_log = (out / 'logs' / 'sim.log').read_text()
     assert 'deadline misses fine' in sim_log
+    # the arrivals come from the ref and the plants alone: one per target in realtime too,
+    # and report counts the reached ones (a late command shows as reached False)
+    from dualstage_bag import bag_reader
+    arrivals = [m.message for m in bag_reader.decode(out / 'bag', ['/dualstage/arrivals'])]
+    assert [(a.target_index, a.visit_index) for a in arrivals] == [
+        (j, j) for j in range(metrics['points_total'])]
+    assert metrics['points_reached'] == sum(a.reached for a in arrivals)

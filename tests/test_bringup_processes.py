@@ -506,3 +506,18 @@ def test_lockstep_plan_has_the_recorder_check_the_command_steps(tmp_path):
     plan = bringup_cli.graph_plan(Path('/p.yaml'), Path('/g.csv'), tmp_path / 'run', 'lockstep',
                                   find=lambda pkg, exe: Path('/x/lib') / pkg / exe)
     assert '--check-commands' in plan.recorder.argv
+
+
+def test_every_recorded_topic_is_matched_before_tick_0():
+    # volatile topics: the recorder must be matched on each before the run starts. The
+    # controllers' topics are awaited by bringup (PRE_SIM_TOPICS) or graph_cli
+    # (EXPECTED_SUBSCRIBERS); the sim's own (state, arrivals) by the sim's start gate
+    from dualstage_bringup.graph_cli import EXPECTED_SUBSCRIBERS
+    from dualstage_common import topics
+    from dualstage_sim.sim_node import ARRIVALS_START_NODES
+    from_sim = {topics.STATE, topics.ARRIVALS}
+    assert set(bringup_cli.PRE_SIM_TOPICS) == set(topics.TOPIC_TYPES) - from_sim
+    assert set(EXPECTED_SUBSCRIBERS) == set(topics.TOPIC_TYPES) - {topics.STATE}
+    from dualstage_sim.config import SimConfig
+    awaited = SimConfig().listed_start_nodes[:bringup_cli.STATE_SUBSCRIBERS]
+    assert 'recorder' in awaited and 'recorder' in ARRIVALS_START_NODES

@@ -105,6 +105,7 @@ def test_the_layout_covers_the_papers_figures():
     assert xy['xAxisVal'] == 'custom'
     assert xy['xAxisPath']['value'] == '/dualstage/state.coarse_pos_x_m'
     assert layout['configById']['Table!events']['topicPath'] == topics.EVENTS
+    assert layout['configById']['Table!arrivals']['topicPath'] == topics.ARRIVALS
 
 
 def test_limit_lines_are_the_limits_of_the_params():

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from graph_harness import DEFAULT_PARAMS, GRID, IRREGULAR, run_graph_in_process
+from graph_harness import DEFAULT_PARAMS, GRID, IRREGULAR, params_file, run_graph_in_process
 
 pytestmark = pytest.mark.ros
 
@@ -19,15 +19,38 @@ def rclpy_context():
     rclpy.try_shutdown()
 
 
-def offline_and_graph(pattern_path, rclpy_context, executor_kind='single'):
+def offline_and_graph(pattern_path, rclpy_context, executor_kind='single',
+                      params=DEFAULT_PARAMS, **graph_kwargs):
     from dualstage_sim.closed_loop import run
     from dualstage_sim.scenario import Scenario
-    scenario = Scenario.from_yaml(DEFAULT_PARAMS)
+    scenario = Scenario.from_yaml(params)
     pattern = scenario.load_pattern(pattern_path)
     offline = run(scenario, pattern, progress=False)
-    sim, received, wall = run_graph_in_process(DEFAULT_PARAMS, pattern_path,
-                                               executor_kind=executor_kind)
+    sim, received, wall = run_graph_in_process(params, pattern_path,
+                                               executor_kind=executor_kind, **graph_kwargs)
     return scenario, pattern, offline, sim, received, wall
+
+
+def assert_arrivals_as_offline(offline, received):
+    """
+    The published arrivals are those of the offline run's trajectory, one per target.
+
+    Index (file row), visit, tick and reached exactly, beam error per axis to 1e-9 m, in
+    visit order, each stamped with the sim time of its tick. Return them.
+    """
+    from dualstage_common import topics
+    from dualstage_sim.arrivals import arrivals_of_trajectory
+    expected = arrivals_of_trajectory(offline.trajectory)
+    msgs = [m for t, m in received if t == topics.ARRIVALS]
+    assert len(expected) == len(offline.trajectory.targets_m), 'offline run missed a target'
+    got = [(m.target_index, m.visit_index, m.tick, m.reached) for m in msgs]
+    assert got == [(a.index, a.visit, a.tick, a.reached) for a in expected]
+    for m, a in zip(msgs, expected):
+        np.testing.assert_allclose((m.beam_error_x_m, m.beam_error_y_m), a.beam_error_m,
+                                   rtol=0, atol=1e-9)
+        tf_ns = round(float(offline.trajectory.tf_s) * 1e9)
+        assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == m.tick * tf_ns
+    return msgs
 
 
 def compare(scenario, pattern, offline, sim, received):
@@ -60,6 +83,7 @@ def test_lockstep_graph_reproduces_simulate_on_default_scenario(rclpy_context):
                                                                         'events')
     metrics = compare(scenario, pattern, offline, sim, received)
     assert metrics['points_reached'] == metrics['points_total']
+    assert_arrivals_as_offline(offline, received)
 
 
 @pytest.mark.parametrize('executor_kind', ['single', 'events'])
@@ -68,6 +92,51 @@ def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context, 
         IRREGULAR, rclpy_context, executor_kind)
     compare(scenario, pattern, offline, sim, received)
     assert sim.misses_fine == 0 and sim.misses_coarse == 0
+    msgs = assert_arrivals_as_offline(offline, received)
+    assert [m.target_index for m in msgs] == list(range(len(pattern)))   # file order
+
+
+def test_lockstep_arrivals_name_file_rows_in_optimized_order_and_report_counts_them(
+        rclpy_context, tmp_path, capsys):
+    # governor.visit_order optimized: the sim plans the arrivals in the governor's order and
+    # names each target by its row in the file; the recording carries them and report
+    # counts them, and an old recording without the topic still gives the same count.
+    import json
+
+    from dualstage_bag import bag_reader
+    from dualstage_bag.bag_writer import BagWriter
+    from dualstage_common import topics
+    from dualstage_sim.report_cli import report_main
+    params = params_file(tmp_path / 'optimized.yaml', **{'governor.visit_order': 'optimized'})
+    bag = tmp_path / 'run'
+    scenario, pattern, offline, sim, received, wall = offline_and_graph(
+        IRREGULAR, rclpy_context, params=params, recorder_out=bag)
+    compare(scenario, pattern, offline, sim, received)
+    msgs = assert_arrivals_as_offline(offline, received)
+    order = [int(i) for i in pattern.file_index]
+    assert order != sorted(order), 'the optimized order is the file order: nothing tested'
+    assert [m.target_index for m in msgs] == order
+
+    recorded = [m.message for m in bag_reader.decode(bag, [topics.ARRIVALS])]
+    assert [(m.target_index, m.tick) for m in recorded] == \
+        [(m.target_index, m.tick) for m in msgs]
+    old = tmp_path / 'old'               # the same bag without the topic
+    summary = bag_reader.bag_summary(bag)
+    kept = [t for t in summary.topics if t != topics.ARRIVALS]
+    with BagWriter(old) as writer:
+        for topic in kept:
+            info = summary.topics[topic]
+            writer.add_topic(topic, info.msgtype, qos=info.offered_qos_profiles)
+        for m in bag_reader.read_messages(bag, kept):
+            writer.write(m.topic, m.data, m.log_time_ns)
+    reports = []
+    for path in (bag, old):
+        assert report_main([str(path), '--params', str(params), '--pattern', str(IRREGULAR),
+                            '--out', str(tmp_path / f'report_{path.name}')]) == 0
+        captured = capsys.readouterr()
+        assert 'warning' not in captured.err and 'target missed' not in captured.err
+        reports.append(json.loads(captured.out))
+    assert reports[0]['points_reached'] == reports[1]['points_reached'] == len(pattern)
 
 
 def test_lockstep_sim_stops_safely_when_a_command_never_comes(rclpy_context):

@@ -49,6 +49,10 @@ def make_message(topic, i):
     if topic == topics.EVENTS:
         msg.kind = 2  # TARGET_REACHED: does not end the run
         msg.cause = f'event {i}'
+    if topic == topics.ARRIVALS:  # every field set: the round trip shows each one decoded
+        msg.target_index, msg.visit_index, msg.tick = 100 + i, i, 40 * i
+        msg.beam_error_x_m, msg.beam_error_y_m = 1e-7 * i, -2e-7
+        msg.reached = i % 2 == 0
     return msg
 
 
@@ -133,6 +137,9 @@ def test_records_every_topic_with_stamps_as_log_times(tmp_path, ros_context):
     # dependency sections named as the fields spell them (rosbag2 Jazzy, Foxglove)
     assert '- history: keep_last\n  depth: 200\n  reliability: reliable' in \
         summary.topics[topics.REF].offered_qos_profiles
+    # /arrivals is volatile like every /dualstage topic (issue 16: transient-local reverted)
+    assert '  depth: 100\n  reliability: reliable\n  durability: volatile' in \
+        summary.topics[topics.ARRIVALS].offered_qos_profiles
     from mcap.reader import make_reader
     with open(bag_reader.resolve_mcap(out), 'rb') as stream:
         schemas = make_reader(stream).get_summary().schemas.values()
@@ -141,11 +148,22 @@ def test_records_every_topic_with_stamps_as_log_times(tmp_path, ros_context):
     # an independent reader decodes every message
     with AnyReader([out]) as reader:
         seen = {}
+        arrivals = []
         for connection, timestamp, raw in reader.messages():
             msg = reader.deserialize(raw, connection.msgtype)
             assert timestamp == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             seen[connection.topic] = seen.get(connection.topic, 0) + 1
+            if connection.topic == topics.ARRIVALS:
+                arrivals.append(msg)
     assert seen == {t: N_PER_TOPIC for t in topics.TOPIC_TYPES}
+    # the arrivals decoded field by field, by rosbags and by mcap_ros2 (the stored schema)
+
+    def fields(m):
+        return (m.run_id, m.target_index, m.visit_index, m.tick, m.beam_error_x_m,
+                m.beam_error_y_m, bool(m.reached))
+    expected = [fields(m) for m in sent[topics.ARRIVALS]]
+    assert [fields(m) for m in arrivals] == expected
+    assert [fields(m.message) for m in bag_reader.decode(out, [topics.ARRIVALS])] == expected
 
 
 def test_stop_on_finished_after_the_grace_period(tmp_path, ros_context):
@@ -218,8 +236,9 @@ def test_only_its_runs_messages_are_recorded_status_and_end_note(tmp_path, ros_c
                 msg.run_id = run_id
                 pub.publish(msg)
         executor.spin_once(timeout_sec=0)
-    assert spin_until(executor, lambda: sum(recorder.foreign.values()) >= N_PER_TOPIC * 6 and
-                      sum(recorder.received.values()) >= N_PER_TOPIC * 6, 10.0)
+    total = N_PER_TOPIC * len(topics.TOPIC_TYPES)
+    assert spin_until(executor, lambda: sum(recorder.foreign.values()) >= total and
+                      sum(recorder.received.values()) >= total, 10.0)
     assert spin_until(executor, lambda: json.loads(status_file.read_text())['matched'][
         topics.STATE] == 1 and json.loads(status_file.read_text())['targets_reached'] ==
         N_PER_TOPIC, 5.0)
@@ -239,7 +258,7 @@ def test_only_its_runs_messages_are_recorded_status_and_end_note(tmp_path, ros_c
     assert json.loads(status_file.read_text())['end']['cause'] == 'sim killed by SIGKILL'
     decoded = list(bag_reader.decode(out))
     assert {m.message.run_id for m in decoded} == {'run_a-1'}
-    assert len(decoded) == N_PER_TOPIC * 6 + 1
+    assert len(decoded) == total + 1
     last = decoded[-1]   # in log-time order: 1 ns after the newest message recorded
     assert last.topic == topics.EVENTS and last.message.kind == 6 and \
         last.message.cause == 'sim killed by SIGKILL' and last.message.step == 3

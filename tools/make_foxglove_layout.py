@@ -26,6 +26,7 @@ from dualstage_common.params import load_params_yaml  # noqa: E402
 NS = '/dualstage'
 STATE, REF, COARSE_REF = f'{NS}/state', f'{NS}/ref', f'{NS}/coarse_ref'
 COARSE_CMD, FINE_CMD, EVENTS = f'{NS}/coarse_cmd', f'{NS}/fine_cmd', f'{NS}/events'
+ARRIVALS = f'{NS}/arrivals'
 COLORS = {'ref': '#1f77b4', 'ys_bar': '#ff7f0e', 'coarse': '#2ca02c', 'beam': '#d62728',
           'fine': '#9467bd', 'limit': '#7f7f7f'}
 
@@ -141,7 +142,7 @@ def build_layout(flat: dict[str, Any]) -> dict[str, Any]:
     tabs.append({'title': 'Figs. 10-11 coarse limits', 'layout': split(
         'row', coarse_cols[0], coarse_cols[1])})
 
-    # events: governor decisions, MPC status, safe stops
+    # events: governor decisions, MPC status, safe stops, one arrival per target
     states = add('StateTransitions!status', {
         'paths': [
             {'value': f'{EVENTS}.kind', 'timestampMethod': 'receiveTime',
@@ -154,6 +155,8 @@ def build_layout(flat: dict[str, Any]) -> dict[str, Any]:
              'label': 'MPC y'},
             {'value': f'{STATE}.fault', 'timestampMethod': 'receiveTime',
              'label': 'sim fault'},
+            {'value': f'{ARRIVALS}.reached', 'timestampMethod': 'receiveTime',
+             'label': 'target reached'},
         ],
         'isSynced': True})
     scale = add('Plot!speed_scale', plot('Governor speed scale (1 = nominal, < 1 slowed)', [
@@ -162,8 +165,9 @@ def build_layout(flat: dict[str, Any]) -> dict[str, Any]:
     raw = add('RawMessages!events', {'topicPath': EVENTS, 'diffEnabled': False,
                                      'diffMethod': 'custom', 'diffTopicPath': '',
                                      'showFullMessageForDiff': False})
+    arrivals = add('Table!arrivals', {'topicPath': ARRIVALS})
     tabs.append({'title': 'Events', 'layout': split(
-        'row', column(states, scale), split('column', table, raw, 60.0), 55.0)})
+        'row', column(states, scale), column(table, arrivals, raw), 55.0)})
 
     panels['Tab!figures'] = {'activeTabIdx': 0, 'tabs': tabs}
     return {

@@ -68,7 +68,8 @@ EXIT_LOST = 4             # the recording is complete and closed, but messages w
 # is a lost message. The commands answer every state in lockstep only (in realtime the fine
 # node computes only the newest state): their gaps are lost messages only with
 # --check-commands (lockstep runs), else they are reported as skipped steps. Events carry
-# the coarse step of their occasion and are not consecutive. Messages of another run
+# the coarse step of their occasion and are not consecutive; arrivals carry no step (one
+# per target, at ticks far apart): neither is gap-checked. Messages of another run
 # (foreign) are not counted.
 CONSECUTIVE_TOPICS = (topics.STATE, topics.REF, topics.COARSE_REF)
 COMMAND_TOPICS = (topics.COARSE_CMD, topics.FINE_CMD)

@@ -34,7 +34,9 @@ GRAPH = (
 COMPOSED_GRAPH = (('dualstage_bag', 'recorder'), ('dualstage_bringup', 'graph'))
 COMPOSITIONS = ('none', 'all', 'split')
 # Topics whose publishers (governor, mpc, fine) the recorder must have matched before the sim
-# starts the run; /dualstage/state comes from the sim itself.
+# starts the run. /dualstage/state and /dualstage/arrivals come from the sim itself: its start
+# gate publishes tick 0 only once the recorder is matched on both (sim_node.start_gate_missing;
+# target 0 arrives at tick 0), so no topic of TOPIC_TYPES loses a message to discovery.
 PRE_SIM_TOPICS = (topics.REF, topics.COARSE_REF, topics.EVENTS, topics.COARSE_CMD,
                   topics.FINE_CMD)
 

@@ -28,11 +28,12 @@ from dualstage_common.scheduling import rt_priority_from_env, set_fifo_priority
 # Subscribers per topic once the recorder has matched it too (governor, mpc, fine and sim in
 # this process; the recorder subscribes to every /dualstage topic).
 EXPECTED_SUBSCRIBERS = {
-    topics.REF: 2,          # fine, recorder
+    topics.REF: 3,          # fine, sim (arrivals), recorder
     topics.COARSE_REF: 2,   # mpc, recorder
     topics.EVENTS: 2,       # sim, recorder
     topics.COARSE_CMD: 3,   # sim, fine, recorder
     topics.FINE_CMD: 2,     # sim, recorder
+    topics.ARRIVALS: 1,     # recorder
 }
 # /dualstage/state subscribers the sim waits for: governor, mpc, fine and the recorder.
 STATE_SUBSCRIBERS = 4

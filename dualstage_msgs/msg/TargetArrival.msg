@@ -2,6 +2,7 @@
 # what a camera or a laser fires on (dualstage_sim.arrivals.TargetArrival).
 
 std_msgs/Header header          # stamp: sim time of the planned arrival tick
+string run_id                   # the run this message belongs to (dualstage_common.run_scope)
 int32 target_index              # row of the pattern file (0-based)
 int32 visit_index               # position in the visit order (0-based)
 uint64 tick                     # planned arrival tick i: the committed ref rests on the target

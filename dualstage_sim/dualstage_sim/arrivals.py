@@ -13,12 +13,15 @@ ArrivalDetector works on the tick stream (feed one tick at a time, finish at the
 sim node can publish one message per target as it happens (/dualstage/arrivals): at the tick
 where ref is exactly on the target (tick-aligned arrivals), else at the first tick that leaves
 the band. The offline run and `report` use `arrivals_of_trajectory` on the recorded arrays,
-the same code.
+the same code. ArrivalStream is what the sim node runs: it pairs the ref sample of each tick
+(/dualstage/ref, which may come before or after the tick's state) with the beam of that tick
+and feeds the detector in tick order.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
@@ -120,6 +123,90 @@ class ArrivalDetector:
         return self._resolve(final=True)
 
 
+class ArrivalStream:
+    """
+    Pair ref and beam per tick from two unordered streams, feed an ArrivalDetector in order.
+
+    The sim knows the beam of tick i when it publishes the tick's state, and the ref sample
+    of tick i when /dualstage/ref brings it (the governor publishes a period ahead, but a
+    late sample may come after the state). Tick i goes to the detector once both are known
+    and every tick before it went. A duplicate (a tick re-sent, a sample delivered twice) or
+    a sample of a tick already fed is ignored and counted.
+
+    Lost ref samples: the governor publishes them in tick order on one reliable topic, so a
+    sample of tick j means that a sample of an earlier tick not yet received was lost (a
+    subscriber queue that overflowed on a loaded machine). Such a tick is fed with ref at
+    infinity, i.e. outside every target's band (counted in lost_refs; a sample that still
+    comes before the tick is fed replaces it). An arrival whose run of ticks holds a lost
+    one is thus settled among the ticks received, and the stream never waits for a sample
+    that cannot come.
+    """
+
+    def __init__(self, detector: ArrivalDetector) -> None:
+        self.detector = detector
+        self.next_tick = 0                    # the next tick to feed the detector
+        self.ignored = 0                      # duplicates and samples of ticks already fed
+        self.lost_refs = 0                    # ticks fed without their ref sample
+        self.finished = False
+        self._ref: dict[int, tuple[float, float]] = {}
+        self._beam: dict[int, tuple[float, float]] = {}
+        self._lost: set[int] = set()          # ticks whose ref sample is taken as lost
+        self._newest_ref = -1
+
+    @property
+    def pending(self) -> int:
+        """Return how many samples wait for their other half (or for an earlier tick)."""
+        return len(self._ref) + len(self._beam)
+
+    def _take(self, store: dict, tick: int, pos: Sequence[float]) -> list[TargetArrival]:
+        if tick < 0:
+            raise ValueError(f'tick {tick} is negative')
+        replaces_lost = store is self._ref and tick in self._lost
+        if self.finished or tick < self.next_tick or (tick in store and not replaces_lost):
+            self.ignored += 1
+            return []
+        store[tick] = (float(pos[0]), float(pos[1]))
+        self._lost.discard(tick)
+        if store is self._ref:
+            for lost in range(max(self._newest_ref + 1, self.next_tick), tick):
+                if lost not in self._ref:
+                    self._ref[lost] = (math.inf, math.inf)
+                    self._lost.add(lost)
+            self._newest_ref = max(self._newest_ref, tick)
+        out: list[TargetArrival] = []
+        while self.next_tick in self._ref and self.next_tick in self._beam:
+            i = self.next_tick
+            if i in self._lost:
+                self._lost.discard(i)
+                self.lost_refs += 1
+            out += self.detector.feed(i, self._ref.pop(i), self._beam.pop(i))
+            self.next_tick += 1
+        return out
+
+    def on_ref(self, tick: int, ref_pos_m: Sequence[float]) -> list[TargetArrival]:
+        """Take the ref position [m] (x, y) of tick; return the arrivals that settles."""
+        return self._take(self._ref, int(tick), ref_pos_m)
+
+    def on_beam(self, tick: int, beam_pos_m: Sequence[float]) -> list[TargetArrival]:
+        """Take the beam position y_s + y_f [m] (x, y) of tick; return the arrivals settled."""
+        return self._take(self._beam, int(tick), beam_pos_m)
+
+    def finish(self) -> list[TargetArrival]:
+        """
+        End the run: flush the detector over the ticks fed (once; later calls return []).
+
+        Samples still without their other half (the ticks after a silent governor) are
+        dropped: a target whose arrival they would decide stays unarrived.
+        """
+        if self.finished:
+            return []
+        self.finished = True
+        self._ref.clear()
+        self._beam.clear()
+        self._lost.clear()
+        return self.detector.finish()
+
+
 def arrivals_of_trajectory(traj: Mapping[str, Any],
                            band_m: Optional[float] = None) -> list[TargetArrival]:
     """
@@ -141,3 +228,49 @@ def arrivals_of_trajectory(traj: Mapping[str, Any],
     for i in range(ref.shape[0]):
         out += det.feed(i, ref[i], beam[i])
     return out + det.finish()
+
+
+def arrival_disagreements(recorded: Sequence[TargetArrival], computed: Sequence[TargetArrival],
+                          tol_m: float = 1e-9) -> list[str]:
+    """
+    Return how the arrivals a run published differ from those computed from its trajectory.
+
+    Compared per visit index: the file index, the tick and reached exactly, the beam error
+    per axis to tol_m [m]. An empty list: they agree.
+    """
+    rec = {a.visit: a for a in recorded}
+    com = {a.visit: a for a in computed}
+    out = []
+    for v in sorted(set(rec) | set(com)):
+        a, b = rec.get(v), com.get(v)
+        if a is None or b is None:
+            which = 'recorded' if a is None else 'computed from the trajectory'
+            target = (b or a).index       # type: ignore[union-attr]
+            out.append(f'target {target} (visit {v}): no arrival {which}')
+        elif (a.index, a.tick, a.reached) != (b.index, b.tick, b.reached) or max(
+                abs(a.beam_error_m[0] - b.beam_error_m[0]),
+                abs(a.beam_error_m[1] - b.beam_error_m[1])) > tol_m:
+            out.append(f'visit {v}: recorded target {a.index} tick {a.tick} reached '
+                       f'{a.reached} error {a.beam_error_m}, computed target {b.index} '
+                       f'tick {b.tick} reached {b.reached} error {b.beam_error_m}')
+    return out
+
+
+def missed_targets(arrivals: Sequence[TargetArrival], file_index: Sequence[int]) -> list[str]:
+    """
+    Return one line per target not reached, by pattern file row, in visit order.
+
+    file_index: the file row of each target in visit order; a target with no arrival at
+    all (the run ended first) is named too.
+    """
+    by_visit = {a.visit: a for a in arrivals}
+    out = []
+    for v, row in enumerate(file_index):
+        a = by_visit.get(v)
+        if a is None:
+            out.append(f'row {int(row)}: never arrived')
+        elif not a.reached:
+            ex, ey = a.beam_error_m
+            out.append(f'row {a.index}: beam error ({ex * 1e6:.3f}, {ey * 1e6:.3f}) um at '
+                       f'tick {a.tick}')
+    return out

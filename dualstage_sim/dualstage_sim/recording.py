@@ -17,6 +17,7 @@ from dualstage_common import topics
 from dualstage_common.pattern import Pattern
 from dualstage_common import fine_model
 from dualstage_common.coarse_model import coarse_acceleration_mps2
+from dualstage_sim.arrivals import TargetArrival
 from dualstage_sim.scenario import Scenario
 from dualstage_sim.trajectory import fine_accelerations_mps2, Trajectory, TrajectoryBuilder
 
@@ -92,6 +93,22 @@ def trajectory_from_messages(scenario: Scenario, pattern: Pattern,
         i += 1
     record.keep_steps(i // nf, nf)     # whole coarse periods only, as the offline loop does
     return record.build(scenario, pattern)
+
+
+def arrivals_from_messages(messages: Iterable[tuple[str, Any]]) -> list[TargetArrival] | None:
+    """
+    Return the arrivals a run published on /dualstage/arrivals, in visit order.
+
+    None if there is no such message (a recording made before the topic existed). A second
+    message of a visit index (a replayed or duplicated one) is left out.
+    """
+    out: dict[int, TargetArrival] = {}
+    for topic, m in messages:
+        if topic == topics.ARRIVALS and int(m.visit_index) not in out:
+            out[int(m.visit_index)] = TargetArrival(
+                int(m.target_index), int(m.visit_index), int(m.tick),
+                (float(m.beam_error_x_m), float(m.beam_error_y_m)), bool(m.reached))
+    return [out[v] for v in sorted(out)] if out else None
 
 
 def deadline_misses(messages: Iterable[tuple[str, Any]]) -> int:

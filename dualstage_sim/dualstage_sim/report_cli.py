@@ -9,6 +9,7 @@ import sys
 from typing import Sequence, TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from dualstage_sim.arrivals import TargetArrival
     from dualstage_sim.trajectory import Trajectory
 
 from dualstage_common.output_files import check_output_dir, OutputError, OutputFiles
@@ -41,18 +42,21 @@ def is_recording(path: Path) -> bool:
     return path.suffix == '.mcap' or (path.is_dir() and any(path.glob('*.mcap')))
 
 
-def trajectory_from_recording(path: Path, params: str | None,
-                              pattern: str | None) -> tuple[Trajectory, int]:
+def trajectory_from_recording(
+        path: Path, params: str | None,
+        pattern: str | None) -> tuple[Trajectory, int, list[TargetArrival] | None]:
     """
-    Return (Trajectory, deadline misses) of a recording.
+    Return (Trajectory, deadline misses, arrivals published) of a recording.
 
     The scenario comes from --params/--pattern, else from the attachments params.yaml and
-    pattern.csv that the recorder stores in the MCAP.
+    pattern.csv that the recorder stores in the MCAP. The arrivals are None for a recording
+    without /dualstage/arrivals (made before the topic existed).
     """
     import tempfile
 
     from dualstage_bag.bag_reader import attachments, decode
-    from dualstage_sim.recording import deadline_misses, trajectory_from_messages
+    from dualstage_sim.recording import arrivals_from_messages, deadline_misses
+    from dualstage_sim.recording import trajectory_from_messages
     from dualstage_sim.scenario import Scenario
     stored = attachments(path)
     with tempfile.TemporaryDirectory() as tmp:
@@ -74,7 +78,28 @@ def trajectory_from_recording(path: Path, params: str | None,
     # the states are sampled at the ticks: the limits are judged inside them, on the plants
     traj = dataclasses.replace(
         traj, **plant_peaks_inside_ticks(scenario.plant, traj, scenario.sim.substeps))
-    return traj, deadline_misses(messages)
+    return traj, deadline_misses(messages), arrivals_from_messages(messages)
+
+
+def arrival_lines(traj: Trajectory, recorded: list[TargetArrival] | None) -> list[str]:
+    """
+    Return the report's lines on arrivals: disagreements (warnings), then missed targets.
+
+    recorded: the arrivals the sim published (None: not recorded; the trajectory's own
+    arrivals are reported). Targets are named by their pattern file row.
+    """
+    from dualstage_sim.arrivals import arrival_disagreements, arrivals_of_trajectory
+    from dualstage_sim.arrivals import missed_targets
+    computed = arrivals_of_trajectory(traj) if traj.ticks else []
+    lines = []
+    if recorded is not None:
+        lines += [f'warning: the recorded arrivals differ from the trajectory\'s: {d}'
+                  for d in arrival_disagreements(recorded, computed)]
+    source = 'recorded' if recorded is not None else 'from the trajectory'
+    missed = missed_targets(recorded if recorded is not None else computed,
+                            [int(i) for i in traj.visit_order])
+    lines += [f'target missed ({source} arrivals, pattern file row): {m}' for m in missed]
+    return lines
 
 
 def report_main(argv: Sequence[str] | None = None) -> int:
@@ -96,15 +121,18 @@ def report_main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         if is_recording(run_path):
-            traj, misses = trajectory_from_recording(run_path, args.params, args.pattern)
+            traj, misses, recorded = trajectory_from_recording(run_path, args.params,
+                                                               args.pattern)
         else:
-            traj, misses = load_trajectory(run_path), None
+            traj, misses, recorded = load_trajectory(run_path), None, None
     except (OSError, ValueError, KeyError) as exc:
         print(f'report: cannot read a trajectory from {run_path}: {exc}', file=sys.stderr)
         return EXIT_USAGE
     metrics = compute_metrics(traj)
     if misses is not None:
         metrics['deadline_misses'] = misses
+    if recorded is not None:     # what the camera was told: the arrivals the sim published
+        metrics['points_reached'] = sum(a.reached for a in recorded)
     output_error = None
     try:
         with OutputFiles(out) as files:
@@ -114,9 +142,12 @@ def report_main(argv: Sequence[str] | None = None) -> int:
         for f in files.written:
             print(f'report: wrote {f}', file=sys.stderr)
         for line in visit_lines(traj):
-            print(f'report: {line}', file=sys.stderr)
+            if not line.startswith('targets not reached'):   # arrival_lines name them
+                print(f'report: {line}', file=sys.stderr)
     except OutputError as exc:
         output_error = exc
+    for line in arrival_lines(traj, recorded):
+        print(f'report: {line}', file=sys.stderr)
     speed, accel = fine_plant_peak_ratios(traj)
     print(f'report: fine stage plant peaks (inside ticks, ZOH of the command included): '
           f'speed {speed:.3f} of v_max,f, acceleration {accel:.3f} of a_max,f',

@@ -1,10 +1,11 @@
-"""Plant simulator node: owns /clock, integrates both stages, publishes the measured state."""
+"""Plant simulator node: owns /clock, integrates both stages, publishes state and arrivals."""
 
 from __future__ import annotations
 
 import time
 from typing import Sequence
 
+from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -16,14 +17,42 @@ from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
 from dualstage_common.ros_support import qos_for, run_until_done
-from dualstage_msgs.msg import CoarseCommand, CoarseReference, FineCommand, GovernorEvent
-from dualstage_msgs.msg import StageState
+from dualstage_governor.config import GovernorConfig
+from dualstage_governor.profile import ref_limits
+from dualstage_governor.visit_order import apply_visit_order
+from dualstage_msgs.msg import CoarseCommand, CoarseReference, FineCommand, FineReference
+from dualstage_msgs.msg import GovernorEvent, StageState, TargetArrival
+from dualstage_sim.arrivals import ArrivalDetector, arrival_band_m, ArrivalStream
+from dualstage_sim.arrivals import TargetArrival as CoreArrival
 from dualstage_sim.config import SimConfig
 from dualstage_sim.supervisor import missing_start_nodes, SimSupervisor
 from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
 STEADY = ClockType.STEADY_TIME
 START_GATE_PERIOD_S = 0.02    # wall time between two looks at the state's subscribers
+# The start nodes (sim.start_nodes) that subscribe to /dualstage/arrivals: the start gate
+# waits for them on the arrivals publisher too. The topic is volatile like every /dualstage
+# topic, and target 0 arrives at tick 0: seeing the recorder on the state does not mean its
+# arrivals subscription is matched (endpoint discovery is per topic).
+ARRIVALS_START_NODES = ('recorder',)
+# The sim reads /dualstage/ref only to find the arrivals, outside the control loop: a reader
+# queue of 10 s of samples absorbs a loaded realtime loop that takes callbacks late (200, the
+# topic's depth, overflowed with both cores busy); a sample still lost is handled by
+# ArrivalStream (its tick counts as outside every band).
+REF_QUEUE_DEPTH = 10_000
+
+
+def target_arrival_msg(arrival: CoreArrival, stamp: Time) -> TargetArrival:
+    """Return the TargetArrival message of an arrival (dualstage_sim.arrivals)."""
+    msg = TargetArrival()
+    msg.header.stamp = stamp
+    msg.target_index = int(arrival.index)
+    msg.visit_index = int(arrival.visit)
+    msg.tick = int(arrival.tick)
+    msg.beam_error_x_m = float(arrival.beam_error_m[0])
+    msg.beam_error_y_m = float(arrival.beam_error_m[1])
+    msg.reached = bool(arrival.reached)
+    return msg
 
 
 def _supervised(name: str, doc: str) -> property:
@@ -46,6 +75,13 @@ class SimNode(Node):
     sim.start_nodes subscribe to /dualstage/state (by node name, from the ROS graph) and the
     state publisher is matched with them; any other subscriber never counts. The process
     exit status is the supervisor's RunEnd (dualstage_common.run_outcome).
+
+    Arrivals: one TargetArrival per target on /dualstage/arrivals, as it happens
+    (dualstage_sim.arrivals.ArrivalStream over the ref samples of /dualstage/ref and the
+    beam of each published tick; the rest at the end of the run), stamped with the sim time
+    of the planned tick, target_index the pattern file's row. The targets come in the
+    governor's visit order (governor.* parameters, apply_visit_order: deterministic, so the
+    same order as the governor's), the band from the governor's ref acceleration limit.
     """
 
     def __init__(self, **kwargs) -> None:
@@ -58,6 +94,7 @@ class SimNode(Node):
                              'target)')
         pattern = load_pattern_csv(pattern_file)
         self.tf_ns = round(self.plant_cfg.timing.tf_s * 1e9)
+        self.arrivals = self._arrival_stream(pattern)
         self.supervisor = SimSupervisor(self.plant_cfg, self.cfg, pattern.targets_m[0], self)
         self.run = declare_run_scope(self)  # run id: publish with it, drop other runs'
         accept = self.run.accept
@@ -77,12 +114,28 @@ class SimNode(Node):
                                  qos_for(topics.COARSE_REF))
         self.events_pub = self.run.publisher(self.create_publisher(
             GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS)))
+        ref_qos = qos_for(topics.REF)
+        ref_qos.depth = max(ref_qos.depth, REF_QUEUE_DEPTH)
+        self.create_subscription(FineReference, topics.REF, accept(topics.REF, self.on_ref),
+                                 ref_qos)
+        self.arrivals_pub = self.run.publisher(self.create_publisher(
+            TargetArrival, topics.ARRIVALS, qos_for(topics.ARRIVALS)))
         self.steady = Clock(clock_type=STEADY)
         self.start_timer = self.create_timer(START_GATE_PERIOD_S, self.try_start,
                                              clock=self.steady)
         # realtime timing record (the supervisor keeps the tick times and round trips)
         self.tick_log_file = self.declare_parameter('tick_log_file', '').value
         self.cpu_at_start_s = 0.0
+
+    def _arrival_stream(self, pattern) -> ArrivalStream:
+        """Return the ArrivalStream of the pattern in the governor's visit order."""
+        gov = GovernorConfig.from_params(declare_config(self, GovernorConfig, 'governor.'),
+                                         'sim node')
+        ordered = apply_visit_order(pattern, self.plant_cfg, gov)
+        _, a_ref_mps2 = ref_limits(self.plant_cfg, gov.ref_accel_share)   # bounds |ref''|
+        band_m = arrival_band_m(float(max(a_ref_mps2)), self.plant_cfg.timing.tf_s)
+        return ArrivalStream(ArrivalDetector(ordered.targets_m, band_m, self.cfg.target_tol_m,
+                                             ordered.file_index))
 
     plants = _supervised('plants', 'The plants (dualstage_sim.plants.DualStagePlant).')
     status = _supervised('status', 'How the run goes or ended, as text.')
@@ -100,11 +153,26 @@ class SimNode(Node):
 
     # -- start gate and end --------------------------------------------------------------------
     def start_gate_missing(self) -> list[str]:
-        """Return the start nodes not yet subscribed to (and matched with) the state."""
-        infos = self.get_subscriptions_info_by_topic(topics.STATE)
-        names = [f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos]
-        return missing_start_nodes(self.cfg.start_node_names, names,
-                                   self.state_pub.get_subscription_count())
+        """
+        Return the start nodes not yet subscribed to (and matched with) the state.
+
+        Those of them that record the arrivals (ARRIVALS_START_NODES) must be matched with
+        the arrivals publisher too: they are named '<node> on /dualstage/arrivals' until then.
+        """
+        missing = missing_start_nodes(self.cfg.start_node_names,
+                                      self._subscriber_names(topics.STATE),
+                                      self.state_pub.get_subscription_count())
+        awaited = [n for n in self.cfg.start_node_names
+                   if n.rsplit('/', 1)[-1] in ARRIVALS_START_NODES]
+        missing += [f'{n} on {topics.ARRIVALS}' for n in missing_start_nodes(
+            awaited, self._subscriber_names(topics.ARRIVALS),
+            self.arrivals_pub.get_subscription_count())]
+        return missing
+
+    def _subscriber_names(self, topic: str) -> list[str]:
+        """Return the fully qualified names of the nodes that subscribe to topic."""
+        return [f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                for i in self.get_subscriptions_info_by_topic(topic)]
 
     def try_start(self) -> None:
         """Start timer: hand the start gate's answer to the supervisor until it decides."""
@@ -135,6 +203,15 @@ class SimNode(Node):
     def on_coarse_ref(self, msg: CoarseReference) -> None:
         """Note the governor's progress: the newest coarse step it published."""
         self.supervisor.on_coarse_ref(int(msg.step))
+
+    def on_ref(self, msg: FineReference) -> None:
+        """Hand the ref position of tick msg.step to the arrival stream; publish arrivals."""
+        self.publish_arrivals(self.arrivals.on_ref(int(msg.step), msg.position_m))
+
+    def publish_arrivals(self, arrivals: Sequence[CoreArrival]) -> None:
+        """Publish each arrival on /dualstage/arrivals, stamped with its tick's sim time."""
+        for a in arrivals:
+            self.arrivals_pub.publish(target_arrival_msg(a, stamp_of(a.tick * self.tf_ns)))
 
     # -- the loop ----------------------------------------------------------------------------
     def spin(self, executor, should_stop=lambda: False) -> None:
@@ -177,6 +254,7 @@ class SimNode(Node):
         msg.deadline_misses_coarse = sup.misses_coarse
         msg.fault = int(sup.fault)
         self.state_pub.publish(msg)
+        self.publish_arrivals(self.arrivals.on_beam(i, (msg.beam_x_m, msg.beam_y_m)))
 
     def publish_event(self, event: CoreEvent, tick: int) -> None:
         """Publish an event (the supervisor's ABORTED) stamped with the sim time of tick."""
@@ -191,7 +269,12 @@ class SimNode(Node):
         self.get_logger().error(text)
 
     def run_ended(self) -> None:
-        """Write the realtime timing report once the run is over."""
+        """Publish the arrivals still open and write the realtime timing report."""
+        self.publish_arrivals(self.arrivals.finish())
+        if self.arrivals.lost_refs:
+            self.get_logger().warning(
+                f'arrivals: {self.arrivals.lost_refs} ref samples never reached the sim; '
+                'their ticks counted as outside every target band')
         self.write_tick_log()
 
     def write_tick_log(self) -> None:
