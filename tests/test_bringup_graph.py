@@ -44,8 +44,24 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
         received = c['received'] if isinstance(c, dict) else c
         written = c['written'] if isinstance(c, dict) else c
         assert received == written == seen.get(topic, 0), topic
-    # one arrival per target across processes, target 0's (tick 0) included
+    # one arrival per target across processes, target 0's (tick 0) included (the topic is
+    # volatile: the sim's start gate waited for the recorder on it), each the offline one
     assert seen['/dualstage/arrivals'] == metrics['points_total']
+    import numpy as np
+
+    from dualstage_bag import bag_reader
+    from dualstage_sim.arrivals import arrivals_of_trajectory
+    from dualstage_sim.closed_loop import run
+    from dualstage_sim.scenario import Scenario
+    scenario = Scenario.from_yaml(ROOT / 'config' / 'default.yaml')
+    pattern = scenario.load_pattern(ROOT / 'config' / 'patterns' / 'irregular.csv')
+    expected = arrivals_of_trajectory(run(scenario, pattern, progress=False).trajectory)
+    recorded = [m.message for m in bag_reader.decode(out / 'bag', ['/dualstage/arrivals'])]
+    assert [(a.target_index, a.visit_index, a.tick, a.reached) for a in recorded] == [
+        (e.index, e.visit, e.tick, e.reached) for e in expected]
+    np.testing.assert_allclose([(a.beam_error_x_m, a.beam_error_y_m) for a in recorded],
+                               [e.beam_error_m for e in expected], rtol=0, atol=1e-9)
+    assert 'recorded arrivals differ' not in proc.stderr
     assert sorted(out.glob('*.png'))
     # progress lines while it ran; a clean shutdown: no FATAL callback on a dead context
     assert 'bringup: run: sim time' in proc.stdout
