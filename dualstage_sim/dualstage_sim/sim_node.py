@@ -73,8 +73,10 @@ class SimNode(Node):
 
     Start gate: tick 0 is published once the first sim.start_subscribers nodes named in
     sim.start_nodes subscribe to /dualstage/state (by node name, from the ROS graph) and the
-    state publisher is matched with them; any other subscriber never counts. The process
-    exit status is the supervisor's RunEnd (dualstage_common.run_outcome).
+    state publisher is matched with them; any other subscriber never counts. Those of them
+    in ARRIVALS_START_NODES (the recorder) must be matched with the arrivals publisher too,
+    since target 0 arrives at tick 0 and the topic is volatile. The process exit status is
+    the supervisor's RunEnd (dualstage_common.run_outcome).
 
     Arrivals: one TargetArrival per target on /dualstage/arrivals, as it happens
     (dualstage_sim.arrivals.ArrivalStream over the ref samples of /dualstage/ref and the
