@@ -43,6 +43,9 @@ def overrides(params: Path, pattern: Path, **extra: Any) -> list:
     from rclpy.parameter import Parameter
     flat = load_params_yaml(params)
     flat['pattern_file'] = str(pattern)
+    # one process: a subscription is matched when it is created, so the governor need not
+    # wait for its consumers (the remap tests put relays in their place)
+    flat['governor.start_subscribers'] = ''
     flat.update(extra)
     return [Parameter(k, value=v) for k, v in flat.items()]
 

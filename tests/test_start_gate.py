@@ -129,3 +129,53 @@ def test_the_sim_process_exit_status_says_it_never_started(tmp_path):
         env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == RunEnd.NOT_STARTED == 6, proc.stderr[-2000:]
     assert 'run aborted: governor, mpc, fine not subscribed' in proc.stderr + proc.stdout
+
+def test_the_governor_answers_state_zero_once_its_consumers_are_matched(rclpy_context):
+    # governor.start_subscribers 'mpc,fine': the coarse horizon of step 0 must not go out
+    # before a node called mpc subscribes to it and one called fine to the samples (volatile
+    # topics: a horizon published before is lost, and the mpc would wait for it forever)
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from dualstage_common.ros_support import qos_for
+    from dualstage_governor.governor_node import GovernorNode
+    from dualstage_msgs.msg import CoarseReference, FineReference, StageState
+    governor = GovernorNode(parameter_overrides=overrides(DEFAULT_PARAMS, IRREGULAR) + [
+        Parameter('governor.start_subscribers', value='mpc,fine')])
+    sim = Node('sim')
+    state_pub = sim.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
+    horizons: list = []
+    mpc = Node('mpc')
+    executor = SingleThreadedExecutor()
+    for n in (governor, sim, mpc):
+        executor.add_node(n)
+
+    def publish_state_zero(spins: int = 10) -> None:
+        state = StageState()
+        state.step = 0
+        state_pub.publish(state)
+        for _ in range(spins):
+            executor.spin_once(timeout_sec=0.01)
+
+    def spin_for(done, limit_s: float = 30.0) -> None:
+        t0 = time.perf_counter()
+        while not done() and time.perf_counter() - t0 < limit_s:
+            executor.spin_once(timeout_sec=0.01)
+
+    spin_for(lambda: state_pub.get_subscription_count() >= 1)
+    publish_state_zero()
+    mpc.create_subscription(CoarseReference, topics.COARSE_REF, horizons.append,
+                            qos_for(topics.COARSE_REF))
+    publish_state_zero()                 # the mpc listens, the fine node does not yet
+    assert governor.next_k == 0 and horizons == []
+    fine = Node('fine')
+    samples: list = []
+    fine.create_subscription(FineReference, topics.REF, samples.append, qos_for(topics.REF))
+    executor.add_node(fine)
+    publish_state_zero()
+    spin_for(lambda: len(horizons) >= 2 and len(samples) >= governor.nf)
+    # state 0 answered once, from the start: steps 0 and 1, the first period's samples
+    assert [int(m.step) for m in horizons] == [0, 1]
+    assert int(samples[0].step) == 0 and len(samples) >= governor.nf
+    shut(executor, [governor, sim, mpc, fine])

@@ -15,9 +15,10 @@ import pytest
 
 from dualstage_common.horizon import EventKind
 from dualstage_common.run_outcome import RunEnd
+from dualstage_common.start_gate import missing_start_nodes
 from dualstage_sim.safe_stop import Fault, FineAction, NeutralRamp
 from dualstage_sim.scenario import Scenario
-from dualstage_sim.supervisor import LOCKSTEP_POLL_S, MIN_TICK_GAP, missing_start_nodes
+from dualstage_sim.supervisor import LOCKSTEP_POLL_S, MIN_TICK_GAP
 from dualstage_sim.supervisor import SimSupervisor, START_POLL_S
 
 DEFAULT = Path(__file__).resolve().parent.parent / 'config' / 'default.yaml'
@@ -445,3 +446,28 @@ def test_realtime_ignores_stale_commands_by_what_was_applied(plant, base_cfg):
     assert sup.ignored == 2
     assert len(sup.fine_round_trip_s) == 4                 # states 1..4 answered at once
     assert all(rt >= 0.0 for rt in sup.fine_round_trip_s)
+
+
+def test_lockstep_start_waits_for_the_governor_then_counts_from_its_first_horizon(plant,
+                                                                                  base_cfg):
+    # the governor answers state 0 once its own subscribers are matched (start_gate): until
+    # its first horizon the wait is part of the start (start_timeout_s, not the lockstep
+    # timeout); the commands of tick 0 then get lockstep_timeout_s from when it came
+    sup, out = make(plant, base_cfg, lockstep_timeout_s=0.5, start_timeout_s=5.0)
+    sup.check_lockstep_timeout(4.9)
+    assert sup.fault == Fault.NONE and sup.resent >= 1
+    sup.on_coarse_ref(0, 4.9)
+    sup.on_coarse_ref(1, 4.9)
+    sup.check_lockstep_timeout(5.3)
+    assert sup.fault == Fault.NONE
+    sup.check_lockstep_timeout(5.4)
+    assert sup.fault == Fault.COARSE_CMD and 'no coarse_cmd for step 0' in sup.fault_cause
+
+
+def test_lockstep_start_names_a_governor_that_never_answers(plant, base_cfg):
+    sup, out = make(plant, base_cfg, lockstep_timeout_s=0.5, start_timeout_s=5.0)
+    sup.check_lockstep_timeout(4.99)
+    assert sup.fault == Fault.NONE
+    sup.check_lockstep_timeout(5.0)
+    assert sup.fault == Fault.GOVERNOR
+    assert 'no coarse_ref for step 0 within 5.0 s (governor silent)' in sup.fault_cause

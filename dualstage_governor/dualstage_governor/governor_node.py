@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Sequence
 
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from dualstage_common import topics
@@ -15,6 +16,7 @@ from dualstage_common.ros_convert import coarse_reference_msg, fine_reference_ms
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
 from dualstage_common.ros_support import qos_for, spin_node
+from dualstage_common.start_gate import listed_nodes, missing_start_nodes, required_subscribers
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.governor import Governor, pattern_reach_m
 from dualstage_msgs.msg import CoarseReference, FineReference, GovernorEvent, StageState
@@ -34,6 +36,12 @@ class GovernorNode(Node):
     is due within a period), so that the fine node gets them spread over the first half of
     the period before theirs rather than as a burst of Nf messages (in realtime, a burst
     held the 1 kHz loop for about 2 ms at every period start).
+
+    Start: the state of tick 0 is answered only once governor.start_subscribers (the mpc on
+    the coarse horizon, the fine node on the samples) are matched with the governor's
+    publishers (dualstage_common.start_gate): the topics are volatile, and the sim seeing a
+    node does not mean the governor does. Until then the state is not answered; the sim
+    publishes it again (sim.resend_after_s).
 
     A state flagged with a fault (the sim's safe stop) halts it: it commits nothing more and
     publishes one HALTED event.
@@ -68,6 +76,15 @@ class GovernorNode(Node):
         self.create_subscription(StageState, topics.STATE,
                                  self.run.accept(topics.STATE, self.on_state),
                                  qos_for(topics.STATE))
+        consumers = listed_nodes(self.declare_parameter(
+            'governor.start_subscribers', 'mpc,fine', ParameterDescriptor(
+                description='nodes whose /dualstage/coarse_ref or /dualstage/ref subscription '
+                'must be matched before the governor answers the state of tick 0 (comma-'
+                'separated; empty: answer at once, e.g. in one process)',
+                read_only=True)).value)
+        self.start_awaited = {topic: required_subscribers(topic, consumers)
+                              for topic in (topics.COARSE_REF, topics.REF)}
+        self.start_missing_logged = False
         self.get_logger().info(f'{len(pattern)} targets from {pattern_file}')
         if not self.governor.pattern.in_file_order:
             self.get_logger().info('visit order (file index of each target visited): ' + ' '.join(
@@ -84,6 +101,8 @@ class GovernorNode(Node):
             self.publish_pending_refs(i)
             return
         k = i // self.nf + 1
+        if self.next_k == 0 and not self.start_subscribers_matched():
+            return      # the sim publishes state 0 again
         if k < self.next_k:
             self.ignored += 1
             self.publish_pending_refs(i)
@@ -101,6 +120,19 @@ class GovernorNode(Node):
                 self.get_logger().error(f'governor stalled at step {cs.k}')
             self.next_k += 1
         self.publish_pending_refs(i)
+
+    def start_subscribers_matched(self) -> bool:
+        """Return True once governor.start_subscribers are matched with the publishers."""
+        missing = []
+        for topic, pub in ((topics.COARSE_REF, self.coarse_ref_pub), (topics.REF, self.ref_pub)):
+            names = [f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                     for i in self.get_subscriptions_info_by_topic(topic)]
+            missing += [f'{n} on {topic}' for n in missing_start_nodes(
+                self.start_awaited[topic], names, pub.get_subscription_count())]
+        if missing and not self.start_missing_logged:
+            self.start_missing_logged = True
+            self.get_logger().info('state 0 waits for ' + ', '.join(missing))
+        return not missing
 
     def publish_pending_refs(self, i: int) -> None:
         """

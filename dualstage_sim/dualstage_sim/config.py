@@ -8,6 +8,8 @@ from typing import ClassVar
 
 from dualstage_common.params import param_field, ParamError, ParamGroup
 from dualstage_common.params import validate_fields
+from dualstage_common.start_gate import DEFAULT_START_NODES, DEFAULT_START_SUBSCRIBERS
+from dualstage_common.start_gate import listed_nodes, start_node_names
 
 
 @dataclass(frozen=True)
@@ -48,12 +50,12 @@ class SimConfig(ParamGroup):
     safe_stop_time_s: float = param_field(1.0, 'simulated time a safe stop runs at most before '
                                           'the run ends (it ends earlier once both stages '
                                           'rest) [s]', lb=0.0, lb_open=True)
-    start_nodes: str = param_field('governor,mpc,fine,recorder', 'comma-separated names of '
+    start_nodes: str = param_field(DEFAULT_START_NODES, 'comma-separated names of '
                                    'the nodes that must subscribe to /dualstage/state, in '
                                    'order, before tick 0 (the first sim.start_subscribers '
                                    'of them are waited for; another subscriber, e.g. a '
                                    'plotting tool, never counts)')
-    start_subscribers: int = param_field(3, 'how many of sim.start_nodes (the first ones) the '
+    start_subscribers: int = param_field(DEFAULT_START_SUBSCRIBERS, 'how many of sim.start_nodes (the first ones) the '
                                          'sim waits for before tick 0: 3 the controllers, 4 '
                                          'with the recorder (bringup)', lb=0, ub=100)
     start_timeout_s: float = param_field(60.0, 'wall time the sim waits for its '
@@ -80,13 +82,12 @@ class SimConfig(ParamGroup):
     @property
     def listed_start_nodes(self) -> tuple[str, ...]:
         """Return every name of start_nodes (empty for an empty string)."""
-        return tuple(n.strip() for n in self.start_nodes.split(',')) if self.start_nodes \
-            else ()
+        return listed_nodes(self.start_nodes)
 
     @property
     def start_node_names(self) -> tuple[str, ...]:
         """Return the nodes the sim waits for before tick 0: the first start_subscribers."""
-        return self.listed_start_nodes[:self.start_subscribers]
+        return start_node_names(self.start_nodes, self.start_subscribers)
 
     def max_steps(self, ts_s: float) -> int:
         """Return the number of coarse steps after which a run stops unfinished."""

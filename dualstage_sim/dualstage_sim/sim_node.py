@@ -16,10 +16,11 @@ from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
 from dualstage_common.ros_support import qos_for, run_until_done
+from dualstage_common.start_gate import missing_start_nodes
 from dualstage_msgs.msg import CoarseCommand, CoarseReference, FineCommand, GovernorEvent
 from dualstage_msgs.msg import StageState
 from dualstage_sim.config import SimConfig
-from dualstage_sim.supervisor import missing_start_nodes, SimSupervisor
+from dualstage_sim.supervisor import SimSupervisor
 from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
 STEADY = ClockType.STEADY_TIME
@@ -134,7 +135,7 @@ class SimNode(Node):
 
     def on_coarse_ref(self, msg: CoarseReference) -> None:
         """Note the governor's progress: the newest coarse step it published."""
-        self.supervisor.on_coarse_ref(int(msg.step))
+        self.supervisor.on_coarse_ref(int(msg.step), time.perf_counter())
 
     # -- the loop ----------------------------------------------------------------------------
     def spin(self, executor, should_stop=lambda: False) -> None:

@@ -57,31 +57,6 @@ class SupervisorOutput(Protocol):
         """Be told, once, that the run is over (status and run_end are final)."""
 
 
-def missing_start_nodes(required: Sequence[str], subscriber_nodes: Sequence[str],
-                        matched_count: int) -> list[str]:
-    """
-    Return the required nodes not yet ready to receive the state (empty: start).
-
-    subscriber_nodes are the node names of the discovered /dualstage/state subscriptions
-    (a name with a '/' is compared with the fully qualified name, else with the base name),
-    matched_count the subscriptions the state publisher is matched with. Every required node
-    must be among the subscribers, and the publisher must be matched with at least as many
-    subscriptions as the required nodes hold: an extra subscriber (a plotting tool) never
-    stands in for one of them. If not yet matched, all required nodes count as missing.
-    """
-    base = [n.rsplit('/', 1)[-1] for n in subscriber_nodes]
-    missing, held = [], 0
-    for name in required:
-        pool = subscriber_nodes if '/' in name else base
-        count = sum(1 for n in pool if n == name)
-        if count == 0:
-            missing.append(name)
-        held += count
-    if not missing and matched_count < held:
-        return list(required)
-    return missing
-
-
 class SimSupervisor:
     """
     The plants, their inputs, and every decision of the sim's run, with time passed in.
@@ -229,9 +204,17 @@ class SimSupervisor:
             self.fine_round_trip_s.append(now_s - self.tick_times_s[i - 1])
         self.try_advance(now_s)
 
-    def on_coarse_ref(self, k: int) -> None:
-        """Note the governor's progress: the newest coarse step it published."""
+    def on_coarse_ref(self, k: int, now_s: float | None = None) -> None:
+        """
+        Note the governor's progress: the newest coarse step it published.
+
+        Lockstep: the first horizon (step 0) ends the governor's start; the wait for the
+        commands of tick 0 (sim.lockstep_timeout_s) counts from now_s, when it came.
+        """
         self.ticks_silent['coarse_ref'] = 0
+        if self.last_ref_step < 0 <= int(k) and self.started and self.plants.tick == 0 \
+                and now_s is not None:
+            self.last_advance_s = max(self.last_advance_s, now_s)
         self.last_ref_step = max(self.last_ref_step, int(k))
 
     # -- lockstep ----------------------------------------------------------------------------
@@ -282,7 +265,16 @@ class SimSupervisor:
         waited_s = now_s - self.last_advance_s
         i = self.plants.tick
         timeout_s = self.cfg.lockstep_timeout_s
-        if waited_s >= timeout_s:
+        if i == 0 and self.last_ref_step < 0 and self.fault == Fault.NONE:
+            # the governor answers state 0 once its own subscribers are matched
+            # (dualstage_common.start_gate): part of the start, so it gets start_timeout_s
+            timeout_s = max(timeout_s, self.cfg.start_timeout_s)
+            if waited_s >= timeout_s:
+                self.enter_safe_stop(Fault.GOVERNOR, f'no coarse_ref for step 0 within '
+                                     f'{timeout_s} s (governor silent)', now_s)
+                self.try_advance(now_s)
+                return
+        elif waited_s >= timeout_s:
             k, j = divmod(i, self.nf)
             if j == 0 and k >= 1 and self.last_ref_step < k and self.fault == Fault.NONE:
                 self.enter_safe_stop(Fault.GOVERNOR, f'no coarse_ref for step {k} within '
