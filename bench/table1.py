@@ -30,8 +30,8 @@ import bench_paths  # noqa: F401 - puts the sources on sys.path
 from dualstage_sim.baselines import coarse_only_bound, fine_only_bound  # noqa: E402
 from dualstage_sim.baselines import UngovernedReference  # noqa: E402
 from dualstage_sim.closed_loop import run  # noqa: E402
-from dualstage_sim.metrics import RATIO_KEYS  # noqa: E402
 from dualstage_sim.scenario import Scenario  # noqa: E402
+from dualstage_sim.verdict import run_problems  # noqa: E402
 from report_format import all_goals_met, goal, print_section, section, table  # noqa: E402
 
 from bench_paths import DEFAULT_PARAMS  # noqa: E402
@@ -53,10 +53,8 @@ PAPER_TABLE1_S = {        # Table 1 of the paper, inspection time [s] (its own p
 
 
 def limits_met(metrics: dict) -> bool:
-    """Return True if every ratio is <= 1 and every target was reached."""
-    return (all(metrics[k] is not None and metrics[k] <= 1.0 for k in RATIO_KEYS)
-            and metrics['points_reached'] == metrics['points_total']
-            and metrics['inspection_time_s'] is not None)
+    """Return True if the run passed the project's verdict (dualstage_sim.verdict)."""
+    return not run_problems(metrics)
 
 
 def _cell(args: tuple[str, str, float, float]) -> tuple[float, float, dict, bool, float, str]:
