@@ -514,10 +514,11 @@ def test_every_recorded_topic_is_matched_before_tick_0():
     # (EXPECTED_SUBSCRIBERS); the sim's own (state, arrivals) by the sim's start gate
     from dualstage_bringup.graph_cli import EXPECTED_SUBSCRIBERS
     from dualstage_common import topics
-    from dualstage_sim.sim_node import ARRIVALS_START_NODES
+    from dualstage_common.start_gate import required_subscribers, SUBSCRIBER_NODES
+    assert set(SUBSCRIBER_NODES) == set(topics.TOPIC_TYPES)
     from_sim = {topics.STATE, topics.ARRIVALS}
     assert set(bringup_cli.PRE_SIM_TOPICS) == set(topics.TOPIC_TYPES) - from_sim
     assert set(EXPECTED_SUBSCRIBERS) == set(topics.TOPIC_TYPES) - {topics.STATE}
     from dualstage_sim.config import SimConfig
     awaited = SimConfig().listed_start_nodes[:bringup_cli.STATE_SUBSCRIBERS]
-    assert 'recorder' in awaited and 'recorder' in ARRIVALS_START_NODES
+    assert required_subscribers(topics.ARRIVALS, awaited) == ('recorder',)

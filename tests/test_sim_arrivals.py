@@ -124,7 +124,7 @@ def test_the_start_gate_waits_for_the_recorder_on_the_arrivals_too(tmp_path, con
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(sim)
     executor.add_node(recorder)
-    assert sim.start_gate_missing() == ['recorder', f'recorder on {topics.ARRIVALS}']
+    assert sim.start_gate_missing() == ['recorder']
     recorder.create_subscription(StageState, topics.STATE, lambda m: None,
                                  qos_for(topics.STATE))
     assert spin_until(executor, lambda: sim.start_gate_missing() == [

@@ -17,6 +17,7 @@ from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
 from dualstage_common.ros_support import qos_for, run_until_done
+from dualstage_common.start_gate import missing_start_nodes, required_subscribers
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.profile import ref_limits
 from dualstage_governor.visit_order import apply_visit_order
@@ -25,16 +26,11 @@ from dualstage_msgs.msg import GovernorEvent, StageState, TargetArrival
 from dualstage_sim.arrivals import ArrivalDetector, arrival_band_m, ArrivalStream
 from dualstage_sim.arrivals import TargetArrival as CoreArrival
 from dualstage_sim.config import SimConfig
-from dualstage_sim.supervisor import missing_start_nodes, SimSupervisor
+from dualstage_sim.supervisor import SimSupervisor
 from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
 STEADY = ClockType.STEADY_TIME
 START_GATE_PERIOD_S = 0.02    # wall time between two looks at the state's subscribers
-# The start nodes (sim.start_nodes) that subscribe to /dualstage/arrivals: the start gate
-# waits for them on the arrivals publisher too. The topic is volatile like every /dualstage
-# topic, and target 0 arrives at tick 0: seeing the recorder on the state does not mean its
-# arrivals subscription is matched (endpoint discovery is per topic).
-ARRIVALS_START_NODES = ('recorder',)
 # The sim reads /dualstage/ref only to find the arrivals, outside the control loop: a reader
 # queue of 10 s of samples absorbs a loaded realtime loop that takes callbacks late (200, the
 # topic's depth, overflowed with both cores busy); a sample still lost is handled by
@@ -74,9 +70,10 @@ class SimNode(Node):
     Start gate: tick 0 is published once the first sim.start_subscribers nodes named in
     sim.start_nodes subscribe to /dualstage/state (by node name, from the ROS graph) and the
     state publisher is matched with them; any other subscriber never counts. Those of them
-    in ARRIVALS_START_NODES (the recorder) must be matched with the arrivals publisher too,
-    since target 0 arrives at tick 0 and the topic is volatile. The process exit status is
-    the supervisor's RunEnd (dualstage_common.run_outcome).
+    that subscribe to /dualstage/arrivals (start_gate.SUBSCRIBER_NODES: the recorder) must be
+    matched with the arrivals publisher too, since target 0 arrives at tick 0 and the topic
+    is volatile. The process exit status is the supervisor's RunEnd
+    (dualstage_common.run_outcome).
 
     Arrivals: one TargetArrival per target on /dualstage/arrivals, as it happens
     (dualstage_sim.arrivals.ArrivalStream over the ref samples of /dualstage/ref and the
@@ -158,17 +155,18 @@ class SimNode(Node):
         """
         Return the start nodes not yet subscribed to (and matched with) the state.
 
-        Those of them that record the arrivals (ARRIVALS_START_NODES) must be matched with
-        the arrivals publisher too: they are named '<node> on /dualstage/arrivals' until then.
+        Those of them that subscribe to the arrivals (start_gate.SUBSCRIBER_NODES: the
+        recorder) must be matched with the arrivals publisher too: target 0 arrives at tick 0
+        and the topic is volatile. Once on the state, such a node is named '<node> on
+        /dualstage/arrivals' until then.
         """
         missing = missing_start_nodes(self.cfg.start_node_names,
                                       self._subscriber_names(topics.STATE),
                                       self.state_pub.get_subscription_count())
-        awaited = [n for n in self.cfg.start_node_names
-                   if n.rsplit('/', 1)[-1] in ARRIVALS_START_NODES]
         missing += [f'{n} on {topics.ARRIVALS}' for n in missing_start_nodes(
-            awaited, self._subscriber_names(topics.ARRIVALS),
-            self.arrivals_pub.get_subscription_count())]
+            required_subscribers(topics.ARRIVALS, self.cfg.start_node_names),
+            self._subscriber_names(topics.ARRIVALS),
+            self.arrivals_pub.get_subscription_count()) if n not in missing]
         return missing
 
     def _subscriber_names(self, topic: str) -> list[str]:
@@ -204,7 +202,7 @@ class SimNode(Node):
 
     def on_coarse_ref(self, msg: CoarseReference) -> None:
         """Note the governor's progress: the newest coarse step it published."""
-        self.supervisor.on_coarse_ref(int(msg.step))
+        self.supervisor.on_coarse_ref(int(msg.step), time.perf_counter())
 
     def on_ref(self, msg: FineReference) -> None:
         """Hand the ref position of tick msg.step to the arrival stream; publish arrivals."""
