@@ -38,7 +38,7 @@ class GovernorNode(Node):
     held the 1 kHz loop for about 2 ms at every period start).
 
     Start: the state of tick 0 is answered only once governor.start_subscribers (the mpc on
-    the coarse horizon, the fine node on the samples) are matched with the governor's
+    the coarse horizon, the fine node and the sim on the samples) are matched with the governor's
     publishers (dualstage_common.start_gate): the topics are volatile, and the sim seeing a
     node does not mean the governor does. Until then the state is not answered; the sim
     publishes it again (sim.resend_after_s).
@@ -77,7 +77,7 @@ class GovernorNode(Node):
                                  self.run.accept(topics.STATE, self.on_state),
                                  qos_for(topics.STATE))
         consumers = listed_nodes(self.declare_parameter(
-            'governor.start_subscribers', 'mpc,fine', ParameterDescriptor(
+            'governor.start_subscribers', 'mpc,fine,sim', ParameterDescriptor(
                 description='nodes whose /dualstage/coarse_ref or /dualstage/ref subscription '
                 'must be matched before the governor answers the state of tick 0 (comma-'
                 'separated; empty: answer at once, e.g. in one process)',
