@@ -14,9 +14,11 @@ import errno
 import json
 import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 import uuid
 
 from hypothesis import given, HealthCheck, settings, strategies as st
@@ -550,26 +552,40 @@ def test_report_out_refused_before_reading_and_full_after(tmp_path, capsys, monk
 
 # -- the recorder process on a full disk ------------------------------------------------------
 SOURCE_PATHS = [str(ROOT / pkg) for pkg in ('dualstage_common', 'dualstage_bag')]
+# A guard against a hang only, never a speed check: the recorder exits about 0.1 s after its
+# first failed write; before issue 14's fix it sometimes never did.
+RECORDER_HANG_S = 120.0
 
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.skip(reason='known defect, open in issue 14: with a publisher flooding /state at '
-                  '~10 kHz the recorder that stopped on ENOSPC sometimes does not exit '
-                  'within 60 s (2 of 4 runs here); the bounded-rate cases above pass')
 def test_recorder_stops_at_a_full_disk(tmp_path):
     """
-    A recorder on a 1 MB tmpfs: one error line, exit 3, a bag that opens.
+    A recorder on a 1 MB tmpfs under a flood that never stops: it exits 3 with one error line,
+    its status file says why, and its bag opens (or `reindex` completes it).
 
-    Chunks close at 256 kB at most, so the first one fits whatever the publishing speed.
+    Chunks close at 256 kB at most, so the first one fits whatever the publishing speed. The
+    publisher floods /dualstage/state (~5-10 kHz, losses included) until the recorder has
+    exited: the recorder used to freeze in rmw_fastrtps's message-lost event (an AB-BA
+    deadlock) or drain the flood for DRAIN_MAX_S after the write error.
     """
     with mounted_tmpfs(tmp_path / 'disk', '1m') as mount:
         bag = mount / 'run'
-        check_recorder_stopped(bag, *record_until_full(bag))
+        status = mount / 'recorder.status.json'  # on the full disk, as bringup puts it
+        outcome = record_until_full(bag, status, tmp_path / 'recorder')
+        check_recorder_stopped(bag, status, *outcome)
+        assert sorted(p.name for p in mount.rglob('*.tmp')) == []  # no temporary file left
+        check_reindexable(bag, tmp_path / 'copy')
 
 
-def record_until_full(bag):
-    """Run a recorder into `bag`, publish StageStates until it exits; return its outcome."""
+def record_until_full(bag, status, logs):
+    """
+    Run a recorder into `bag`, publish StageStates until it exits; return its outcome.
+
+    The recorder's stdout and stderr go to files (`logs`.out, .err: no pipe to fill). If it
+    has not exited after RECORDER_HANG_S, SIGUSR1 makes it print its stacks (faulthandler)
+    and the test fails with them.
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -580,10 +596,12 @@ def record_until_full(bag):
 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [*SOURCE_PATHS, *filter(None, [os.environ.get('PYTHONPATH')])]))
-    recorder = subprocess.Popen(
-        [sys.executable, '-m', 'dualstage_bag.recorder_node', '--out', str(bag),
-         '--compression', 'none'],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    out_path, err_path = logs.with_suffix('.out'), logs.with_suffix('.err')
+    with open(out_path, 'w') as out_file, open(err_path, 'w') as err_file:
+        recorder = subprocess.Popen(
+            [sys.executable, '-m', 'dualstage_bag.recorder_node', '--out', str(bag),
+             '--compression', 'none', '--status', str(status)],
+            stdout=out_file, stderr=err_file, text=True, env=env, cwd=ROOT)
     context = Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'full_disk_{uuid.uuid4().hex[:6]}', context=context)
@@ -592,13 +610,21 @@ def record_until_full(bag):
     executor.add_node(node)
     msg = StageState()
     sent = 0
+    hung = False
     try:
         for _ in range(3000):  # wait for the recorder's subscription (not a timing check)
             if publisher.get_subscription_count() or recorder.poll() is not None:
                 break
             executor.spin_once(timeout_sec=0.01)
         assert publisher.get_subscription_count() == 1, 'the recorder did not subscribe'
-        while recorder.poll() is None and sent < 200_000:  # far more than 256 kB
+        flood_start = time.monotonic()
+        deadline = flood_start + RECORDER_HANG_S
+        while recorder.poll() is None:  # the flood goes on while the recorder stops
+            if time.monotonic() > deadline:
+                hung = True
+                recorder.send_signal(signal.SIGUSR1)
+                time.sleep(1.0)
+                break
             for _ in range(50):
                 msg.step = sent
                 msg.header.stamp.sec, ms = divmod(sent, 1000)
@@ -606,18 +632,21 @@ def record_until_full(bag):
                 publisher.publish(msg)
                 sent += 1
             executor.spin_once(timeout_sec=0.005)
-        out, err = recorder.communicate(timeout=60)
     finally:
         if recorder.poll() is None:
             recorder.kill()
-            recorder.communicate()
+        recorder.wait()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+    print(f'full disk: the recorder exited {time.monotonic() - flood_start:.1f} s into the '
+          f'flood, {sent} messages sent')  # for the log (-s), not checked
+    out, err = out_path.read_text(), err_path.read_text()
+    assert not hung, f'the recorder did not exit within {RECORDER_HANG_S} s:\n{err}\n{out}'
     return recorder.returncode, out, err, sent
 
 
-def check_recorder_stopped(bag, returncode, out, err, sent):
+def check_recorder_stopped(bag, status_file, returncode, out, err, sent):
     from dualstage_bag.recorder_node import EXIT_WRITE_FAILED
     assert returncode == EXIT_WRITE_FAILED, err + out
     errors = [line for line in err.splitlines() if 'ERROR' in line or 'error' in line]
@@ -626,6 +655,9 @@ def check_recorder_stopped(bag, returncode, out, err, sent):
     assert '[Errno 28 ENOSPC] No space left on device' in errors[0]
     assert 'recorder: stopping (write error)' in out
     assert f'exit {EXIT_WRITE_FAILED}: write error' in out
+    status = json.loads(status_file.read_text())
+    assert status['write_failure'] == errors[0].split('recording stopped: ', 1)[1]
+    assert status['received']['/dualstage/state'] > 0
     report = bag_reader.ReadReport()
     kept = sum(1 for _ in bag_reader.read_messages(bag, report=report))
     assert 0 < kept < sent
@@ -633,3 +665,16 @@ def check_recorder_stopped(bag, returncode, out, err, sent):
         f'holds {kept} messages in complete chunks but no summary' in out
     if report.complete:
         assert rosbags_count(bag) == kept
+    return kept
+
+
+def check_reindexable(bag, copy):
+    """A copy of `bag` on a disk with room: `reindex` leaves every reader opening it whole."""
+    import shutil
+
+    from dualstage_bag import reindex_cli
+    shutil.copytree(bag, copy)
+    kept = sum(1 for _ in bag_reader.read_messages(copy))
+    assert reindex_cli.main([str(copy)]) == reindex_cli.EXIT_OK
+    assert bag_reader.bag_summary(copy).complete
+    assert rosbags_count(copy) == kept

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
 import json
 import os
@@ -45,7 +46,8 @@ DEFAULT_QUEUE_DEPTH = 10_000
 DEFAULT_GRACE_S = 1.0
 # On a stop (signal, end of run): keep taking what the subscriptions still hold until none
 # has come for DRAIN_QUIET_S (at most DRAIN_MAX_S), so that what arrived before the stop is
-# recorded, not left in the middleware's queues.
+# recorded, not left in the middleware's queues. A stop by a write error does not drain:
+# nothing more can be written, and a publisher that never stops would hold it DRAIN_MAX_S.
 DRAIN_QUIET_S = 0.2
 DRAIN_MAX_S = 10.0
 COUNTS_SUFFIX = '.counts.json'
@@ -62,6 +64,16 @@ EXIT_USAGE = 2
 EXIT_WRITE_FAILED = 3
 EXIT_LOST = 4             # the recording is complete and closed, but messages were lost
 
+# The subscriptions have no QoS event handlers (message_lost, rclpy's default
+# incompatible-QoS one): taking a subscription event in rmw_fastrtps 8.4 (Jazzy) locks the
+# event's mutex, then the DataReader's, while Fast DDS's receive thread delivers a sample
+# loss holding the DataReader's mutex and then takes the event's: an AB-BA deadlock
+# (gdb: main thread in RMWSubscriptionEvent::take_event -> DataReaderImpl::
+# get_sample_lost_status, dds.shm thread in on_sample_lost -> update_sample_lost; fixed
+# upstream in ros2/rmw_fastrtps#890). Under a flood with losses it froze the recorder in 2 of
+# 31 runs, using no CPU, with no way out but SIGKILL (issue 14). Losses are counted from the
+# steps instead (below).
+#
 # Lost-message detection (step_gaps.StepGaps): every dualstage message carries a `step`.
 # These publishers publish every step in both modes (the sim's state at every tick, the
 # governor's ref samples and coarse_ref steps), so a step missing between two received ones
@@ -151,8 +163,9 @@ class RecorderNode(Node):
 
     Lost messages: the steps of each topic in STEPPED_TOPICS are tracked (StepGaps); a step
     missing between two received ones of a topic in `checked_topics` (CONSECUTIVE_TOPICS,
-    plus COMMAND_TOPICS with check_commands) counts as lost, as does a loss the middleware
-    reports (message_lost event). close() reports both per topic; main() exits EXIT_LOST.
+    plus COMMAND_TOPICS with check_commands) counts as lost. The middleware's message_lost
+    event is not used (see the AB-BA deadlock above). close() reports the losses per topic;
+    main() exits EXIT_LOST.
     `monotonic` is the wall clock of the grace period (a test passes its own).
     """
 
@@ -190,7 +203,6 @@ class RecorderNode(Node):
         self.received: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self.write_errors: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self.stamp_fallbacks: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
-        self.lost: Dict[str, int] = {topic: 0 for topic in topics.TOPIC_TYPES}
         self.steps: Dict[str, StepGaps] = {topic: StepGaps() for topic in STEPPED_TOPICS}
         self.checked_topics = CONSECUTIVE_TOPICS + (COMMAND_TOPICS if check_commands else ())
         self.finished_kind: Optional[int] = None
@@ -201,6 +213,7 @@ class RecorderNode(Node):
         self._counts: Optional[Dict[str, int]] = None
         self._last_stamp: Optional[int] = None
         self.write_failure: Optional[BagWriteError] = None
+        self.stop_reason: Optional[str] = None  # why main() stopped recording (status file)
         self.counts_written = True  # False once the counts JSON could not be written
         self.writer = BagWriter(self.out, flush_period_s=flush_period_s,
                                 compression=compression,
@@ -218,11 +231,11 @@ class RecorderNode(Node):
                                   definition=full_definition(type_name))
             sub_qos = qos_for(topic)
             sub_qos.depth = max(int(qos.depth), int(queue_depth))
-            callbacks = SubscriptionEventCallbacks(
-                message_lost=lambda status, topic=topic: self._on_lost(topic, status))
+            # no QoS event handler at all, not even rclpy's default ones (the deadlock above)
+            no_events = SubscriptionEventCallbacks(use_default_callbacks=False)
             self.subs.append(self.create_subscription(
                 message_class(type_name), topic, self._make_callback(topic), sub_qos,
-                raw=True, event_callbacks=callbacks))
+                raw=True, event_callbacks=no_events))
         # Wall-clock timers: under use_sim_time a ROS-time timer stops with /clock.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.flush_timer = self.create_timer(TIMER_PERIOD_S, self._on_timer, clock=steady)
@@ -300,15 +313,18 @@ class RecorderNode(Node):
                       f'{event.header.stamp.sec + event.header.stamp.nanosec * 1e-9:.6f} s',
                       flush=True)
 
-    def _on_lost(self, topic: str, status) -> None:
-        self.lost[topic] = int(status.total_count)
-
     def _on_write_failed(self, exc: BagWriteError) -> None:
-        """Stop at the first write error: one error line; main() closes the bag and exits 3."""
+        """
+        Stop at the first write error: one error line; main() closes the bag and exits 3.
+
+        The status file says so at once: the writer has cut the bag back to its last
+        complete chunk, which freed room for it; closing the bag may take that room again.
+        """
         if self.write_failure is not None:
             return
         self.write_failure = exc
         self.get_logger().error(f'recording stopped: {exc}')
+        self._write_status(force=True)
 
     def _on_timer(self) -> None:
         if not self.writer.closed:
@@ -340,6 +356,7 @@ class RecorderNode(Node):
             'targets_reached': self.targets_reached,
             'end': self.end_event,
             'write_failure': None if self.write_failure is None else str(self.write_failure),
+            'stop': self.stop_reason,
             'closed': self._counts is not None,
         }
 
@@ -404,12 +421,8 @@ class RecorderNode(Node):
                 and self._monotonic() - self._finished_at >= self.grace_s)
 
     def lost_messages(self, topic: str) -> int:
-        """
-        Return the messages of `topic` known lost: its missing steps (checked topics) or
-        what the middleware reported lost, whichever is larger (a loss shows in both).
-        """
-        gaps = self.steps[topic].missing if topic in self.checked_topics else 0
-        return max(gaps, self.lost[topic])
+        """Return the messages of `topic` known lost: its missing steps (checked topics)."""
+        return self.steps[topic].missing if topic in self.checked_topics else 0
 
     def close(self) -> Dict[str, object]:
         """
@@ -436,7 +449,6 @@ class RecorderNode(Node):
                 'lost': self.lost_messages(topic),
                 'write_errors': self.write_errors[topic],
                 'stamp_fallbacks': self.stamp_fallbacks[topic],
-                'lost_reported': self.lost[topic],
                 'foreign': self.foreign[topic],
             }
             if topic in self.steps:
@@ -563,11 +575,15 @@ def make_executor(kind: str, context):
 
 def drain(executor, node: RecorderNode, quiet_s: float = DRAIN_QUIET_S,
           max_s: float = DRAIN_MAX_S) -> int:
-    """Spin until no message came for quiet_s (at most max_s); return how many came."""
+    """
+    Spin until no message came for quiet_s (at most max_s); return how many came.
+
+    A write error ends it at once: what still comes could not be written.
+    """
     before = total = sum(node.received.values())
     end = time.monotonic() + max_s
     quiet_since = time.monotonic()
-    while time.monotonic() < end:
+    while time.monotonic() < end and node.write_failure is None:
         executor.spin_once(timeout_sec=quiet_s / 4)
         now_total = sum(node.received.values())
         if now_total != total:
@@ -587,8 +603,9 @@ def main(args: Sequence[str] | None = None) -> int:
 
     rclpy's own signal handlers are off: the first SIGINT or SIGTERM only sets a flag, the spin
     loop (0.1 s wake-ups) then closes the recording, prints and writes the counts, and exits 0.
-    The first failed write to the bag (disk full) ends the loop the same way, and the status
-    is EXIT_WRITE_FAILED (3).
+    The first failed write to the bag (disk full) ends the loop the same way, without the
+    drain, and the status is EXIT_WRITE_FAILED (3). SIGUSR1 prints every thread's Python
+    stack to stderr (faulthandler), for a recorder that seems stuck.
     """
     options, ros_argv = parse_args(build_parser(), args)
     stop = {'signal': None}
@@ -597,6 +614,7 @@ def main(args: Sequence[str] | None = None) -> int:
         stop['signal'] = signum
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     from rclpy.signals import SignalHandlerOptions
     from rclpy.context import Context
     context = Context()
@@ -627,8 +645,9 @@ def main(args: Sequence[str] | None = None) -> int:
                   'write error' if node.write_failure is not None else
                   f'signal {signal.Signals(stop["signal"]).name}' if stop['signal'] else
                   'ROS shutdown')
+        node.stop_reason = reason
         print(f'recorder: stopping ({reason})', flush=True)
-        if context.ok():
+        if context.ok() and node.write_failure is None:
             drain(executor, node)
     except Exception as exc:  # noqa: BLE001 - report, then still close the recording
         print(f'recorder: error: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
@@ -658,6 +677,7 @@ def main(args: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        faulthandler.unregister(signal.SIGUSR1)
     return status
 
 
