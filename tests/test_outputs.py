@@ -578,6 +578,65 @@ def test_recorder_stops_at_a_full_disk(tmp_path):
         check_reindexable(bag, tmp_path / 'copy')
 
 
+@pytest.mark.ros
+def test_recorder_takes_no_qos_events_and_reports_a_write_error_at_once(tmp_path):
+    """
+    No subscription of the recorder has a QoS event handler: taking one (message_lost, or
+    rclpy's default incompatible-QoS one) can deadlock with Fast DDS's receive thread under a
+    flood (rmw_fastrtps 8.4, docs/internals.md). A write error is in the status file before
+    the bag is closed.
+    """
+    import rclpy
+    from rclpy.context import Context
+
+    from dualstage_bag.recorder_node import RecorderNode
+    context = Context()
+    rclpy.init(context=context)
+    status = tmp_path / 'status.json'
+    node = RecorderNode(str(tmp_path / 'run'), status_file=str(status), context=context)
+    try:
+        assert len(node.subs) == 6
+        assert [sub.event_handlers for sub in node.subs] == [[]] * 6
+        failure = BagWriteError(tmp_path / 'run' / 'run_0.mcap',
+                                OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
+        node._on_write_failed(failure)
+        written = json.loads(status.read_text())
+        assert written['write_failure'] == str(failure) and written['closed'] is False
+        assert 'ENOSPC' in written['write_failure']
+        node.writer.close()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros  # imports rclpy (the recorder node module)
+def test_drain_ends_at_a_write_error():
+    """The stop-time drain takes no more once a write failed, however long the flood."""
+    from types import SimpleNamespace
+
+    from dualstage_bag.recorder_node import drain
+
+    class Flood:
+        """An executor whose every spin brings one more message, for ever."""
+
+        def __init__(self, node):
+            self.node = node
+            self.spins = 0
+
+        def spin_once(self, timeout_sec=None):
+            self.spins += 1
+            assert self.spins < 1000, 'the drain went on after the write error'
+            self.node.received['/dualstage/state'] += 1
+            if self.spins == 3:
+                self.node.write_failure = BagWriteError(
+                    'bag', OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
+
+    node = SimpleNamespace(received={'/dualstage/state': 0}, write_failure=None)
+    flood = Flood(node)
+    assert drain(flood, node, quiet_s=60.0, max_s=3600.0) == 3
+    assert flood.spins == 3
+
+
 def record_until_full(bag, status, logs):
     """
     Run a recorder into `bag`, publish StageStates until it exits; return its outcome.
