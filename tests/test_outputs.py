@@ -595,8 +595,9 @@ def test_recorder_takes_no_qos_events_and_reports_a_write_error_at_once(tmp_path
     status = tmp_path / 'status.json'
     node = RecorderNode(str(tmp_path / 'run'), status_file=str(status), context=context)
     try:
-        assert len(node.subs) == 6
-        assert [sub.event_handlers for sub in node.subs] == [[]] * 6
+        from dualstage_common import topics
+        assert len(node.subs) == len(topics.TOPIC_TYPES)
+        assert [sub.event_handlers for sub in node.subs] == [[]] * len(topics.TOPIC_TYPES)
         failure = BagWriteError(tmp_path / 'run' / 'run_0.mcap',
                                 OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
         node._on_write_failed(failure)

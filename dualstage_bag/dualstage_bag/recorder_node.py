@@ -17,14 +17,13 @@ from typing import Callable, Dict, Optional, Sequence
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
-from dualstage_common.ros_support import qos_for
+from dualstage_common.ros_support import no_qos_events, qos_for
 from dualstage_common.run_scope import cdr_run_id, validate_run_id
 from dualstage_bag.bag_writer import BagWriteError, BagWriter, write_text_atomic
 from dualstage_bag.msg_definitions import full_definition
@@ -233,10 +232,9 @@ class RecorderNode(Node):
             sub_qos = qos_for(topic)
             sub_qos.depth = max(int(qos.depth), int(queue_depth))
             # no QoS event handler at all, not even rclpy's default ones (the deadlock above)
-            no_events = SubscriptionEventCallbacks(use_default_callbacks=False)
             self.subs.append(self.create_subscription(
                 message_class(type_name), topic, self._make_callback(topic), sub_qos,
-                raw=True, event_callbacks=no_events))
+                raw=True, event_callbacks=no_qos_events()))
         # Wall-clock timers: under use_sim_time a ROS-time timer stops with /clock.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.flush_timer = self.create_timer(TIMER_PERIOD_S, self._on_timer, clock=steady)

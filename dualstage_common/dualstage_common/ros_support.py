@@ -13,6 +13,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -85,6 +86,21 @@ def declare_run_scope(node: Node) -> RunScope:
     return RunScope(str(run_id), lambda topic, theirs: logger.warning(
         f'{topic}: ignoring messages of run {theirs!r} (this run: {run_id!r}); another '
         'dualstage graph shares this ROS domain'))
+
+
+def no_qos_events() -> SubscriptionEventCallbacks:
+    """
+    Return subscription event callbacks that take no QoS event, not even rclpy's defaults.
+
+    Every /dualstage subscription uses them. rmw_fastrtps 8.4.3 (the Jazzy wheels) can
+    deadlock when a QoS event is taken while samples are being lost: the executor's thread
+    locks the event, then the reader (take_event -> get_sample_lost_status), while the
+    middleware's receive thread locks the reader, then the event (on_sample_lost); fixed
+    upstream in ros2/rmw_fastrtps#890. A node frozen so never returns to Python and
+    ignores SIGINT/SIGTERM (seen in the recorder under a flood, docs/operations.md). Losses
+    are found from step gaps instead (dualstage_bag.step_gaps, the lockstep re-sends).
+    """
+    return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 def qos_for(topic: str) -> QoSProfile:

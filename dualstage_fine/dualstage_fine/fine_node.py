@@ -12,7 +12,7 @@ from rclpy.node import Node
 from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
-from dualstage_common.ros_support import qos_for, spin_node
+from dualstage_common.ros_support import no_qos_events, qos_for, spin_node
 from dualstage_fine.config import FinePidConfig
 from dualstage_fine.reference_hold import ReferenceHold
 from dualstage_fine.tracker import FineTracker
@@ -71,13 +71,16 @@ class FineNode(Node):
         self.cmd_pub = self.run.publisher(self.create_publisher(
             FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD)))
         self.create_subscription(FineReference, topics.REF,
-                                 self.run.accept(topics.REF, self.on_ref), qos_for(topics.REF))
+                                 self.run.accept(topics.REF, self.on_ref), qos_for(topics.REF),
+                                 event_callbacks=no_qos_events())
         self.create_subscription(StageState, topics.STATE,
                                  self.run.accept(topics.STATE, self.on_state),
-                                 qos_for(topics.STATE))
+                                 qos_for(topics.STATE),
+                                 event_callbacks=no_qos_events())
         self.create_subscription(CoarseCommand, topics.COARSE_CMD,
                                  self.run.accept(topics.COARSE_CMD, self.on_coarse_cmd),
-                                 qos_for(topics.COARSE_CMD))
+                                 qos_for(topics.COARSE_CMD),
+                                 event_callbacks=no_qos_events())
         if not self.realtime:
             self.create_timer(0.02, self.check_lost_refs,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))

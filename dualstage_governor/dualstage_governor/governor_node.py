@@ -15,7 +15,7 @@ from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import coarse_reference_msg, fine_reference_msgs
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
-from dualstage_common.ros_support import qos_for, spin_node
+from dualstage_common.ros_support import no_qos_events, qos_for, spin_node
 from dualstage_common.start_gate import listed_nodes, missing_start_nodes, required_subscribers
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.governor import Governor, pattern_reach_m
@@ -75,7 +75,8 @@ class GovernorNode(Node):
             GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS)))
         self.create_subscription(StageState, topics.STATE,
                                  self.run.accept(topics.STATE, self.on_state),
-                                 qos_for(topics.STATE))
+                                 qos_for(topics.STATE),
+                                 event_callbacks=no_qos_events())
         consumers = listed_nodes(self.declare_parameter(
             'governor.start_subscribers', 'mpc,fine,sim', ParameterDescriptor(
                 description='nodes whose /dualstage/coarse_ref or /dualstage/ref subscription '

@@ -13,7 +13,7 @@ from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_convert import coarse_horizon_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
-from dualstage_common.ros_support import qos_for, spin_node
+from dualstage_common.ros_support import no_qos_events, qos_for, spin_node
 from dualstage_mpc.config import MpcConfig
 from dualstage_mpc.mpc import applied_torques_nm, DualAxisMpc
 from dualstage_msgs.msg import CoarseCommand, CoarseReference, StageState
@@ -60,10 +60,12 @@ class MpcNode(Node):
             CoarseCommand, topics.COARSE_CMD, qos_for(topics.COARSE_CMD)))
         self.create_subscription(StageState, topics.STATE,
                                  self.run.accept(topics.STATE, self.on_state),
-                                 qos_for(topics.STATE))
+                                 qos_for(topics.STATE),
+                                 event_callbacks=no_qos_events())
         self.create_subscription(CoarseReference, topics.COARSE_REF,
                                  self.run.accept(topics.COARSE_REF, self.on_coarse_ref),
-                                 qos_for(topics.COARSE_REF))
+                                 qos_for(topics.COARSE_REF),
+                                 event_callbacks=no_qos_events())
         self.create_timer(0.02, self.check_lost_refs,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'solver {cfg.solver}, N = {plant.timing.horizon_n}')

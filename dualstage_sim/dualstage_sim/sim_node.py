@@ -16,7 +16,7 @@ from dualstage_common.horizon import GovernorEvent as CoreEvent
 from dualstage_common.pattern import load_pattern_csv
 from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
-from dualstage_common.ros_support import qos_for, run_until_done
+from dualstage_common.ros_support import no_qos_events, qos_for, run_until_done
 from dualstage_common.start_gate import missing_start_nodes, required_subscribers
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.profile import ref_limits
@@ -102,21 +102,26 @@ class SimNode(Node):
             self.create_publisher(StageState, topics.STATE, qos_for(topics.STATE)))
         self.create_subscription(CoarseCommand, topics.COARSE_CMD,
                                  accept(topics.COARSE_CMD, self.on_coarse_cmd),
-                                 qos_for(topics.COARSE_CMD))
+                                 qos_for(topics.COARSE_CMD),
+                                 event_callbacks=no_qos_events())
         self.create_subscription(FineCommand, topics.FINE_CMD,
                                  accept(topics.FINE_CMD, self.on_fine_cmd),
-                                 qos_for(topics.FINE_CMD))
+                                 qos_for(topics.FINE_CMD),
+                                 event_callbacks=no_qos_events())
         self.create_subscription(GovernorEvent, topics.EVENTS,
-                                 accept(topics.EVENTS, self.on_event), qos_for(topics.EVENTS))
+                                 accept(topics.EVENTS, self.on_event), qos_for(topics.EVENTS),
+                                 event_callbacks=no_qos_events())
         self.create_subscription(CoarseReference, topics.COARSE_REF,
                                  accept(topics.COARSE_REF, self.on_coarse_ref),
-                                 qos_for(topics.COARSE_REF))
+                                 qos_for(topics.COARSE_REF),
+                                 event_callbacks=no_qos_events())
         self.events_pub = self.run.publisher(self.create_publisher(
             GovernorEvent, topics.EVENTS, qos_for(topics.EVENTS)))
         ref_qos = qos_for(topics.REF)
         ref_qos.depth = max(ref_qos.depth, REF_QUEUE_DEPTH)
         self.create_subscription(FineReference, topics.REF, accept(topics.REF, self.on_ref),
-                                 ref_qos)
+                                 ref_qos,
+                                 event_callbacks=no_qos_events())
         self.arrivals_pub = self.run.publisher(self.create_publisher(
             TargetArrival, topics.ARRIVALS, qos_for(topics.ARRIVALS)))
         self.steady = Clock(clock_type=STEADY)
