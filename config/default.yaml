@@ -58,9 +58,16 @@
       slowdown_factor: 0.9 # [-] sigma_sd of Algorithm 1: the paper's value.
       max_slowdown_iters: 60      # [-] bound on slowdown evaluations per step: 0.9^60 = 0.2 %
                                   #     of full speed is the slowest scale tried.
-      speed_search: bisect        # largest feasible scale by bisection (a monotone proxy of
-                                  #     eq. 20); 'paper' is Algorithm 1 as printed.
-      scale_rel_tol: 0.3          # [-] bisection stops within 30 % of the best scale: a finer
+      speed_search: lookahead     # the largest scale whose own plan stays feasible for
+                                  #     lookahead_steps (dualstage_governor.speed_plan; grid
+                                  #     12.56 s, bisect 12.79 s); 'bisect': feasible for one
+                                  #     step; 'paper': Algorithm 1 as printed.
+      lookahead_steps: 4          # [coarse steps] look-ahead (or up to the next arrival);
+                                  #     governor only, grid / random: 2: 12.48 / 23.39 s,
+                                  #     4: 12.56 / 23.07 s, 6: 12.79 / 23.12 s.
+      lookahead_rel_tol: 0.03     # [-] the look-ahead search stops within 3 % (0.1: grid
+                                  #     12.69 s, random 22.74 s).
+      scale_rel_tol: 0.3          # [-] bisect: stops within 30 % of the best scale: a finer
                                   #     search commits greedier speeds that cost more later.
       scale_growth: 2.0           # [-] the committed speed scale grows at most 2x per step.
                                   #     Ref at the last target, governor only, random.csv:

@@ -8,7 +8,7 @@ from typing import ClassVar
 from dualstage_common.params import param_field, ParamError, ParamGroup
 from dualstage_common.params import validate_fields
 
-SPEED_SEARCHES = ('bisect', 'paper')
+SPEED_SEARCHES = ('bisect', 'paper', 'lookahead')
 VISIT_ORDERS = ('given', 'optimized')
 
 
@@ -87,9 +87,17 @@ class GovernorConfig(ParamGroup):
                                          ub=1.0)
     max_slowdown_iters: int = param_field(60, 'bound on slowdown evaluations per coarse step',
                                           lb=1, ub=1000)
-    speed_search: str = param_field('bisect', 'bisect: largest feasible speed scale by '
-                                    'bisection; paper: Algorithm 1 (sigma^i)',
-                                    choices=SPEED_SEARCHES)
+    speed_search: str = param_field('lookahead', 'lookahead: largest speed scale whose plan '
+                                    'stays feasible for lookahead_steps; bisect: largest '
+                                    'feasible speed scale for one step; paper: Algorithm 1 '
+                                    '(sigma^i)', choices=SPEED_SEARCHES)
+    lookahead_steps: int = param_field(
+        4, 'coarse steps a candidate\'s own plan must stay feasible before it stops, or up '
+        'to its next arrival (lookahead only; dualstage_governor.speed_plan) [-]', lb=0,
+        ub=1000)
+    lookahead_rel_tol: float = param_field(
+        0.03, 'the look-ahead search stops when hi/lo <= 1 + tol [-] (lookahead only)',
+        lb=0.0, lb_open=True, ub=1.0)
     scale_rel_tol: float = param_field(0.3, 'bisection stops when hi/lo <= 1 + tol [-] '
                                        '(bisect only)', lb=0.0, lb_open=True, ub=1.0)
     scale_growth: float = param_field(2.0, 'largest factor by which the committed speed scale '

@@ -45,8 +45,10 @@ from dualstage_common.plant_config import AXES, PlantConfig
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.feasibility import AxisFeasibilityModel, ChainChecker, Violation
 from dualstage_governor.fir import fir_taps
-from dualstage_governor.profile import (PiecewiseReference, plan_reference, ref_limits,
-                                        RefCursor, Route, stopping_plan)
+from dualstage_governor.profile import (continued_stopping_plan, PiecewiseReference,
+                                        plan_reference, ref_limits, RefCursor, Route,
+                                        stopping_plan)
+from dualstage_governor.speed_plan import lookahead_search, SpeedSearchConfig
 from dualstage_governor.visit_order import apply_visit_order
 
 PROGRESS_MIN_M = 1e-6   # [m] path advance that counts as progress toward the next target
@@ -116,6 +118,7 @@ class _Candidate:
     end: RefCursor            # cursor at tick M Nf + N_fir
     arrivals: list[tuple[float, int]]
     cause: str = ''
+    ahead: bool = False       # passed with the look-ahead tail (speed_plan)
 
 
 @dataclass
@@ -167,6 +170,8 @@ class Governor:
                 raise ParamError(f'governor.delta_vel_mps ({cfg.delta_vel_mps}) must be below '
                                  f'coarse.{name}.v_max_mps ({m.v_max_mps})')
         self.checker = ChainChecker(self.models)
+        self._search_cfg = SpeedSearchConfig(cfg.min_speed_scale, cfg.scale_growth,
+                                             cfg.lookahead_rel_tol, cfg.max_slowdown_iters)
         bad = self.checker.first_violation(np.zeros((2, 8)))
         if bad is not None:
             name = AXES[bad[1]]
@@ -189,10 +194,16 @@ class Governor:
             # the speed shaping of bisect: eq. 19's steady cruise and the fine stage's hold
             v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
             v_ref = np.minimum(v_ref, self.hold_cap_mps())
+        elif cfg.speed_search == 'lookahead':
+            # lookahead needs no cruise cap; the hold cap protects the fine stage's a_max,f
+            v_ref = np.minimum(v_ref, self.hold_cap_mps())
         self.route = Route.build(pattern.targets_m, pattern.dwell_s, v_ref, a_ref)
         self.taps = fir_taps(self.n_fir)
         self._soft_stop_s = cfg.soft_stop_factor * self.n_fir * self.tf_s
-        self._setup_fir_matrices(max(self._soft_stop_s, float(np.max(v_ref) / np.min(a_ref))))
+        self._ahead_s = cfg.lookahead_steps * self.ts_s if cfg.speed_search == 'lookahead' \
+            else 0.0
+        self._setup_fir_matrices(max(self._soft_stop_s, float(np.max(v_ref) / np.min(a_ref)))
+                                 + self._ahead_s)
         self._t_new = np.arange(1, self.nf + 1) * self.tf_s
         self._t_tail = np.arange(1, self.n_brake + 1) * self.tf_s
         self._init_state()
@@ -308,13 +319,17 @@ class Governor:
                 'prev_row': self._boxes.view(m - 1, m)[0]}
 
     def _evaluate(self, ctx: dict, plan: PiecewiseReference, end: RefCursor,
-                  arrivals: list[tuple[float, int]], scale: float) -> _Candidate:
+                  arrivals: list[tuple[float, int]], scale: float,
+                  ahead: Optional[PiecewiseReference] = None,
+                  one_step: bool = True) -> _Candidate:
         """
         Sample a candidate and check step M, then M with a stopping tail: soft, else hard.
 
         The hard tail (brake at the full ref deceleration, docs/internals.md) is always
         tried when the soft one fails, so every candidate the hard tail alone would accept is
-        accepted; the tail that passed becomes the fallback.
+        accepted; the tail that passed becomes the fallback. A look-ahead tail (`ahead`,
+        speed_plan) is tried first; if it passes, the candidate is `ahead` with it as its
+        fallback; if not, the soft and hard tails follow unless one_step is False.
         """
         nf = self.nf
         block = plan.sample_block(self._t_new)
@@ -327,6 +342,10 @@ class Governor:
         if bad is not None:
             return _Candidate(False, scale, block, None, None, end, arrivals,
                               self._cause(ctx['m'], bad))
+        if ahead is not None:
+            cand = self._with_tail(ctx, block, head, end, arrivals, scale, ahead)
+            if cand.ok or not one_step:
+                return replace(cand, ahead=cand.ok)
         cand = None
         if self._soft_stop_s > 0.0 and end.v_mps != 0.0 and not end.arrived:
             cand = self._with_tail(ctx, block, head, end, arrivals, scale,
@@ -390,6 +409,18 @@ class Governor:
             self.tf_s if bisect and self.cfg.align_arrivals else 0.0)
         return self._evaluate(ctx, plan, end, arrivals, scale)
 
+    def _candidate_ahead(self, ctx: dict, scale: float, one_step: bool) -> _Candidate:
+        """Evaluate scale with the look-ahead tail first (speed_search 'lookahead')."""
+        self.evaluations += 1
+        cfg, ts = self.cfg, self.ts_s
+        plan, _, arrivals = plan_reference(
+            self._cursor, self.route, scale, ts + self._ahead_s, True,
+            self.tf_s if cfg.align_arrivals else 0.0, 1.0)
+        ahead = continued_stopping_plan(plan, arrivals, self.route, ts, self._ahead_s,
+                                        self._soft_stop_s)
+        return self._evaluate(ctx, plan, plan.cursor_at(ts), [a for a in arrivals if a[0] <= ts],
+                              scale, ahead, one_step)
+
     def _search(self, ctx: dict) -> tuple[Optional[_Candidate], Optional[_Candidate], int]:
         """
         Return (candidate to commit or None, the first candidate that failed or None, evals).
@@ -400,6 +431,11 @@ class Governor:
         the last committed scale (or the slowest scale) below and the failed one above.
         """
         cfg = self.cfg
+        if cfg.speed_search == 'lookahead':
+            choice = lookahead_search(
+                lambda scale, one_step: self._candidate_ahead(ctx, scale, one_step),
+                self._last_scale, self._search_cfg)
+            return choice.chosen, choice.first_failed, choice.evaluations
         if cfg.speed_search == 'paper':
             scale = 1.0
             first_fail: Optional[_Candidate] = None

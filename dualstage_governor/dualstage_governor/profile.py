@@ -351,7 +351,8 @@ def _hold_row(t0: float, kind: PieceKind, target: int, point: np.ndarray,
 
 
 def plan_reference(cursor: RefCursor, route: Route, scale: float, duration_s: float,
-                   shed_at_full: bool = False, tick_s: float = 0.0) -> tuple[
+                   shed_at_full: bool = False, tick_s: float = 0.0,
+                   accel_scale: float | None = None) -> tuple[
                        PiecewiseReference, RefCursor, list[tuple[float, int]]]:
     """
     Plan ref from cursor at speed scale `scale` over at least [0, duration_s].
@@ -363,10 +364,14 @@ def plan_reference(cursor: RefCursor, route: Route, scale: float, duration_s: fl
     cursor at duration_s and the arrivals (time [s], target index) at or before duration_s.
     duration_s may be math.inf (the whole route). tick_s > 0 (the plan's origin being a tick):
     each move's deceleration and arrival fall on ticks (_tick_aligned_phases) and dwells are
-    held to the next tick, so that departures stay on ticks too.
+    held to the next tick, so that departures stay on ticks too. accel_scale (default: scale)
+    sets a_acc = accel_scale a_path apart from the speed limit.
     """
     if not 0.0 < scale <= 1.0:
         raise ValueError(f'scale must be in (0, 1], got {scale}')
+    a_scale = scale if accel_scale is None else accel_scale
+    if not 0.0 < a_scale <= 1.0:
+        raise ValueError(f'accel_scale must be in (0, 1], got {accel_scale}')
     rows: list[list[float]] = []
     arrivals: list[tuple[float, int]] = []
     t = 0.0
@@ -386,11 +391,11 @@ def plan_reference(cursor: RefCursor, route: Route, scale: float, duration_s: fl
             c = RefCursor(j + 1, 0.0, 0.0, False, float(route.dwell_s[j + 1]))
             continue
         vp, ap = route.v_path_mps[j], route.a_path_mps2[j]
-        phases = move_phases(c.s_m, c.v_mps, route.distance_m[j], scale * vp, scale * ap, ap,
+        phases = move_phases(c.s_m, c.v_mps, route.distance_m[j], scale * vp, a_scale * ap, ap,
                              ap if shed_at_full else 0.0) if route.distance_m[j] > 0.0 else []
         if tick_s > 0.0:
             phases = _tick_aligned_phases(c.s_m, c.v_mps, route.distance_m[j], scale * vp,
-                                          scale * ap, ap, t, tick_s, phases)
+                                          a_scale * ap, ap, t, tick_s, phases)
         s, v = c.s_m, c.v_mps
         o, u = targets[j - 1], route.direction[j]
         for dur, acc in phases:
@@ -445,6 +450,45 @@ def stopping_plan(cursor: RefCursor, route: Route,
         s = min(route.distance_m[j], s + v * abs(v) / (2.0 * a))
     rows.append(_piece(t, PieceKind.REST, j, s, 0.0, 0.0, 0.0, o, u))
     return PiecewiseReference(rows, route)
+
+
+def continued_stopping_plan(plan: PiecewiseReference, arrivals: Sequence[tuple[float, int]],
+                            route: Route, t_from_s: float, horizon_s: float,
+                            brake_time_s: float = 0.0) -> PiecewiseReference:
+    """
+    Return plan from t_from_s on (time 0 there), followed for horizon_s, then a stopping tail.
+
+    The look-ahead tail of dualstage_governor.speed_plan: ref keeps to the candidate's own plan
+    (its arrivals: plan_reference's, time [s] and target) for horizon_s [s] and then stops as
+    stopping_plan(cursor, route, brake_time_s) does. At the first arrival after t_from_s it
+    stops early, resting on the target (a REST piece at the end of the move, as a stopping
+    tail that brakes onto its target does), so a tail never reaches a target: following it as
+    the fallback never skips an arrival, which the next plan from there reports. The pieces
+    up to the cut are the plan's own, time-shifted (the samples have the same bits); with
+    horizon_s = 0 this is stopping_plan from plan.cursor_at(t_from_s).
+    """
+    if horizon_s < 0.0:
+        raise ValueError(f'horizon_s must be >= 0, got {horizon_s}')
+    t_cut = t_from_s + horizon_s
+    arrival = next(((t, j) for t, j in arrivals if t_from_s < t <= t_cut), None)
+    if arrival is not None:
+        t_cut = arrival[0]
+    rows = [r for r in plan.table.tolist() if r[_T0] < t_cut]
+    first = max((i for i, r in enumerate(rows) if r[_T0] <= t_from_s), default=0)
+    rows = rows[first:]
+    for r in rows:
+        r[_T0] -= t_from_s
+    if arrival is not None:
+        j = arrival[1]
+        rows.append(_piece(t_cut - t_from_s, PieceKind.REST, j, float(route.distance_m[j]),
+                           0.0, 0.0, 0.0, route.targets_m[j - 1], route.direction[j]))
+        return PiecewiseReference(rows, route)
+    stop = stopping_plan(plan.cursor_at(t_cut), route, brake_time_s).table.tolist()
+    for r in stop:
+        r[_T0] += t_cut - t_from_s
+    if horizon_s == 0.0:
+        rows = []
+    return PiecewiseReference(rows + stop, route)
 
 
 def nominal_reference(route: Route, start_hold_s: float = 0.0) -> tuple[
