@@ -185,8 +185,8 @@ def test_grid_is_finished_feasibly_and_in_order():
     # with step 0); the previous bisect settings (no cap, no alignment, growth 1.4, tolerance
     # 0.1) slow down later too, so that SLOWED statuses are checked as well.
     assert any(e.kind == EventKind.SLOWDOWN for s in steps for e in s.events)
-    before = GovernorConfig(cruise_cap_factor=0.0, align_arrivals=False, scale_growth=1.4,
-                            scale_rel_tol=0.1)
+    before = GovernorConfig(speed_search='bisect', cruise_cap_factor=0.0, align_arrivals=False,
+                            scale_growth=1.4, scale_rel_tol=0.1)
     gov_b, steps_b = run(PLANT, before, pattern)
     assert gov_b.finished
     recheck(PLANT, before, pattern, steps_b)
@@ -399,7 +399,7 @@ def scenarios(draw):
         n_fir=draw(st.sampled_from(windows)),
         delta_pos_m=delta_pos_m,
         delta_vel_mps=delta_vel_mps,
-        speed_search=draw(st.sampled_from(['bisect', 'bisect', 'paper'])),
+        speed_search=draw(st.sampled_from(['lookahead', 'lookahead', 'bisect', 'paper'])),
         soft_stop_factor=draw(st.sampled_from([0.5, 1.0])),
         max_slowdown_iters=max_slowdown_iters)
     n = draw(st.integers(2, 4))

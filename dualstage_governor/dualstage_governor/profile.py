@@ -464,8 +464,8 @@ def continued_stopping_plan(plan: PiecewiseReference, arrivals: Sequence[tuple[f
     stops early, resting on the target (a REST piece at the end of the move, as a stopping
     tail that brakes onto its target does), so a tail never reaches a target: following it as
     the fallback never skips an arrival, which the next plan from there reports. The pieces
-    up to the cut are the plan's own, time-shifted (the samples have the same bits); with
-    horizon_s = 0 this is stopping_plan from plan.cursor_at(t_from_s).
+    up to the cut are the plan's own, time-shifted (equal up to the rounding of the shift);
+    with horizon_s = 0 this is stopping_plan from plan.cursor_at(t_from_s).
     """
     if horizon_s < 0.0:
         raise ValueError(f'horizon_s must be >= 0, got {horizon_s}')
