@@ -58,7 +58,7 @@
       slowdown_factor: 0.9 # [-] sigma_sd of Algorithm 1: the paper's value.
       max_slowdown_iters: 60      # [-] bound on slowdown evaluations per step: 0.9^60 = 0.2 %
                                   #     of full speed is the slowest scale tried.
-      speed_search: lookahead     # the largest scale whose own plan stays feasible for
+      speed_search: lookahead     # [-] the largest scale whose own plan stays feasible for
                                   #     lookahead_steps (dualstage_governor.speed_plan; grid
                                   #     12.56 s, bisect 12.79 s); 'bisect': feasible for one
                                   #     step; 'paper': Algorithm 1 as printed.
