@@ -107,12 +107,12 @@ def measure(plant: PlantConfig, base: GovernorConfig, pattern: Pattern, what: st
 
 
 def bench_section(quick: bool = False) -> dict:
-    """Measure both speed searches on the default 6 x 5 grid (quick: 3 x 2)."""
+    """Measure every speed search on the default 6 x 5 grid (quick: 3 x 2)."""
     plant, base = PlantConfig.from_params({}), GovernorConfig.from_params({})
     cols, rows = (3, 2) if quick else (DEFAULT_COLS, DEFAULT_ROWS)
     what = f'serpentine {cols} x {rows}, cells {DEFAULT_DX_M} m x {DEFAULT_DY_M} m'
     return measure(plant, base, serpentine(cols, rows, DEFAULT_DX_M, DEFAULT_DY_M), what,
-                   ('bisect', 'paper'), DEFAULT_MAX_STEPS)
+                   ('lookahead', 'bisect', 'paper'), DEFAULT_MAX_STEPS)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--rows', type=int, default=DEFAULT_ROWS)
     parser.add_argument('--dx', type=float, default=DEFAULT_DX_M, help='cell width [m]')
     parser.add_argument('--dy', type=float, default=DEFAULT_DY_M, help='cell height [m]')
-    parser.add_argument('--search', choices=('bisect', 'paper', 'both'), default='both')
+    parser.add_argument('--search', choices=('lookahead', 'bisect', 'paper', 'all'),
+                        default='all')
     parser.add_argument('--max-steps', type=int, default=DEFAULT_MAX_STEPS)
     args = parser.parse_args(argv)
     flat = load_params_yaml(args.params) if args.params else {}
@@ -137,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         pattern = serpentine(args.cols, args.rows, args.dx, args.dy)
         what = f'serpentine {args.cols} x {args.rows}, cells {args.dx} m x {args.dy} m'
-    searches = ('bisect', 'paper') if args.search == 'both' else (args.search,)
+    searches = ('lookahead', 'bisect', 'paper') if args.search == 'all' else (args.search,)
     print_section(measure(plant, base, pattern, what, searches, args.max_steps))
     return 0
 

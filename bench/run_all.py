@@ -2,8 +2,9 @@
 """
 Run every bench section in one run and write bench/results.json and bench/results.md.
 
-Sections, in order: throughput, realtime, lockstep_speed, mpc, governor, table1, recorder,
-sweep;each is bench/<name>.py's bench_section(quick) (bench/report_format.py describes the dict).
+Sections, in order: throughput, speed_search, realtime, lockstep_speed, mpc, governor, table1,
+recorder, sweep; each is bench/<name>.py's bench_section(quick) (bench/report_format.py
+describes the dict).
 A module that does not exist is reported as missing, a section that raises or returns a
 malformed dict as an error; the others still run. Each section runs in a process of its own
 (a fresh interpreter: nothing one section installs, such as signal handlers, reaches the
@@ -48,12 +49,12 @@ if str(BENCH) not in sys.path:
 from report_format import check_section, goal_rows, markdown_table  # noqa: E402
 from report_format import section_markdown  # noqa: E402
 
-SECTIONS = ('throughput', 'realtime', 'lockstep_speed', 'mpc', 'governor', 'table1',
-            'recorder', 'sweep')
+SECTIONS = ('throughput', 'speed_search', 'realtime', 'lockstep_speed', 'mpc', 'governor',
+            'table1', 'recorder', 'sweep')
 # Wall-time bound per section [s]: about 3x its full run measured here on 2 cores (make bench,
 # 256 s in all); a section not listed gets DEFAULT_TIMEOUT_S. A loaded machine can pass a
 # larger --timeout-scale.
-SECTION_TIMEOUT_S = {'throughput': 300.0, 'realtime': 900.0, 'lockstep_speed': 300.0,
+SECTION_TIMEOUT_S = {'throughput': 300.0, 'speed_search': 600.0, 'realtime': 900.0, 'lockstep_speed': 300.0,
                      'mpc': 300.0, 'governor': 180.0, 'table1': 300.0, 'recorder': 180.0,
                      'sweep': 2400.0}   # sweep: 668 s for its 200 cases
 DEFAULT_TIMEOUT_S = 600.0

@@ -48,8 +48,8 @@ DEFAULT_WORKERS = 2
 # Governor overrides of each governed machine (on top of the params YAML).
 MACHINES = {
     'ours': {},
-    'before': {'scale_growth': 1.4, 'scale_rel_tol': 0.1, 'cruise_cap_factor': 0.0,
-               'align_arrivals': False},
+    'before': {'speed_search': 'bisect', 'scale_growth': 1.4, 'scale_rel_tol': 0.1,
+               'cruise_cap_factor': 0.0, 'align_arrivals': False},
     'paper': {'speed_search': 'paper'},
     'optimized': {'visit_order': 'optimized'},
 }
