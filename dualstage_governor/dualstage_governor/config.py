@@ -30,7 +30,17 @@ class GovernorConfig(ParamGroup):
     N_fir Tf ahead of ys_bar, so the first move starts after N_fir Tf. It must be at least Nf
     (checked by the governor).
 
-    speed_search: 'bisect' (default) tries min(1, scale_growth x the last committed scale)
+    speed_search: 'lookahead' (default; dualstage_governor.speed_plan) commits the largest
+    scale whose own plan, continued for lookahead_steps coarse steps (or to its next arrival)
+    and then stopped, passes every check: a planned cruise speed (the candidates keep the full
+    acceleration, only the speed limit scales), searched from min(1, scale_growth x the last
+    scale) down by bisection in log scale to lookahead_rel_tol; if no scale passes ahead, the
+    top or the slowest scale that passes for one step as in 'bisect'. Governor only (ref at the
+    last target), grid / random, lookahead_steps 2: 12.48 / 23.39 s, 4: 12.56 / 23.07 s, 6:
+    12.79 / 23.12 s, 16: 12.96 / 23.72 s; lookahead_rel_tol 0.1 (steps 4): 12.69 / 22.74 s;
+    candidates that scale the acceleration with the speed, 12.64 / 22.94 s but 12.72 /
+    23.37 s without the cruise cap. The hold cap stays on without the cruise cap.
+    'bisect' tries min(1, scale_growth x the last committed scale)
     and, if that fails, commits the largest feasible scale below it found by bisection in log
     scale (eq. 20 maximises the distance covered in the new segment; the scale is its
     monotone proxy); 'paper' runs Algorithm 1 as printed, scales sigma^i for i = 0, 1, ...

@@ -20,7 +20,9 @@ committed ref state, so continuous in position and velocity: 'paper' runs Algori
 (s = sigma^i from 1), 'bisect' the largest feasible s not above growth x the last committed
 one. In 'bisect' v_ref is first capped at the steady cruise eq. 19 admits (cruise_cap_mps)
 and each move decelerates and arrives on fine ticks (GovernorConfig.align_arrivals): both
-only shape the candidates (tighter ref limits, the same checks). If no candidate passes
+only shape the candidates (tighter ref limits, the same checks). 'lookahead' (speed_plan)
+commits the largest s whose plan continued for lookahead_steps, then stopped, passes (that
+tail becomes the fallback). If no candidate passes
 within the evaluation budget, the governor follows the verified stopping tail of the
 previous commit: its steps are checked already and its remainder is again a verified
 stopping tail, so it never hands out an unchecked step. From rest the search retries every
