@@ -55,8 +55,8 @@ SECTIONS = ('throughput', 'speed_search', 'realtime', 'lockstep_speed', 'mpc', '
 # 256 s in all); a section not listed gets DEFAULT_TIMEOUT_S. A loaded machine can pass a
 # larger --timeout-scale.
 SECTION_TIMEOUT_S = {'throughput': 300.0, 'speed_search': 600.0, 'realtime': 900.0,
-                     'lockstep_speed': 300.0, 'mpc': 300.0, 'governor': 180.0, 'table1': 300.0, 'recorder': 180.0,
-                     'sweep': 2400.0}   # sweep: 668 s for its 200 cases
+                     'lockstep_speed': 300.0, 'mpc': 300.0, 'governor': 180.0, 'table1': 300.0,
+                     'recorder': 180.0, 'sweep': 2400.0}   # sweep: 668 s for its 200 cases
 DEFAULT_TIMEOUT_S = 600.0
 STOP_GRACE_S = 10.0     # SIGTERM -> SIGKILL of a section's process group
 EXIT_INTERRUPTED = 130
