@@ -10,10 +10,10 @@ of config/patterns/ with config/default.yaml and four governors:
 - lookahead: speed_search lookahead (dualstage_governor.speed_plan, the default: the largest
   scale whose own plan stays feasible for lookahead_steps), with the cruise cap;
 - lookahead, no cap: the same with cruise_cap_factor 0 (the hold cap stays).
-Each row gives the inspection time, the targets reached, whether every limit held (every
-plant-measured ratio <= 1, every target reached) and the governor's evaluations per step.
-Goals: every run within its limits; lookahead no slower than bisect on every pattern; and
-removing the cap: how much slower (or faster) each search gets on each pattern.
+Each row gives the inspection time per search and what removing the cap changes; the
+goals: every run within its limits (every plant-measured ratio <= 1, every target reached),
+lookahead no slower than bisect on every pattern, with and without the cap, and removing
+the cap never slower with lookahead.
 
 bench_section(quick) (bench/run_all.py): every pattern, 2 workers; quick: grid only.
 Usage: python3 bench/speed_search.py [--quick] [--workers 2]
