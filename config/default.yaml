@@ -63,10 +63,11 @@
                                   #     12.56 s, bisect 12.79 s); 'bisect': feasible for one
                                   #     step; 'paper': Algorithm 1 as printed.
       lookahead_steps: 4          # [coarse steps] look-ahead (or up to the next arrival);
-                                  #     governor only, grid / random: 2: 12.48 / 23.39 s,
-                                  #     4: 12.56 / 23.07 s, 6: 12.79 / 23.12 s.
+                                  #     governor only, grid / random: 2: 12.48 / 22.93 s,
+                                  #     4: 12.56 / 23.32 s, 6: 12.79 / 23.06 s, 16: 12.96 /
+                                  #     23.94 s (4: the one the guarantee sweep ran).
       lookahead_rel_tol: 0.03     # [-] the look-ahead search stops within 3 % (0.1: grid
-                                  #     12.69 s, random 22.74 s).
+                                  #     12.69 s, random 23.02 s).
       scale_rel_tol: 0.3          # [-] bisect: stops within 30 % of the best scale: a finer
                                   #     search commits greedier speeds that cost more later.
       scale_growth: 2.0           # [-] the committed speed scale grows at most 2x per step.

@@ -36,10 +36,11 @@ class GovernorConfig(ParamGroup):
     acceleration, only the speed limit scales), searched from min(1, scale_growth x the last
     scale) down by bisection in log scale to lookahead_rel_tol; if no scale passes ahead, the
     top or the slowest scale that passes for one step as in 'bisect'. Governor only (ref at the
-    last target), grid / random, lookahead_steps 2: 12.48 / 23.39 s, 4: 12.56 / 23.07 s, 6:
-    12.79 / 23.12 s, 16: 12.96 / 23.72 s; lookahead_rel_tol 0.1 (steps 4): 12.69 / 22.74 s;
-    candidates that scale the acceleration with the speed, 12.64 / 22.94 s but 12.72 /
-    23.37 s without the cruise cap. The hold cap stays on without the cruise cap.
+    last target), grid / random, lookahead_steps 2: 12.48 / 22.93 s, 4: 12.56 / 23.32 s, 6:
+    12.79 / 23.06 s, 16: 12.96 / 23.94 s; lookahead_rel_tol 0.1 (steps 4): 12.69 / 23.02 s.
+    Candidates that scale the acceleration with the speed (as bisect's do) were slower
+    without the cruise cap (an earlier variant of the search: grid 12.64 s with the cap,
+    12.72 s without). The hold cap stays on without the cruise cap.
     'bisect' tries min(1, scale_growth x the last committed scale)
     and, if that fails, commits the largest feasible scale below it found by bisection in log
     scale (eq. 20 maximises the distance covered in the new segment; the scale is its
