@@ -117,7 +117,8 @@ def make_section(runs: dict, patterns: tuple[str, ...], wall_s: float, workers: 
               if _t(runs, p, 'lookahead, no cap') > _t(runs, p, 'bisect')]
     goals.append(goal('lookahead without the cap no slower than bisect with it, every pattern',
                       f'{len(patterns) - len(slower)}/{len(patterns)} patterns', not slower,
-                      ', '.join(slower)))
+                      ', '.join(f'{p}: {_t(runs, p, "lookahead, no cap"):.3f} s against '
+                                f'{_t(runs, p, "bisect"):.3f} s' for p in slower)))
     worst = max(_t(runs, p, 'lookahead, no cap') / _t(runs, p, 'lookahead') - 1.0
                 for p in patterns)
     worst_b = max(_t(runs, p, 'bisect, no cap') / _t(runs, p, 'bisect') - 1.0
@@ -126,8 +127,10 @@ def make_section(runs: dict, patterns: tuple[str, ...], wall_s: float, workers: 
                       f'worst {100 * worst:+.1f} % (bisect: {100 * worst_b:+.1f} %)',
                       worst <= 0.0,
                       '' if worst <= 0.0 else
-                      'the search is still greedy per step: a different speed on one move '
-                      'changes the state every later move starts from, by about 1 %'))
+                      'the search is still greedy per step (each step the fastest scale '
+                      'its look-ahead admits): without the cap it commits other speeds on '
+                      'some moves, and every later move starts from another state; the '
+                      'differences go either way, a few % at most here'))
     return section('speed_search', 'Speed search: bisect against lookahead (issue 13.3)',
                    tables, goals, {'runs': [runs[k] for k in sorted(runs)]})
 
