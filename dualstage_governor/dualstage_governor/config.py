@@ -8,7 +8,7 @@ from typing import ClassVar
 from dualstage_common.params import param_field, ParamError, ParamGroup
 from dualstage_common.params import validate_fields
 
-SPEED_SEARCHES = ('bisect', 'paper')
+SPEED_SEARCHES = ('bisect', 'paper', 'lookahead')
 VISIT_ORDERS = ('given', 'optimized')
 
 
@@ -30,7 +30,18 @@ class GovernorConfig(ParamGroup):
     N_fir Tf ahead of ys_bar, so the first move starts after N_fir Tf. It must be at least Nf
     (checked by the governor).
 
-    speed_search: 'bisect' (default) tries min(1, scale_growth x the last committed scale)
+    speed_search: 'lookahead' (default; dualstage_governor.speed_plan) commits the largest
+    scale whose own plan, continued for lookahead_steps coarse steps (or to its next arrival)
+    and then stopped, passes every check: a planned cruise speed (the candidates keep the full
+    acceleration, only the speed limit scales), searched from min(1, scale_growth x the last
+    scale) down by bisection in log scale to lookahead_rel_tol; if no scale passes ahead, the
+    top or the slowest scale that passes for one step as in 'bisect'. Governor only (ref at the
+    last target), grid / random, lookahead_steps 2: 12.48 / 22.93 s, 4: 12.56 / 23.32 s, 6:
+    12.79 / 23.06 s, 16: 12.96 / 23.94 s; lookahead_rel_tol 0.1 (steps 4): 12.69 / 23.02 s.
+    Candidates that scale the acceleration with the speed (as bisect's do) were slower
+    without the cruise cap (an earlier variant of the search: grid 12.64 s with the cap,
+    12.72 s without). The hold cap stays on without the cruise cap.
+    'bisect' tries min(1, scale_growth x the last committed scale)
     and, if that fails, commits the largest feasible scale below it found by bisection in log
     scale (eq. 20 maximises the distance covered in the new segment; the scale is its
     monotone proxy); 'paper' runs Algorithm 1 as printed, scales sigma^i for i = 0, 1, ...
@@ -87,9 +98,17 @@ class GovernorConfig(ParamGroup):
                                          ub=1.0)
     max_slowdown_iters: int = param_field(60, 'bound on slowdown evaluations per coarse step',
                                           lb=1, ub=1000)
-    speed_search: str = param_field('bisect', 'bisect: largest feasible speed scale by '
-                                    'bisection; paper: Algorithm 1 (sigma^i)',
-                                    choices=SPEED_SEARCHES)
+    speed_search: str = param_field('lookahead', 'lookahead: largest speed scale whose plan '
+                                    'stays feasible for lookahead_steps; bisect: largest '
+                                    'feasible speed scale for one step; paper: Algorithm 1 '
+                                    '(sigma^i)', choices=SPEED_SEARCHES)
+    lookahead_steps: int = param_field(
+        4, 'coarse steps a candidate\'s own plan must stay feasible before it stops, or up '
+        'to its next arrival (lookahead only; dualstage_governor.speed_plan) [-]', lb=0,
+        ub=1000)
+    lookahead_rel_tol: float = param_field(
+        0.03, 'the look-ahead search stops when hi/lo <= 1 + tol [-] (lookahead only)',
+        lb=0.0, lb_open=True, ub=1.0)
     scale_rel_tol: float = param_field(0.3, 'bisection stops when hi/lo <= 1 + tol [-] '
                                        '(bisect only)', lb=0.0, lb_open=True, ub=1.0)
     scale_growth: float = param_field(2.0, 'largest factor by which the committed speed scale '
