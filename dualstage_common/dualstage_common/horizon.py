@@ -59,6 +59,10 @@ class AxisHorizon:
     |x - terminal| <= (delta_pos_m, delta_vel_mps);
     stroke_bound_m: the tightened fine stroke d used in (19) and (25f-25i)
     (d_max,f minus the inter-sample margin).
+    Chord form of the stroke rows (issue 13.1; both None: the per-period form of ref_max/min):
+    ref_pos_m[i-1] = ref(k+i), the ref sample at the instant (k+i) Ts, i = 1..N;
+    chord_dev_m[i-1] = w(k+i), i = 1..N+1: the largest |ref - chord of ref| over the fine
+    samples of period k+i (the chord joins ref((k+i-1) Ts) and ref((k+i) Ts)).
     """
 
     ys_bar_m: np.ndarray       # (N,)
@@ -68,6 +72,13 @@ class AxisHorizon:
     delta_pos_m: float
     delta_vel_mps: float
     stroke_bound_m: float
+    ref_pos_m: np.ndarray | None = None     # (N,) [m]
+    chord_dev_m: np.ndarray | None = None   # (N+1,) [m]
+
+    @property
+    def chord_form(self) -> bool:
+        """Return True if the horizon carries the chord form of the stroke rows."""
+        return self.ref_pos_m is not None and self.chord_dev_m is not None
 
     @property
     def horizon_n(self) -> int:

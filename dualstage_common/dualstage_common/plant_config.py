@@ -130,11 +130,12 @@ class PlantConfig:
                     f'fine.{name}.a_max_mps2 ({f.a_max_mps2}) must exceed the coarse '
                     f'acceleration bound (L u_max + b v_max) / J = {c.accel_bound_mps2:.3g} '
                     f'm/s^2 (from {bound_keys})')
-            if self.intersample_margin_m(name) >= f.stroke_m:
+            if self.stroke_bound_m(name) <= 0.0:
+                margin = self.intersample_margin_m(name) + self.fine_intertick_margin_m(name)
                 raise ParamError(
-                    f'fine.{name}.stroke_m ({f.stroke_m}) is below the inter-sample margin '
-                    f'a_bound Ts^2 / 8 = {self.intersample_margin_m(name):.3g} m of the coarse '
-                    f'stage (timing.ts_s = {ts} s; a_bound from {bound_keys})')
+                    f'fine.{name}.stroke_m ({f.stroke_m}) is below the inter-sample margins '
+                    f'a_bound Ts^2 / 8 + a_max,f Tf^2 / 8 = {margin:.3g} m (timing.ts_s = {ts} '
+                    f's, timing.nf; a_bound from {bound_keys}; fine.{name}.a_max_mps2)')
 
     def axis_index(self, name: str) -> int:
         """Return 0 for 'x', 1 for 'y'."""
@@ -149,6 +150,27 @@ class PlantConfig:
         """
         c = self.coarse[self.axis_index(name)]
         return c.accel_bound_mps2 * self.timing.ts_s ** 2 / 8.0
+
+    def fine_intertick_margin_m(self, name: str) -> float:
+        """
+        Bound on how far the fine plant leaves its tick samples inside a tick [m].
+
+        |y_f''| <= a_max,f gives |y_f(t)| <= max(|y_f(i)|, |y_f(i+1)|) + a_max,f Tf^2 / 8 (the
+        bound dualstage_sim.metrics applies to the plant between ticks).
+        """
+        f = self.fine[self.axis_index(name)]
+        return f.a_max_mps2 * self.timing.tf_s ** 2 / 8.0
+
+    def stroke_bound_m(self, name: str) -> float:
+        """
+        Return d of eq. 19 and rows 25f-25i [m]: d_max,f less both inter-sample margins.
+
+        The coarse one (y_s between coarse samples against its chord) and the fine one (the
+        fine plant between fine ticks against its samples); docs/internals.md, chord form.
+        """
+        f = self.fine[self.axis_index(name)]
+        return (f.stroke_m - self.intersample_margin_m(name)
+                - self.fine_intertick_margin_m(name))
 
     def ref_v_max_mps(self, name: str) -> float:
         """Speed limit for ref so that |ref' - y_s'| <= v_max,f whatever the coarse does."""

@@ -35,6 +35,11 @@ def coarse_reference_msg(cs: CoarseStep, stamp: Time) -> CoarseReference:
     msg.ref_min_x_m = np.asarray(hx.ref_min_m, dtype=float)
     msg.ref_max_y_m = np.asarray(hy.ref_max_m, dtype=float)
     msg.ref_min_y_m = np.asarray(hy.ref_min_m, dtype=float)
+    if hx.chord_form and hy.chord_form:
+        msg.ref_x_m = np.asarray(hx.ref_pos_m, dtype=float)
+        msg.ref_y_m = np.asarray(hy.ref_pos_m, dtype=float)
+        msg.chord_dev_x_m = np.asarray(hx.chord_dev_m, dtype=float)
+        msg.chord_dev_y_m = np.asarray(hy.chord_dev_m, dtype=float)
     msg.terminal_x = np.asarray(hx.terminal, dtype=float)
     msg.terminal_y = np.asarray(hy.terminal, dtype=float)
     msg.delta_pos_m = np.array([hx.delta_pos_m, hy.delta_pos_m])
@@ -48,17 +53,23 @@ def coarse_reference_msg(cs: CoarseStep, stamp: Time) -> CoarseReference:
 
 def coarse_horizon_of(msg: CoarseReference) -> CoarseHorizon:
     """Return the CoarseHorizon a CoarseReference carries."""
-    def axis(i: int, ys_bar, ref_max, ref_min, terminal) -> AxisHorizon:
+    chord = len(msg.ref_x_m) > 0 or len(msg.chord_dev_x_m) > 0   # empty: an old recording
+
+    def axis(i: int, ys_bar, ref_max, ref_min, terminal, ref, dev) -> AxisHorizon:
         return AxisHorizon(
             ys_bar_m=np.asarray(ys_bar, dtype=float), ref_max_m=np.asarray(ref_max, dtype=float),
             ref_min_m=np.asarray(ref_min, dtype=float),
             terminal=np.asarray(terminal, dtype=float),
             delta_pos_m=float(msg.delta_pos_m[i]), delta_vel_mps=float(msg.delta_vel_mps[i]),
-            stroke_bound_m=float(msg.stroke_bound_m[i]))
+            stroke_bound_m=float(msg.stroke_bound_m[i]),
+            ref_pos_m=np.asarray(ref, dtype=float) if chord else None,
+            chord_dev_m=np.asarray(dev, dtype=float) if chord else None)
     return CoarseHorizon(
         k=int(msg.step),
-        x=axis(0, msg.ys_bar_x_m, msg.ref_max_x_m, msg.ref_min_x_m, msg.terminal_x),
-        y=axis(1, msg.ys_bar_y_m, msg.ref_max_y_m, msg.ref_min_y_m, msg.terminal_y))
+        x=axis(0, msg.ys_bar_x_m, msg.ref_max_x_m, msg.ref_min_x_m, msg.terminal_x,
+               msg.ref_x_m, msg.chord_dev_x_m),
+        y=axis(1, msg.ys_bar_y_m, msg.ref_max_y_m, msg.ref_min_y_m, msg.terminal_y,
+               msg.ref_y_m, msg.chord_dev_y_m))
 
 
 def fine_reference_msgs(cs: CoarseStep, nf: int, tf_ns: int) -> Iterator[FineReference]:

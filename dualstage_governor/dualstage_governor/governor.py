@@ -43,20 +43,22 @@ from dualstage_common.params import ParamError
 from dualstage_common.pattern import Pattern, PatternError
 from dualstage_common.plant_config import AXES, PlantConfig
 from dualstage_governor.config import GovernorConfig
-from dualstage_governor.feasibility import AxisFeasibilityModel, ChainChecker, Violation
+from dualstage_governor.feasibility import (AxisFeasibilityModel, ChainChecker,
+                                            chord_deviation_m, ROW_WIDTH, Violation)
 from dualstage_governor.fir import fir_taps
 from dualstage_governor.profile import (PiecewiseReference, plan_reference, ref_limits,
                                         RefCursor, Route, stopping_plan)
 from dualstage_governor.visit_order import apply_visit_order
 
 PROGRESS_MIN_M = 1e-6   # [m] path advance that counts as progress toward the next target
+BOX_GROWTH = 1.5        # [-] per-step factor by which a terminal box's delta_vel may change
 
 _VIOLATION_TEXT = {
     Violation.REACH: 'reachability (Prop. 1)',
     Violation.STROKE: 'terminal box outside the coarse stroke (5a)',
     Violation.SPEED: 'terminal box outside the coarse speed limit (5a)',
-    Violation.REF_MAX: 'eq. 19 with ref_max',
-    Violation.REF_MIN: 'eq. 19 with ref_min',
+    Violation.REF_START: 'eq. 19 (chord form) at the period start',
+    Violation.REF_END: 'eq. 19 (chord form) at the period end',
 }
 
 
@@ -111,7 +113,7 @@ class _Candidate:
     ok: bool
     scale: float
     block: np.ndarray         # (Nf, 6) new ref samples: position, velocity, acceleration
-    rows: Optional[np.ndarray]          # (J+1, 8) steps M..M+J: x_bar, ref_max, ref_min
+    rows: Optional[np.ndarray]          # (J+1, 12) steps M..M+J: feasibility.ROW_WIDTH
     tail: Optional[PiecewiseReference]  # stopping tail from tick M Nf + N_fir
     end: RefCursor            # cursor at tick M Nf + N_fir
     arrivals: list[tuple[float, int]]
@@ -124,7 +126,7 @@ class _Tail:
 
     plan: PiecewiseReference  # time 0 is tick i_fix(first_step)
     first_step: int
-    rows: np.ndarray          # (n, 8) verified step rows (x_bar, ref_max, ref_min)
+    rows: np.ndarray          # (n, 12) verified step rows (feasibility.ROW_WIDTH columns)
     used: int = 0             # steps already committed along it
 
 
@@ -167,7 +169,9 @@ class Governor:
                 raise ParamError(f'governor.delta_vel_mps ({cfg.delta_vel_mps}) must be below '
                                  f'coarse.{name}.v_max_mps ({m.v_max_mps})')
         self.checker = ChainChecker(self.models)
-        bad = self.checker.first_violation(np.zeros((2, 8)))
+        rest = np.zeros((2, ROW_WIDTH))
+        rest[:, 12:14] = cfg.delta_vel_mps
+        bad = self.checker.first_violation(rest)
         if bad is not None:
             name = AXES[bad[1]]
             raise ParamError(
@@ -259,8 +263,11 @@ class Governor:
         init[:, :2] = p0
         self._ref.append(init)                          # ticks -(N_fir + Nf) .. N_fir
         ys0 = self.taps @ self._ref.view(-n_fir, n_fir + 1)[:, :2]
-        self._boxes = _Store(0, 8)                      # pos(2), vel(2), ref_max(2), ref_min(2)
-        self._boxes.append(np.concatenate([ys0, [0.0, 0.0], p0, p0])[None, :])
+        # pos(2), vel(2), ref_max(2), ref_min(2), ref(2), chord deviation w(2)
+        self._boxes = _Store(0, ROW_WIDTH)
+        # ..., delta_vel of the box(2)
+        self._boxes.append(np.concatenate([ys0, [0.0, 0.0], p0, p0, p0, [0.0, 0.0],
+                                           [self.cfg.delta_vel_mps] * 2])[None, :])
         self.k = 0
         self._cursor = RefCursor(0, 0.0, 0.0, True,
                                  max(0.0, float(self.route.dwell_s[0]) - n_fir * self.tf_s))
@@ -304,6 +311,7 @@ class Governor:
         return {'m': m, 'i_fix': i_fix, 'part': part,
                 'ref_max': np.maximum(blocks.max(axis=2), ends).T,
                 'ref_min': np.minimum(blocks.min(axis=2), ends).T,
+                'ref_end': ends.T, 'chord_dev': chord_deviation_m(blocks, ends).T,
                 'var_committed': committed[:, n_cp * nf:],
                 'prev_row': self._boxes.view(m - 1, m)[0]}
 
@@ -321,12 +329,22 @@ class Governor:
         # x_bar(M..M+J) from the committed ticks and the candidate's (eq. 10); the tail adds on.
         head = ctx['part'] + self._f[:, self._c0:self._c0 + nf] @ block[:, :4]
         step_m = np.concatenate([ctx['prev_row'][None, :],
-                                 np.concatenate([head[0], ctx['ref_max'][0],
-                                                 ctx['ref_min'][0]])[None, :]])
-        bad = self.checker.first_violation(step_m)      # step M does not depend on the tail
-        if bad is not None:
+                                 np.concatenate([head[0], ctx['ref_max'][0], ctx['ref_min'][0],
+                                                 ctx['ref_end'][0], ctx['chord_dev'][0],
+                                                 np.zeros(2)])[None, :]])
+        # step M does not depend on the tail; its box may take any of the sizes offered
+        sizes = []
+        bad = None
+        for dv in self._box_sizes(ctx['prev_row'][12:14]):
+            step_m[1, 12:14] = dv
+            why = self.checker.first_violation(step_m)
+            if why is None:
+                sizes.append(dv)
+            bad = bad or why
+        if not sizes:
             return _Candidate(False, scale, block, None, None, end, arrivals,
                               self._cause(ctx['m'], bad))
+        ctx = {**ctx, 'sizes': sizes}
         cand = None
         if self._soft_stop_s > 0.0 and end.v_mps != 0.0 and not end.arrived:
             cand = self._with_tail(ctx, block, head, end, arrivals, scale,
@@ -336,6 +354,26 @@ class Governor:
         hard = self._with_tail(ctx, block, head, end, arrivals, scale,
                                stopping_plan(end, self.route))
         return hard if (hard.ok or cand is None) else cand
+
+    def _box_sizes(self, prev_mps: np.ndarray) -> list[np.ndarray]:
+        """
+        Return the delta_vel (2,) [m/s] that box(M) may take after box(M-1) of size prev_mps.
+
+        Fixed box (governor.delta_vel_max_mps 0): delta_vel only. Per-step sizing (issue 13.2):
+        first one step back toward delta_vel (a box shrinks when it can), then the same size,
+        then BOX_GROWTH larger (at most delta_vel_max_mps). Each is checked exactly
+        (ChainChecker has the sizes of both boxes in its rows); the first that passes is kept.
+        """
+        base, top = self.cfg.delta_vel_mps, self.cfg.delta_vel_top_mps
+        prev = np.asarray(prev_mps, dtype=float)
+        if top <= base:
+            return [np.full(2, base)]
+        out = []
+        for dv in (np.maximum(base, prev / BOX_GROWTH), prev,
+                   np.minimum(top, prev * BOX_GROWTH)):
+            if not any(np.array_equal(dv, o) for o in out):
+                out.append(dv.copy())
+        return out
 
     def _cause(self, m: int, bad: tuple[int, int, Violation]) -> str:
         row, axis, what = bad
@@ -354,7 +392,7 @@ class Governor:
             tail_block[:moving] = tail.sample_block(self._t_tail[:moving])
         tail_block[moving:, 0:2] = hold             # the hold's samples, bit for bit
         # Step rows M-1 .. M+J: box centre and velocity (eq. 10), period bounds (eq. 18).
-        rows = np.empty((self.j_tail + 2, 8))
+        rows = np.empty((self.j_tail + 2, ROW_WIDTH))
         rows[0] = ctx['prev_row']
         np.matmul(self._f[:, self._c0 + nf:self._c_hold], tail_block[:, :4], out=rows[1:, :4])
         rows[1:, :4] += head
@@ -369,11 +407,22 @@ class Governor:
         ends = var[:, nf::nf]
         rows[1:1 + n_cp, 4:6] = ctx['ref_max']
         rows[1:1 + n_cp, 6:8] = ctx['ref_min']
+        rows[1:1 + n_cp, 8:10] = ctx['ref_end']
+        rows[1:1 + n_cp, 10:12] = ctx['chord_dev']
         rows[1 + n_cp:1 + j_h, 4:6] = np.maximum(blocks.max(axis=2), ends).T
         rows[1 + n_cp:1 + j_h, 6:8] = np.minimum(blocks.min(axis=2), ends).T
+        rows[1 + n_cp:1 + j_h, 8:10] = ends.T
+        rows[1 + n_cp:1 + j_h, 10:12] = chord_deviation_m(blocks, ends).T
         rows[1 + j_h:, 4:6] = hold
         rows[1 + j_h:, 6:8] = hold
-        bad = self.checker.first_violation(rows)
+        rows[1 + j_h:, 8:10] = hold
+        rows[1 + j_h:, 10:12] = 0.0
+        bad = None
+        for dv in ctx['sizes']:             # box(M) and its whole tail at one size
+            rows[1:, 12:14] = dv
+            bad = self.checker.first_violation(rows)
+            if bad is None:
+                break
         if bad is not None:
             return _Candidate(False, scale, block, rows[1:], tail, end, arrivals,
                               self._cause(ctx['m'], bad))
@@ -563,8 +612,9 @@ class Governor:
                 ys_bar_m=boxes[:n, ax].copy(), ref_max_m=boxes[:, 4 + ax].copy(),
                 ref_min_m=boxes[:, 6 + ax].copy(),
                 terminal=np.array([boxes[n - 1, ax], boxes[n - 1, 2 + ax]]),
-                delta_pos_m=model.delta_pos_m, delta_vel_mps=model.delta_vel_mps,
-                stroke_bound_m=model.stroke_bound_m))
+                delta_pos_m=model.delta_pos_m, delta_vel_mps=float(boxes[n - 1, 12 + ax]),
+                stroke_bound_m=model.stroke_bound_m, ref_pos_m=boxes[:n, 8 + ax].copy(),
+                chord_dev_m=boxes[:, 10 + ax].copy()))
         out = CoarseStep(k=k, ref_pos_m=ref[:, 0:2].copy(), ref_vel_mps=ref[:, 2:4].copy(),
                          ref_acc_mps2=ref[:, 4:6].copy(), ref_max_m=boxes[0, 4:6].copy(),
                          ref_min_m=boxes[0, 6:8].copy(),

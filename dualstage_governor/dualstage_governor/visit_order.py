@@ -86,7 +86,7 @@ class MoveTimeModel:
         fine_v, fine_a, coarse_v, coarse_a, field = [], [], [], [], []
         for i, name in enumerate(AXES):
             c, f = plant.coarse[i], plant.fine[i]
-            d = f.stroke_m - plant.intersample_margin_m(name)     # eq. 19's d
+            d = plant.stroke_bound_m(name)                        # eq. 19's d
             w = max(0.0, d - delta_pos_m)
             v_c = c.v_max_mps
             if cruise_cap_factor > 0.0 and w > 0.0:

@@ -10,6 +10,10 @@ u_s(k+i) (25d), y_s(k+i) (25e stroke, 25f-25i, 25j position), v_s(k+i) (25e spee
 velocity). Bounds on the same scalar are merged into one interval row lo <= r <= hi by
 intersection, which is exact (the feasible set is unchanged, nothing is dropped):
 
+- Chord form (issue 13.1, docs/internals.md, when the horizon carries ref(k+i) and the chord
+  deviations w): (25f-25i) at i become |y(k+i) - ref(k+i)| <= d - max(w(k+i), w(k+i+1)),
+  i.e. ref(k+i) - room <= y(k+i) <= ref(k+i) + room; a horizon without them (an old
+  recording) gets the per-period form below.
 - (25f-25i) at i: |y - ref| <= d for ref in {ref_max(k+i), ref_max(k+i+1), ref_min(k+i),
   ref_min(k+i+1)} is y >= ref - d and y <= ref + d for each, i.e.
   max(the four) - d <= y(k+i) <= min(the four) + d. Since ref_min <= ref_max (eq. 18) this is
@@ -131,14 +135,25 @@ def merge_bounds(axis: CoarseAxisConfig, horizon: AxisHorizon, x0: np.ndarray) -
     pos_lo = theta[2 + n:2 + 2 * n]
     pos_hi = theta[2 + 2 * n:2 + 3 * n]
     d = float(horizon.stroke_bound_m)
-    # the four bounds of (25f-25i) at instant k+i use periods k+i (index i-1) and k+i+1 (i);
-    # max/min over all four (not only ref_max/ref_min) keeps the merge exact for any input
-    upper = np.maximum(rmax, rmin)
-    lower = np.minimum(rmax, rmin)
-    np.maximum(upper[:-1], upper[1:], out=pos_lo)
-    np.minimum(lower[:-1], lower[1:], out=pos_hi)
-    pos_lo -= d
-    pos_hi += d
+    if horizon.chord_form:
+        # chord form (issue 13.1): |y(k+i) - ref(k+i)| <= d - max(w(k+i), w(k+i+1))
+        ref = np.asarray(horizon.ref_pos_m, dtype=float)
+        dev = np.asarray(horizon.chord_dev_m, dtype=float)
+        if ref.shape != (n,) or dev.shape != (n + 1,):
+            raise ValueError(f'ref_pos_m/chord_dev_m must have N = {n} and N+1 values, got '
+                             f'{ref.shape} and {dev.shape}')
+        room = d - np.maximum(dev[:-1], dev[1:])
+        np.subtract(ref, room, out=pos_lo)
+        np.add(ref, room, out=pos_hi)
+    else:
+        # the four bounds of (25f-25i) at instant k+i use periods k+i (index i-1) and k+i+1
+        # (i); max/min over all four (not only ref_max/ref_min) keeps the merge exact
+        upper = np.maximum(rmax, rmin)
+        lower = np.minimum(rmax, rmin)
+        np.maximum(upper[:-1], upper[1:], out=pos_lo)
+        np.minimum(lower[:-1], lower[1:], out=pos_hi)
+        pos_lo -= d
+        pos_hi += d
     np.maximum(pos_lo, -axis.stroke_m, out=pos_lo)        # (25e) stroke
     np.minimum(pos_hi, axis.stroke_m, out=pos_hi)
     theta[2 + 3 * n:2 + 4 * n] = -axis.v_max_mps            # (25e) speed

@@ -19,6 +19,11 @@ float64[] ref_max_x_m           # ref_max(k+1 .. k+N+1), x axis (eq. 18) [m]
 float64[] ref_min_x_m           # ref_min(k+1 .. k+N+1), x axis [m]
 float64[] ref_max_y_m           # ref_max(k+1 .. k+N+1), y axis [m]
 float64[] ref_min_y_m           # ref_min(k+1 .. k+N+1), y axis [m]
+# Chord form of the stroke rows 25f-25i (issue 13.1; empty: the rows use ref_max/ref_min)
+float64[] ref_x_m               # ref at the instants (k+1 .. k+N) Ts, x axis [m]
+float64[] ref_y_m               # ref at the instants (k+1 .. k+N) Ts, y axis [m]
+float64[] chord_dev_x_m         # w(k+1 .. k+N+1): largest |ref - its chord| per period, x [m]
+float64[] chord_dev_y_m         # w(k+1 .. k+N+1), y axis [m]
 
 float64[2] terminal_x           # x_bar_s(k+N), x axis: (position [m], velocity [m/s])
 float64[2] terminal_y           # x_bar_s(k+N), y axis: (position [m], velocity [m/s])

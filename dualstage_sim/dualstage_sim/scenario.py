@@ -37,12 +37,12 @@ class Scenario:
         """
         for name in ('x', 'y'):
             fine = self.plant.fine[self.plant.axis_index(name)]
-            d = fine.stroke_m - self.plant.intersample_margin_m(name)
+            d = self.plant.stroke_bound_m(name)
             if not self.governor.delta_pos_m < d:
                 raise ParamError(
                     f'{self.source}: governor.delta_pos_m ({self.governor.delta_pos_m}) must be '
                     f'below fine.{name}.stroke_m ({fine.stroke_m}) minus the inter-sample '
-                    f'margin (d = {d:.6g} m, eq. 19)')
+                    f'margins (d = {d:.6g} m, eq. 19)')
 
     @staticmethod
     def keys() -> list[str]:
