@@ -1,4 +1,4 @@
-"""Tests of Prop. 1 (exact per-vertex reachability), the box limits (5a) and eq. 19."""
+"""Tests of Prop. 1 (exact per-vertex reachability), the box limits (5a) and eq. 19 (chord)."""
 
 import itertools
 
@@ -11,8 +11,9 @@ from scipy.optimize import linprog
 from budget import examples
 from dualstage_common.plant_config import PlantConfig
 from dualstage_governor.feasibility import (AxisFeasibilityModel, box_within_limits,
-                                            ChainChecker, intersample_margins, reachable,
-                                            vertex_input_intervals, Violation)
+                                            ChainChecker, chord_deviation_m, chord_margins,
+                                            reachable, ROW_WIDTH, vertex_input_intervals,
+                                            Violation)
 
 PLANT = PlantConfig.from_params({})
 DP, DV = 0.003, 0.05
@@ -32,7 +33,8 @@ def test_model_is_the_zoh_of_eq_3_with_the_tightened_stroke(model):
     c = PLANT.coarse.x
     assert model.u_max_nm == c.u_max_nm and model.stroke_m == c.stroke_m
     assert model.stroke_bound_m == pytest.approx(
-        PLANT.fine.x.stroke_m - c.accel_bound_mps2 * PLANT.timing.ts_s ** 2 / 8)
+        PLANT.fine.x.stroke_m - c.accel_bound_mps2 * PLANT.timing.ts_s ** 2 / 8
+        - PLANT.fine.x.a_max_mps2 * PLANT.timing.tf_s ** 2 / 8)
     assert model.a[0, 0] == pytest.approx(1.0) and model.a[1, 0] == 0.0
     assert model.b[0] > 0 and model.b[1] > 0
 
@@ -82,10 +84,10 @@ def test_vertex_intervals_by_hand_at_rest(model):
         assert hi[i] == pytest.approx(want_hi, rel=1e-12)
 
 
-def lp_reachable(model, x_prev, x_next):
+def lp_reachable(model, x_prev, x_next, dv_prev=DV, dv_next=DV):
     """Return True if every vertex has an admissible u into the next box (an LP each)."""
-    half = np.array([DP, DV])
-    for v in model.vertices(x_prev):
+    half = np.array([DP, dv_next])
+    for v in model.vertices(x_prev, dv_prev):
         free = model.a @ v
         a_ub = np.concatenate([model.b, -model.b])[:, None]
         b_ub = np.concatenate([x_next + half - free, -(x_next - half - free)])
@@ -113,47 +115,62 @@ def test_box_limits(model):
     assert not box_within_limits(model, np.array([0.0, -(0.95 - DV) - 1e-6]))
 
 
-# The eight inequalities of eq. 19 with the +-delta_pos tightening, in the order of
-# intersample_margins: (ys, R, sign) for ys in (prev, next), R in (max, min), sign in (+, -).
-INEQUALITIES = list(itertools.product(('prev', 'next'), ('max', 'min'), (1.0, -1.0)))
+@settings(derandomize=True, max_examples=examples(120, 20), deadline=None)
+@given(p=st.floats(-0.2, 0.2), v=st.floats(-0.5, 0.5), u=st.floats(-0.6, 0.6),
+       ep=st.floats(-2e-5, 2e-5), ev=st.floats(-2e-3, 2e-3), dv0=st.floats(0.01, 0.15),
+       dv1=st.floats(0.01, 0.15))
+def test_boxes_of_different_sizes_agree_with_linear_programming(model, p, v, u, ep, ev, dv0,
+                                                                dv1):
+    x = np.array([p, v])
+    nxt = follow(model, x, u) + np.array([ep, ev])
+    lo, hi = vertex_input_intervals(model, x, nxt, dv0, dv1)
+    assume(np.all(np.abs(hi - lo) > 1e-9))
+    assert reachable(model, x, nxt, dv0, dv1) == lp_reachable(model, x, nxt, dv0, dv1)
 
 
-@pytest.mark.parametrize('index', range(8))
-def test_each_inequality_of_eq_19_can_fail(index):
-    which_ys, which_r, sign = INEQUALITIES[index]
-    d, dp = 0.01, DP
-    # Put R so that |R - (ys + sign dp)| = d + 0.5 mm: this inequality fails by 0.5 mm.
-    r = -sign * (d - dp + 5e-4)
-    ys = {'prev': 0.0, 'next': 0.0}
-    other = 'next' if which_ys == 'prev' else 'prev'
-    ys[other] = r                                    # the other sample sits on R: no harm
-    r_max, r_min = (r, min(r, 0.0)) if which_r == 'max' else (max(r, 0.0), r)
-    margins = intersample_margins(r_max, r_min, ys['prev'], ys['next'], dp, d)
-    assert margins[index] == pytest.approx(-5e-4, abs=1e-15)
-    # The same inequality with the other sign of delta_pos holds by 2 dp - 0.5 mm.
-    assert margins[index ^ 1] == pytest.approx(d - abs(d - 2 * dp + 5e-4), abs=1e-15)
+def test_a_box_grows_more_easily_than_it_shrinks(model):
+    # From rest, a larger next box is easier to hit: growing is free, shrinking costs torque.
+    x = np.zeros(2)
+    assert reachable(model, x, x, DV, 3 * DV)
+    assert not reachable(model, x, x, 3 * DV, DV / 3)
 
 
-def test_eq_19_holds_inside_the_tightened_stroke():
-    margins = intersample_margins(0.004, -0.002, 0.0005, 0.001, DP, 0.01)
-    np.testing.assert_allclose(margins, [
-        0.01 - abs(0.004 - 0.0035), 0.01 - abs(0.004 + 0.0025),
-        0.01 - abs(-0.002 - 0.0035), 0.01 - abs(-0.002 + 0.0025),
-        0.01 - abs(0.004 - 0.004), 0.01 - abs(0.004 + 0.002),
-        0.01 - abs(-0.002 - 0.004), 0.01 - abs(-0.002 + 0.002)], atol=1e-15)
-    assert np.all(margins >= 0)
+def test_chord_deviation_by_hand():
+    # period of 4 samples from 0 to 4 (end): a ramp is on its chord, a bump is not
+    ramp = np.array([[0.0, 1.0, 2.0, 3.0]])
+    assert chord_deviation_m(ramp, np.array([4.0])) == pytest.approx([0.0], abs=1e-15)
+    bump = np.array([[0.0, 1.5, 2.0, 3.0], [1.0, 1.0, 0.2, 1.0]])
+    np.testing.assert_allclose(chord_deviation_m(bump, np.array([4.0, 1.0])), [0.5, 0.8])
+
+
+def test_chord_margins_by_hand():
+    m = chord_margins(0.004, -0.002, 0.0005, 0.001, 0.001, DP, 0.01)
+    np.testing.assert_allclose(m, [0.01 - (0.0035 + DP + 0.001),
+                                   0.01 - (0.003 + DP + 0.001)], atol=1e-15)
+    # each end can fail on its own
+    assert chord_margins(0.009, 0.0, 0.0, 0.0, 0.0, DP, 0.01)[0] < 0
+    assert chord_margins(0.0, 0.009, 0.0, 0.0, 0.0, DP, 0.01)[1] < 0
+    assert np.all(chord_margins(0.0, 0.0, 0.0, 0.0, 0.01 - DP, DP, 0.01) == 0.0)
+
+
+def blank_rows(n, dv=DV):
+    """Return n chain rows at rest at the origin with boxes of delta_vel dv."""
+    rows = np.zeros((n, ROW_WIDTH))
+    rows[:, 12:14] = dv
+    return rows
 
 
 def per_step_ok(models, rows):
-    """Check a chain step by step with the per-vertex functions and eq. 19 margins."""
+    """Check a chain step by step with the per-vertex functions and the chord margins."""
     for r0, r1 in zip(rows[:-1], rows[1:]):
         for ax, m in enumerate(models):
             x0 = np.array([r0[ax], r0[2 + ax]])
             x1 = np.array([r1[ax], r1[2 + ax]])
-            if not (reachable(m, x0, x1) and box_within_limits(m, x1)):
+            if not (reachable(m, x0, x1, r0[12 + ax], r1[12 + ax])
+                    and box_within_limits(m, x1, r1[12 + ax])):
                 return False
-            if np.any(intersample_margins(r1[4 + ax], r1[6 + ax], x0[0], x1[0],
-                                          m.delta_pos_m, m.stroke_bound_m) < 0):
+            if np.any(chord_margins(r0[8 + ax], r1[8 + ax], x0[0], x1[0], r1[10 + ax],
+                                    m.delta_pos_m, m.stroke_bound_m) < 0):
                 return False
     return True
 
@@ -165,11 +182,12 @@ def chain_margin(models, rows):
         for ax, m in enumerate(models):
             x0 = np.array([r0[ax], r0[2 + ax]])
             x1 = np.array([r1[ax], r1[2 + ax]])
-            lo, hi = vertex_input_intervals(m, x0, x1)
+            lo, hi = vertex_input_intervals(m, x0, x1, r0[12 + ax], r1[12 + ax])
             out.append(np.min(np.abs(hi - lo)) * m.b[0])
-            out += list(np.abs(intersample_margins(r1[4 + ax], r1[6 + ax], x0[0], x1[0],
-                                                   m.delta_pos_m, m.stroke_bound_m)))
+            out += list(np.abs(chord_margins(r0[8 + ax], r1[8 + ax], x0[0], x1[0],
+                                             r1[10 + ax], m.delta_pos_m, m.stroke_bound_m)))
             out.append(abs(abs(x1[0]) + m.delta_pos_m - m.stroke_m))
+            out.append(abs(abs(x1[1]) + r1[12 + ax] - m.v_max_mps))
     return min(out)
 
 
@@ -183,9 +201,11 @@ def test_chain_checker_agrees_with_the_per_vertex_test(data):
                                                    data.draw(st.floats(0.01, 0.1)))
                    for a in ('x', 'y'))
     n = data.draw(st.integers(1, 3))
-    rows = np.zeros((n + 1, 8))
+    rows = np.zeros((n + 1, ROW_WIDTH))
     rows[0, :4] = [data.draw(st.floats(-0.2, 0.2)) for _ in range(2)] + \
         [data.draw(st.floats(-0.3, 0.3)) for _ in range(2)]
+    rows[:, 12:14] = [[m.delta_vel_mps * data.draw(st.floats(0.5, 2.0)) for m in models]
+                      for _ in range(n + 1)]
     for i in range(1, n + 1):
         for ax, m in enumerate(models):
             x = follow(m, rows[i - 1, [ax, 2 + ax]], data.draw(st.floats(-0.4, 0.4)))
@@ -195,9 +215,9 @@ def test_chain_checker_agrees_with_the_per_vertex_test(data):
             x += [data.draw(st.floats(-0.8, 0.8)) * slack,
                   data.draw(st.floats(-0.8, 0.8)) * slack * m.b[1] / m.b[0]]
             rows[i, ax], rows[i, 2 + ax] = x
-            centre = 0.5 * (rows[i - 1, ax] + rows[i, ax])
-            hi = centre + data.draw(st.floats(0.0, 0.007))
-            rows[i, 4 + ax], rows[i, 6 + ax] = hi, hi - data.draw(st.floats(0.0, 0.007))
+            rows[i, 8 + ax] = x[0] + data.draw(st.floats(-0.009, 0.009))
+            rows[i, 10 + ax] = data.draw(st.floats(0.0, 0.004))
+    rows[0, 8:10] = rows[0, 0:2] + [data.draw(st.floats(-0.009, 0.009)) for _ in range(2)]
     checker = ChainChecker(models)
     assume(chain_margin(models, rows) > 1e-10)
     assert checker.feasible(rows) == per_step_ok(models, rows)
@@ -206,13 +226,22 @@ def test_chain_checker_agrees_with_the_per_vertex_test(data):
 def test_chain_checker_names_the_first_failure(model):
     models = (model, AxisFeasibilityModel.from_plant(PLANT, 'y', DP, DV))
     checker = ChainChecker(models)
-    rows = np.zeros((4, 8))
+    rows = blank_rows(4)
     assert checker.first_violation(rows) is None                # at rest everything holds
-    # ref_min(2) of y 0.1 mm beyond what eq. 19 allows around ys_bar = 0: |R| + dp <= d.
+    # ref(2) of y 0.1 mm beyond what eq. 19 allows around ys_bar = 0: |ref| + dp <= d; it is
+    # the end of period 2 and the start of period 3.
     bad = rows.copy()
-    bad[2, 6 + 1] = -(models[1].stroke_bound_m - DP) - 1e-4
-    assert checker.first_violation(bad) == (2, 1, Violation.REF_MIN)
-    bad[2, 6 + 1] += 2e-4                                       # 0.1 mm inside: holds
+    bad[2, 8 + 1] = -(models[1].stroke_bound_m - DP) - 1e-4
+    assert checker.first_violation(bad) == (2, 1, Violation.REF_END)
+    bad[2, 8 + 1] += 2e-4                                       # 0.1 mm inside: holds
+    assert checker.first_violation(bad) is None
+    # the chord deviation of period 3 eats the room at both of its ends: its start first
+    bad[3, 10 + 1] = 1.5e-4
+    assert checker.first_violation(bad) == (3, 1, Violation.REF_START)
+    bad = rows.copy()
+    bad[3, 10] = models[0].stroke_bound_m - DP + 1e-9           # at ref = ys_bar: w alone
+    assert checker.first_violation(bad) == (3, 0, Violation.REF_START)
+    bad[3, 10] -= 2e-9
     assert checker.first_violation(bad) is None
     # A position jump of the box at rest: the tightest vertex (-dp, -dv) of box(m-1) can
     # reach box(m) = box(jump, 0) iff jump <= dv (B_pos (1 + A_vel,vel) / B_vel - A_pos,vel)
@@ -223,9 +252,12 @@ def test_chain_checker_names_the_first_failure(model):
     for factor, want in ((0.5, None), (1.5, (3, 0, Violation.REACH))):
         bad = rows.copy()
         bad[3, 0] = factor * slack                              # x jumps at step 3
-        bad[3, 4:8] = factor * slack                            # ref there too: eq. 19 holds
+        bad[3, 8] = factor * slack                              # ref there too: eq. 19 holds
         assert checker.first_violation(bad) == want
         assert reachable(model, np.zeros(2), bad[3, [0, 2]]) == (want is None)
     bad = rows.copy()
     bad[1, 2] = 0.95                                            # x box faster than v_max
+    assert checker.first_violation(bad)[2] in (Violation.REACH, Violation.SPEED)
+    bad = rows.copy()
+    bad[1, 2], bad[1:, 12] = 0.9, 0.06                          # box edge past v_max
     assert checker.first_violation(bad)[2] in (Violation.REACH, Violation.SPEED)

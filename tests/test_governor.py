@@ -31,11 +31,19 @@ def grid(cols, rows, dx=0.03, dy=0.01):
     return Pattern.from_points(pts)
 
 
+class Steps(list):
+    """The CoarseSteps of a run, with the box sizes the constructor committed (steps 0..N)."""
+
+    initial_dv = None
+
+
 def run(plant, cfg, pattern, max_steps=3000):
     """Step until FINISHED (plus enough steps to verify the last horizon) or STALLED."""
     gov = Governor(plant, cfg, pattern)
     extra = plant.timing.horizon_n + math.ceil(cfg.n_fir / plant.timing.nf) + 2
-    steps, end = [], None
+    steps, end = Steps(), None
+    # delta_vel of boxes 0..N (committed before step 0; later ones come with each horizon)
+    steps.initial_dv = gov._boxes.view(0, plant.timing.horizon_n + 1)[:, 12:14].copy()
     while len(steps) < max_steps:
         s = gov.step()
         steps.append(s)
@@ -58,7 +66,7 @@ def recheck(plant, cfg, pattern, steps):
 
     Independent of the governor's code path: the FIR, the bounds and eq. 19 are recomputed
     here from their definitions; Prop. 1 uses the per-vertex intervals (the governor uses
-    the reduced three-interval form).
+    the reduced one-sided rows, with the box sizes it published).
     """
     nf, n = plant.timing.nf, plant.timing.horizon_n
     ts, tf, n_fir = plant.timing.ts_s, plant.timing.tf_s, cfg.n_fir
@@ -86,6 +94,23 @@ def recheck(plant, cfg, pattern, steps):
                      for m in range(1, m_ver + 1)])
     bmin = np.array([pad[(m - 1) * nf + n_fir + nf:m * nf + n_fir + nf + 1].min(axis=0)
                      for m in range(1, m_ver + 1)])
+    # chord form (issue 13.1): ref at the instants m Ts, w(m) = max |ref - chord| of period m
+    r_at = np.array([pad[m * nf + n_fir + nf] for m in range(m_ver + 1)])
+    frac = np.arange(nf + 1)[:, None] / nf
+    w = np.array([np.abs(pad[(m - 1) * nf + n_fir + nf:m * nf + n_fir + nf + 1]
+                         - (r_at[m - 1] + (r_at[m] - r_at[m - 1]) * frac)).max(axis=0)
+                  for m in range(1, m_ver + 1)])
+    # box sizes: box(k+N) is published with step k; boxes 0..N-1 were committed before
+    # step 0 (run() keeps them; other callers: the configured delta_vel)
+    dv = np.full((m_ver + 1, 2), cfg.delta_vel_mps)
+    first = getattr(steps, 'initial_dv', None)
+    if first is not None:
+        dv[:min(len(first), m_ver + 1)] = first[:m_ver + 1]
+    for s in steps:
+        if s.k + n <= m_ver:
+            dv[s.k + n] = [s.horizon[ax].delta_vel_mps for ax in range(2)]
+    assert np.all(dv >= cfg.delta_vel_mps - 1e-15)
+    assert np.all(dv <= max(cfg.delta_vel_mps, cfg.delta_vel_max_mps) + 1e-15)
     # The published horizons agree with each other and with the re-computation.
     for s in steps:
         k = s.k
@@ -100,6 +125,9 @@ def recheck(plant, cfg, pattern, steps):
                     assert abs(h.ys_bar_m[idx] - ys[m, ax]) <= ROUNDING_M
                 assert abs(h.ref_max_m[idx] - bmax[m - 1, ax]) <= ROUNDING_M
                 assert abs(h.ref_min_m[idx] - bmin[m - 1, ax]) <= ROUNDING_M
+                assert abs(h.chord_dev_m[idx] - w[m - 1, ax]) <= ROUNDING_M
+                if idx < n:
+                    assert h.ref_pos_m[idx] == r_at[m, ax]
             if k + n <= m_ver:
                 assert abs(h.terminal[0] - ys[k + n, ax]) <= ROUNDING_M
                 assert abs(h.terminal[1] - vb[k + n, ax]) <= ROUNDING_M
@@ -110,18 +138,18 @@ def recheck(plant, cfg, pattern, steps):
     for ax, name in enumerate(('x', 'y')):
         model = AxisFeasibilityModel.from_plant(plant, name, cfg.delta_pos_m, cfg.delta_vel_mps)
         c, f = plant.coarse[ax], plant.fine[ax]
-        d = f.stroke_m - c.accel_bound_mps2 * ts ** 2 / 8            # tightened stroke
+        d = (f.stroke_m - c.accel_bound_mps2 * ts ** 2 / 8
+             - f.a_max_mps2 * tf ** 2 / 8)                           # tightened stroke
         for m in range(1, m_ver + 1):
             lo, hi = vertex_input_intervals(model, np.array([ys[m - 1, ax], vb[m - 1, ax]]),
-                                            np.array([ys[m, ax], vb[m, ax]]))
+                                            np.array([ys[m, ax], vb[m, ax]]),
+                                            dv[m - 1, ax], dv[m, ax])
             assert np.all(lo <= hi + ROUNDING_NM), f'Prop. 1 fails at step {m}, axis {name}'
         assert np.all(np.abs(ys[1:, ax]) + cfg.delta_pos_m <= c.stroke_m + ROUNDING_M)
-        assert np.all(np.abs(vb[1:, ax]) + cfg.delta_vel_mps <= c.v_max_mps + ROUNDING_M)
-        for y in (ys[:-1, ax], ys[1:, ax]):
-            for r in (bmax[:, ax], bmin[:, ax]):
-                for sign in (1.0, -1.0):
-                    assert np.all(np.abs(r - (y + sign * cfg.delta_pos_m)) <= d + ROUNDING_M), \
-                        f'eq. 19 fails on axis {name}'
+        assert np.all(np.abs(vb[1:, ax]) + dv[1:, ax] <= c.v_max_mps + ROUNDING_M)
+        for y, r in ((ys[:-1, ax], r_at[:-1, ax]), (ys[1:, ax], r_at[1:, ax])):
+            assert np.all(np.abs(r - y) + cfg.delta_pos_m + w[:, ax] <= d + ROUNDING_M), \
+                f'eq. 19 (chord form) fails on axis {name}'
     # ref stays within the ref limits, so ref - y_s within the fine limits; no jumps.
     v_ref = np.array([plant.ref_v_max_mps(a) for a in ('x', 'y')])
     a_ref = np.array([plant.ref_a_max_mps2(a) for a in ('x', 'y')])
@@ -180,11 +208,18 @@ def test_grid_is_finished_feasibly_and_in_order():
     np.testing.assert_allclose(h.y.ys_bar_m, pattern.targets_m[-1, 1], atol=ROUNDING_M)
     assert h.x.terminal[1] == 0.0 and h.y.terminal[1] == 0.0
     assert all(s.finished for s in steps[steps.index(finish):])
-    # Slowdowns happened (the fine stroke and Prop. 1 bind) and are reported. With the
-    # default cruise cap they all fall into the N steps the constructor commits (reported
-    # with step 0); the previous bisect settings (no cap, no alignment, growth 1.4, tolerance
-    # 0.1) slow down later too, so that SLOWED statuses are checked as well.
-    assert any(e.kind == EventKind.SLOWDOWN for s in steps for e in s.events)
+    # With the default cruise cap and the per-step box sizing (issue 13.2) nothing binds
+    # here: no slowdown, and some boxes grew. The fixed box of the paper binds (Prop. 1)
+    # and its slowdowns are reported; the previous bisect settings (no cap, no alignment,
+    # growth 1.4, tolerance 0.1) slow down later too, so that SLOWED statuses are checked.
+    assert not any(e.kind == EventKind.SLOWDOWN for s in steps for e in s.events)
+    assert max(s.horizon.x.delta_vel_mps for s in steps) > cfg.delta_vel_mps
+    fixed = GovernorConfig(delta_vel_max_mps=0.0)
+    gov_f, steps_f = run(PLANT, fixed, pattern)
+    assert gov_f.finished
+    recheck(PLANT, fixed, pattern, steps_f)
+    assert any(e.kind == EventKind.SLOWDOWN for s in steps_f for e in s.events)
+    assert all(s.horizon.x.delta_vel_mps == fixed.delta_vel_mps for s in steps_f)
     before = GovernorConfig(cruise_cap_factor=0.0, align_arrivals=False, scale_growth=1.4,
                             scale_rel_tol=0.1)
     gov_b, steps_b = run(PLANT, before, pattern)
@@ -209,8 +244,7 @@ def test_ours_caps_the_cruise_at_eq_19_and_arrives_on_ticks():
     recheck(PLANT, cfg, pattern, steps)
     assert reached_targets(PLANT, pattern, steps) == [0, 1, 2, 3]
     tf, ts = PLANT.timing.tf_s, PLANT.timing.ts_s
-    cap = np.array([PLANT.fine[a].stroke_m - PLANT.intersample_margin_m(n) - cfg.delta_pos_m
-                    for a, n in ((0, 'x'), (1, 'y'))]) / ts
+    cap = np.array([PLANT.stroke_bound_m(n) - cfg.delta_pos_m for n in ('x', 'y')]) / ts
     np.testing.assert_allclose(gov.cruise_cap_mps(), cap, rtol=1e-12)
     vel = np.concatenate([s.ref_vel_mps for s in steps])
     assert np.all(np.abs(vel) <= cap * (1 + 1e-9))
@@ -384,8 +418,7 @@ def scenarios(draw):
         flat[f'coarse.{ax}.inertia_kg'] = draw(st.floats(20.0, 45.0))
         flat[f'coarse.{ax}.damping_nspm'] = draw(st.floats(20.0, 300.0))
     plant = PlantConfig.from_params(flat)
-    d = min(plant.fine[a].stroke_m - plant.intersample_margin_m(n) for a, n in
-            ((0, 'x'), (1, 'y')))
+    d = min(plant.stroke_bound_m(n) for n in ('x', 'y'))
     delta_pos_m = draw(st.floats(0.0005, 0.5 * d))
     delta_vel_mps = draw(st.floats(0.02, 0.06))
     max_slowdown_iters = 45

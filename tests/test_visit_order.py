@@ -30,7 +30,7 @@ targets_strategy = st.integers(3, 30).flatmap(lambda n: st.lists(
 # ----------------------------------------------------------------------- move time model
 
 def test_model_from_default_plant():
-    d = PLANT.fine.x.stroke_m - PLANT.intersample_margin_m('x')
+    d = PLANT.stroke_bound_m('x')
     w = d - OPTIMIZED.delta_pos_m
     assert MODEL.field_m == pytest.approx((w, w))
     assert MODEL.fine_v_mps[0] == pytest.approx(PLANT.ref_v_max_mps('x'))
