@@ -91,6 +91,55 @@ def test_merged_interval_is_exactly_the_rows_of_25(seed, n, d_m, spread_m, swap,
                 assert merged == rows_25_hold(AXIS, h, i, y, v), (i, y, v)
 
 
+def rows_chord_hold(axis, horizon, i, y_m, v_mps):
+    """Return True if y, v at instant k+i satisfy (25e), the chord rows and (25j), unmerged."""
+    n = horizon.horizon_n
+    room = horizon.stroke_bound_m - max(horizon.chord_dev_m[i - 1], horizon.chord_dev_m[i])
+    ok = abs(y_m) <= axis.stroke_m and abs(v_mps) <= axis.v_max_mps          # (25e)
+    ok = ok and abs(y_m - horizon.ref_pos_m[i - 1]) <= room                   # chord rows
+    if i == n:                                                                # (25j)
+        ok = ok and abs(y_m - horizon.terminal[0]) <= horizon.delta_pos_m
+        ok = ok and abs(v_mps - horizon.terminal[1]) <= horizon.delta_vel_mps
+    return ok
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2 ** 32 - 1), n=st.integers(1, 6), d_m=st.floats(0.001, 0.02),
+       w_m=st.floats(0.0, 0.01))
+def test_chord_rows_merge_exactly(seed, n, d_m, w_m):
+    rng = np.random.default_rng(seed)
+    h = random_horizon(rng, n, 0.004, d_m)
+    h = dataclasses.replace(h, ref_pos_m=h.ys_bar_m + rng.uniform(-0.004, 0.004, n),
+                            chord_dev_m=rng.uniform(0.0, w_m, n + 1))
+    assert h.chord_form
+    p = merge_bounds(AXIS, h, np.zeros(2))
+    room = d_m - np.maximum(h.chord_dev_m[:-1], h.chord_dev_m[1:])
+    for i in range(1, n + 1):
+        lo_y, hi_y = p.pos_lo_m[i - 1], p.pos_hi_m[i - 1]
+        lo_v, hi_v = p.vel_lo_mps[i - 1], p.vel_hi_mps[i - 1]
+        r = h.ref_pos_m[i - 1]
+        ys = [r - room[i - 1], r + room[i - 1], h.terminal[0] + h.delta_pos_m,
+              h.terminal[0] - h.delta_pos_m]
+        ys = [y + e for y in ys for e in (-1e-12, 1e-12)] + list(rng.uniform(-0.3, 0.3, 20))
+        vs = [h.terminal[1] + h.delta_vel_mps, h.terminal[1] - h.delta_vel_mps]
+        vs = [v + e for v in vs for e in (-1e-12, 1e-12)] + list(rng.uniform(-1, 1, 6))
+        for y in ys:
+            for v in vs:
+                merged = lo_y <= y <= hi_y and lo_v <= v <= hi_v
+                assert merged == rows_chord_hold(AXIS, h, i, y, v), (i, y, v)
+    # the chord rows ignore ref_max/ref_min: moving them changes nothing
+    q = merge_bounds(AXIS, dataclasses.replace(h, ref_max_m=h.ref_max_m + 1.0), np.zeros(2))
+    np.testing.assert_array_equal(p.theta, q.theta)
+
+
+def test_chord_rows_need_matching_lengths():
+    rng = np.random.default_rng(3)
+    h = random_horizon(rng, 4)
+    bad = dataclasses.replace(h, ref_pos_m=np.zeros(4), chord_dev_m=np.zeros(4))
+    with pytest.raises(ValueError, match='chord_dev_m'):
+        merge_bounds(AXIS, bad, np.zeros(2))
+
+
 def test_empty_interval_is_detected():
     rng = np.random.default_rng(1)
     h = random_horizon(rng, 5, spread_m=0.001, d_m=0.008)
