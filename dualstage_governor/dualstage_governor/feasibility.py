@@ -186,7 +186,8 @@ class ChainChecker:
     x, y [m/s] of x_bar(m), ref_max x, y and ref_min x, y of period m [m] (not checked), ref
     x, y at the instant m Ts [m], the chord deviation w x, y of period m [m] (unused in the
     first row) and the velocity half-width delta_vel x, y of box(m) [m/s]. Every condition is
-    a linear function of two consecutive rows kept inside an interval (or one-sided), so the whole chain is two small matrix products and two comparisons.
+    a linear function of two consecutive rows kept inside an interval (or one-sided), so the
+    whole chain is two small matrix products and two comparisons.
 
     Prop. 1 is reduced, exactly, from four vertex intervals to six one-sided rows per step and
     axis on r = x_bar(m) - A x_bar(m-1): with rp = r_pos / B_pos and rv = r_vel / B_vel, every
