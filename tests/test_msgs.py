@@ -153,3 +153,30 @@ def test_publish_subscribe_in_one_executor(ros_test_environment):
         listener.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_coarse_reference_carries_the_chord_form_both_ways():
+    # issue 13.1: ref(k+1..k+N) and w(k+1..k+N+1) travel with the horizon; an empty field (a
+    # recording made before) gives a horizon without them (the MPC's per-period rows)
+    from builtin_interfaces.msg import Time
+    from dualstage_common.pattern import Pattern
+    from dualstage_common.plant_config import PlantConfig
+    from dualstage_common.ros_convert import coarse_horizon_of, coarse_reference_msg
+    from dualstage_governor.config import GovernorConfig
+    from dualstage_governor.governor import Governor
+    gov = Governor(PlantConfig.from_params({}), GovernorConfig(),
+                   Pattern.from_points([(0.0, 0.0), (0.03, 0.01), (0.06, 0.0)]))
+    for _ in range(12):
+        step = gov.step()
+    msg = coarse_reference_msg(step, Time())
+    back = coarse_horizon_of(msg)
+    for ax in range(2):
+        h, b = step.horizon[ax], back[ax]
+        assert h.chord_form and b.chord_form
+        np.testing.assert_array_equal(b.ref_pos_m, h.ref_pos_m)
+        np.testing.assert_array_equal(b.chord_dev_m, h.chord_dev_m)
+        assert b.delta_vel_mps == h.delta_vel_mps
+    assert np.any(step.horizon.x.chord_dev_m > 0.0)        # the reference curves somewhere
+    for name in ('ref_x_m', 'ref_y_m', 'chord_dev_x_m', 'chord_dev_y_m'):
+        setattr(msg, name, [])
+    assert not any(h.chord_form for h in coarse_horizon_of(msg))
