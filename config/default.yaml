@@ -55,11 +55,11 @@
                            #     windows jerk ys_bar beyond Prop. 1's slack, long ones lag).
       delta_pos_m: 0.003   # [m] delta_pos of the terminal box (14): the paper's value.
       delta_vel_mps: 0.05  # [m/s] delta_vel of the terminal box (14): the paper's value.
-      delta_vel_max_mps: 0.1  # [m/s] per-step box sizing (issue 13.2): a box's delta_vel may
-                              #     grow x1.5 per step up to this when Prop. 1 fails, and
-                              #     shrinks back to delta_vel. grid.csv: fixed 0.05 11.04 s
-                              #     (36 slowdowns), per-step 10.73 s (0 slowdowns); a fixed
-                              #     0.1 binds the torque instead (11.25 s). 0: fixed box.
+      delta_vel_max_factor: 2.0  # [-] per-step box sizing (issue 13.2): a box's delta_vel
+                                 #     may grow x1.5 per step up to 2 delta_vel when Prop. 1
+                                 #     fails, and shrinks back. grid.csv: fixed 0.05 11.04 s
+                                 #     (36 slowdowns), per-step 10.73 s (0); a fixed 0.1
+                                 #     binds the torque instead (11.25 s). 1: fixed box.
       slowdown_factor: 0.9 # [-] sigma_sd of Algorithm 1: the paper's value.
       max_slowdown_iters: 60      # [-] bound on slowdown evaluations per step: 0.9^60 = 0.2 %
                                   #     of full speed is the slowest scale tried.

@@ -110,7 +110,7 @@ def recheck(plant, cfg, pattern, steps):
         if s.k + n <= m_ver:
             dv[s.k + n] = [s.horizon[ax].delta_vel_mps for ax in range(2)]
     assert np.all(dv >= cfg.delta_vel_mps - 1e-15)
-    assert np.all(dv <= max(cfg.delta_vel_mps, cfg.delta_vel_max_mps) + 1e-15)
+    assert np.all(dv <= cfg.delta_vel_top_mps + 1e-15)
     # The published horizons agree with each other and with the re-computation.
     for s in steps:
         k = s.k
@@ -214,7 +214,7 @@ def test_grid_is_finished_feasibly_and_in_order():
     # growth 1.4, tolerance 0.1) slow down later too, so that SLOWED statuses are checked.
     assert not any(e.kind == EventKind.SLOWDOWN for s in steps for e in s.events)
     assert max(s.horizon.x.delta_vel_mps for s in steps) > cfg.delta_vel_mps
-    fixed = GovernorConfig(delta_vel_max_mps=0.0)
+    fixed = GovernorConfig(delta_vel_max_factor=1.0)
     gov_f, steps_f = run(PLANT, fixed, pattern)
     assert gov_f.finished
     recheck(PLANT, fixed, pattern, steps_f)

@@ -82,11 +82,11 @@ class GovernorConfig(ParamGroup):
     delta_vel_mps: float = param_field(0.05, 'delta_vel: terminal box half width in velocity '
                                        '(eq. 14) [m/s] (paper: 0.05)', lb=0.0, lb_open=True,
                                        ub=10.0)
-    delta_vel_max_mps: float = param_field(
-        0.1, 'per-step sizing of the terminal box (issue 13.2): delta_vel of each committed '
-        'box may grow (x1.5 per step) up to this [m/s] when a candidate fails Prop. 1 with the '
-        'previous size, and shrinks back toward delta_vel; every size is checked exactly; '
-        'at or below delta_vel (0): the fixed box of delta_vel', lb=0.0, ub=10.0)
+    delta_vel_max_factor: float = param_field(
+        2.0, 'per-step sizing of the terminal box (issue 13.2): delta_vel of each committed '
+        'box may grow (x1.5 per step) up to this factor x delta_vel [-] when a candidate '
+        'fails Prop. 1 with the previous size, and shrinks back toward delta_vel; every size '
+        'is checked exactly; 1: the fixed box of delta_vel', lb=1.0, ub=100.0)
     slowdown_factor: float = param_field(0.9, 'sigma_sd: slowdown factor of Algorithm 1 '
                                          '(paper: 0.9), 0 < sigma < 1', lb=0.0, lb_open=True,
                                          ub=1.0)
@@ -134,7 +134,7 @@ class GovernorConfig(ParamGroup):
     @property
     def delta_vel_top_mps(self) -> float:
         """Return the largest delta_vel a terminal box may take [m/s] (per-step sizing)."""
-        return max(self.delta_vel_mps, self.delta_vel_max_mps)
+        return self.delta_vel_mps * self.delta_vel_max_factor
 
     @property
     def min_speed_scale(self) -> float:
