@@ -6,8 +6,8 @@ as in bench/sweep.py, delta_pos and delta_vel drawn) and a pattern of one of the
 families, runs the offline closed loop and checks, on the plants' own trajectory:
 - the proof's first step: |y_s(j) - ref(j)| <= d - max(w(j), w(j+1)) at every coarse sample;
 - |ref - y_s| <= d_max,f at every fine tick and between ticks (ref straight between its
-  samples, y_s with the plant's own acceleration inside the tick: the error leaves the larger
-  end by at most max |y_s''| Tf^2 / 8);
+  samples, y_s with the plant's own acceleration inside the tick, exact at both ends under the
+  held torque: the error leaves the larger end by at most max |y_s''| Tf^2 / 8);
 - every plant-measured limit ratio <= 1, no infeasible MPC step, every target reached.
 A drawn machine or pattern the project refuses (ParamError, PatternError) is not a case.
 """
@@ -42,7 +42,13 @@ def stroke_errors(result, scenario):
     nf = scenario.plant.timing.nf
     tf = scenario.plant.timing.tf_s
     ref, ys = traj.ref_pos_m, traj.coarse_pos_m
-    acc = np.abs(traj.coarse_acc_mps2)
+    # y_s'' inside tick i under its held torque moves monotonically from its value at the
+    # tick's start to (L u(i) - b v(i+1)) / J at its end (eq. 3)
+    gain = np.array([c.gain_n_per_nm for c in scenario.plant.coarse])
+    damp = np.array([c.damping_nspm for c in scenario.plant.coarse])
+    mass = np.array([c.inertia_kg for c in scenario.plant.coarse])
+    acc_start = np.abs(traj.coarse_acc_mps2[:-1])
+    acc_end = np.abs((gain * traj.torque_nm[:-1] - damp * traj.coarse_vel_mps[1:]) / mass)
     n_steps = (ref.shape[0] - 1) // nf
     d_f = np.array([f.stroke_m for f in scenario.plant.fine])
     # chord deviation of every period from the ticks, ref at the samples
@@ -56,7 +62,7 @@ def stroke_errors(result, scenario):
     sample_excess = float(np.max(at - (d - room)))
     tick_ratio = float(np.max(err / d_f))
     # between ticks: ref linear, y_s'' = the held torque's (monotone in the tick)
-    peak = np.maximum(acc[:-1], acc[1:])
+    peak = np.maximum(acc_start, acc_end)
     between = np.maximum(err[:-1], err[1:]) + peak * tf ** 2 / 8
     between_ratio = float(np.max(between / d_f))
     return sample_excess, tick_ratio, between_ratio
@@ -120,6 +126,7 @@ def test_the_check_sees_a_stroke_excess():
     shifted[nf::nf] += 2.0 * min(f.stroke_m for f in scenario.plant.fine)
     bad = type('R', (), {'trajectory': type('T', (), {
         'ref_pos_m': shifted, 'coarse_pos_m': traj.coarse_pos_m,
-        'coarse_acc_mps2': traj.coarse_acc_mps2})()})()
+        'coarse_acc_mps2': traj.coarse_acc_mps2, 'torque_nm': traj.torque_nm,
+        'coarse_vel_mps': traj.coarse_vel_mps})()})()
     excess, tick, between = stroke_errors(bad, scenario)
     assert excess > 0.0 and tick > 1.0 and between > 1.0
