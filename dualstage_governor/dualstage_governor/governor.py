@@ -169,6 +169,11 @@ class Governor:
                 raise ParamError(f'governor.delta_vel_mps ({cfg.delta_vel_mps}) must be below '
                                  f'coarse.{name}.v_max_mps ({m.v_max_mps})')
         self.checker = ChainChecker(self.models)
+        # Per-step box sizing: at rest, box(m) can be no smaller than |beta| B_vel dv(m-1)
+        # (Prop. 1's rp - rv rows, beta = a01 / B_pos - a11 / B_vel); a box shrinks by half
+        # of that per step, so that the step keeps half of the slack.
+        self._box_shrink = np.array([
+            0.5 * (1.0 + abs(m.a[0, 1] * m.b[1] / m.b[0] - m.a[1, 1])) for m in self.models])
         rest = np.zeros((2, ROW_WIDTH))
         rest[:, 12:14] = cfg.delta_vel_mps
         bad = self.checker.first_violation(rest)
@@ -360,8 +365,8 @@ class Governor:
         Return the delta_vel (2,) [m/s] that box(M) may take after box(M-1) of size prev_mps.
 
         Fixed box (governor.delta_vel_max_factor 1): delta_vel only. Per-step sizing (issue 13.2):
-        first one step back toward delta_vel (a box shrinks when it can), then the same size,
-        then BOX_GROWTH larger (at most delta_vel_max_factor x delta_vel). Each is checked exactly
+        first one step back toward delta_vel (a box shrinks when it can, by _box_shrink: half
+        of what Prop. 1 allows at rest), then the same size, then BOX_GROWTH larger (at most delta_vel_max_factor x delta_vel). Each is checked exactly
         (ChainChecker has the sizes of both boxes in its rows); the first that passes is kept.
         """
         base, top = self.cfg.delta_vel_mps, self.cfg.delta_vel_top_mps
@@ -369,7 +374,7 @@ class Governor:
         if top <= base:
             return [np.full(2, base)]
         out = []
-        for dv in (np.maximum(base, prev / BOX_GROWTH), prev,
+        for dv in (np.maximum(base, prev * self._box_shrink), prev,
                    np.minimum(top, prev * BOX_GROWTH)):
             if not any(np.array_equal(dv, o) for o in out):
                 out.append(dv.copy())
