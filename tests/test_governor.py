@@ -211,9 +211,12 @@ def test_grid_is_finished_feasibly_and_in_order():
     # With the default cruise cap and the per-step box sizing (issue 13.2) nothing binds
     # here: no slowdown, and some boxes grew. The fixed box of the paper binds (Prop. 1)
     # and its slowdowns are reported; the previous bisect settings (no cap, no alignment,
-    # growth 1.4, tolerance 0.1) slow down later too, so that SLOWED statuses are checked.
+    # growth 1.4, tolerance 0.1, fixed box) slow down later too, so that SLOWED statuses
+    # are checked.
     assert not any(e.kind == EventKind.SLOWDOWN for s in steps for e in s.events)
-    assert max(s.horizon.x.delta_vel_mps for s in steps) > cfg.delta_vel_mps
+    sizes = [s.horizon[ax].delta_vel_mps for s in steps for ax in range(2)]
+    assert max(np.max(steps.initial_dv), max(sizes)) > cfg.delta_vel_mps   # a box grew
+    assert steps[-1].horizon.x.delta_vel_mps == cfg.delta_vel_mps           # and shrank back
     fixed = GovernorConfig(delta_vel_max_factor=1.0)
     gov_f, steps_f = run(PLANT, fixed, pattern)
     assert gov_f.finished
@@ -221,7 +224,7 @@ def test_grid_is_finished_feasibly_and_in_order():
     assert any(e.kind == EventKind.SLOWDOWN for s in steps_f for e in s.events)
     assert all(s.horizon.x.delta_vel_mps == fixed.delta_vel_mps for s in steps_f)
     before = GovernorConfig(cruise_cap_factor=0.0, align_arrivals=False, scale_growth=1.4,
-                            scale_rel_tol=0.1)
+                            scale_rel_tol=0.1, delta_vel_max_factor=1.0)
     gov_b, steps_b = run(PLANT, before, pattern)
     assert gov_b.finished
     recheck(PLANT, before, pattern, steps_b)
