@@ -364,10 +364,11 @@ class Governor:
         """
         Return the delta_vel (2,) [m/s] that box(M) may take after box(M-1) of size prev_mps.
 
-        Fixed box (governor.delta_vel_max_factor 1): delta_vel only. Per-step sizing (issue 13.2):
-        first one step back toward delta_vel (a box shrinks when it can, by _box_shrink: half
-        of what Prop. 1 allows at rest), then the same size, then BOX_GROWTH larger (at most delta_vel_max_factor x delta_vel). Each is checked exactly
-        (ChainChecker has the sizes of both boxes in its rows); the first that passes is kept.
+        Fixed box (governor.delta_vel_max_factor 1): delta_vel only. Per-step sizing (issue
+        13.2): first one step back toward delta_vel (a box shrinks when it can, by _box_shrink:
+        half of what Prop. 1 allows at rest), then the same size, then BOX_GROWTH larger (at
+        most delta_vel_max_factor x delta_vel). Each is checked exactly (ChainChecker has the
+        sizes of both boxes in its rows); the first that passes is kept.
         """
         base, top = self.cfg.delta_vel_mps, self.cfg.delta_vel_top_mps
         prev = np.asarray(prev_mps, dtype=float)
