@@ -216,11 +216,15 @@ def test_lookahead_governor_finishes_feasibly_on_a_grid(cap):
 
 
 def test_lookahead_keeps_the_cruise_where_bisect_brakes():
-    # bisect at the cruise cap commits a step, then brakes on the soft tail (FALLBACK) for
-    # the next ones; the look-ahead search commits speeds its plan can keep: fewer fallback
-    # steps and ref on the last target sooner (grid 5 x 3 here: 27 -> 15 steps, 2.41 ->
-    # 2.29 s)
-    pattern = grid(5, 3)
+    # bisect commits a step its plan cannot keep, then brakes on the soft tail (FALLBACK);
+    # the look-ahead search commits speeds its plan can keep: fewer fallback steps and ref on
+    # the last target sooner (the first 10 targets of random.csv, long diagonal jumps, with
+    # the chord-form rows and per-step boxes of issue 13: 1 -> 0 fallbacks, 6.53 -> 5.76 s;
+    # on a small grid nothing binds any more and the two searches tie)
+    from dualstage_common.pattern import load_pattern_csv
+    shipped = load_pattern_csv(Path(__file__).resolve().parent.parent / 'config' / 'patterns'
+                               / 'random.csv')
+    pattern = Pattern.from_points(shipped.targets_m[:10])
     fallbacks, done_s = {}, {}
     for search in ('bisect', 'lookahead'):
         cfg = GovernorConfig(speed_search=search)
