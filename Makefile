@@ -42,8 +42,13 @@ simulate: bootstrap
 	@$(ENV) && mkdir -p $(OUT)/simulate && ros2run dualstage_sim simulate --params $(PARAMS) \
 		--out $(OUT)/simulate
 
+# pytest-xdist workers (TEST_WORKERS=0: one process); --dist loadgroup keeps the tests of a
+# module-scoped fixture on one worker (tests/conftest.py)
+TEST_WORKERS ?= 3
+XDIST = -n $(TEST_WORKERS) --dist loadgroup
+
 test: bootstrap
-	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(PYTEST_ARGS) tests
+	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(XDIST) $(PYTEST_ARGS) tests
 
 # markers in pytest.ini; DUALSTAGE_TEST_FAST=1: tests/budget.py's smaller example counts
 test-fast: bootstrap

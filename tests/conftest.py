@@ -7,6 +7,10 @@ Shared test setup.
   run away from any other run or machine. The id is one no other test run on this host holds
   (a lock file per id in the temp directory, held for the session): two runs at once (CI jobs,
   several checkouts) never share a graph, where a pid-derived id collided 1 time in 101.
+- `make test` runs the tests in pytest-xdist workers: each worker is its own process, so each
+  holds its own domain id (the lock above) and no two workers share a graph. Tests of a module
+  with a module- or class-scoped fixture (one expensive run read by several tests) are kept on
+  one worker (`--dist loadgroup`, the module as group), so the fixture still runs once.
 - Tests marked `ros` need rclpy and the built workspace (`make test` provides both). Outside
   `make test` they are skipped when rclpy is missing; under `make test`
   (DUALSTAGE_REQUIRE_ROS=1) a missing rclpy fails them instead.
@@ -56,6 +60,12 @@ def _unshared_domain_id() -> str:
 TEST_DOMAIN_ID = _unshared_domain_id()
 
 
+@pytest.fixture(scope='session')
+def spare_ros_domain() -> int:
+    """Return a second domain id held by this test process (for a graph outside the run's)."""
+    return int(_unshared_domain_id())
+
+
 @pytest.fixture(scope='session', autouse=True)
 def ros_test_environment():
     """Give this test run its own ROS domain, discovered on localhost only."""
@@ -70,7 +80,21 @@ def ros_test_environment():
             os.environ[key] = value
 
 
+SHARED_SCOPES = ('module', 'class', 'package')
+
+
 def pytest_collection_modifyitems(config, items):
+    """Group tests sharing a module-scoped fixture; skip `ros` tests when rclpy is missing."""
+    for item in items:
+        info = getattr(item, '_fixtureinfo', None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if item.get_closest_marker('xdist_group') is None and any(
+                d.scope in SHARED_SCOPES for fixturedefs in defs for d in fixturedefs):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    _skip_ros_without_rclpy(items)
+
+
+def _skip_ros_without_rclpy(items):
     """Skip `ros` tests when rclpy is missing, unless DUALSTAGE_REQUIRE_ROS=1."""
     if os.environ.get('DUALSTAGE_REQUIRE_ROS') == '1':
         return

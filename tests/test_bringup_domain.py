@@ -78,9 +78,9 @@ def test_auto_skips_held_and_used_domains():
 
 
 @pytest.mark.ros
-def test_the_probe_sees_a_live_dualstage_node_and_not_a_dead_one():
+def test_the_probe_sees_a_live_dualstage_node_and_not_a_dead_one(spare_ros_domain):
     """A real graph probe (own process, as bringup runs it) against a node on a test domain."""
-    test_domain = 1 + (os.getpid() + 50) % 101
+    test_domain = spare_ros_domain   # held by this test process: no other run's graph is on it
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     assert domain.probe_domain(test_domain, env)['dualstage_topics'] == []
     talker = subprocess.Popen([sys.executable, '-c', (

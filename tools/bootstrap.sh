@@ -22,7 +22,7 @@ BUILD_STAMPS="$WS/install/.dualstage-stamps"
 FORCE=0
 [[ "${1:-}" == "--force" ]] && FORCE=1
 
-die() { echo "bootstrap: error: $*" >&2; exit 1; }
+die() { echo "bootstrap: error: $*" >&2; npm_join 2>/dev/null || true; exit 1; }
 say() { echo "bootstrap: $*"; }
 sha() { sha256sum | cut -c1-64; }
 
@@ -67,6 +67,12 @@ colcon_status() {
     last="$(grep -E '^(Starting|Finished) +[<>]{3}' "$1" 2>/dev/null | tail -n1 || true)"
     built="$(grep -c '^Finished' "$1" 2>/dev/null || true)"
     echo "colcon: ${last:-starting} (${built:-0} of ${#CHANGED[@]} built)"
+}
+uv_status() {
+    local last
+    last="$(grep -E '^(Resolved|Prepared|Installed|Uninstalled|Downloading|Building|Built) ' \
+        "$1" 2>/dev/null | tail -n1 || true)"
+    echo "uv: ${last:-starting}"
 }
 npm_status() { echo "npm ci: installing $(basename "$(dirname "$1")")"; }
 
@@ -130,6 +136,47 @@ else
         "$(py_version python3 || echo 'missing') (set PYTHON=/path/to/python3.12)"
 fi
 
+# --- node packages of the Foxglove check (tools/foxglove_check) ---------------------------
+# The libraries Foxglove decodes recordings with, pinned by package-lock.json; the tests use
+# them to check that every recording opens in Foxglove. Skipped (with a note) without npm,
+# a warning if npm ci fails (the rest of the project does not need it). Runs in the
+# background while the pins install (it needs neither the venv nor ros2_ws); joined by
+# npm_join before the workspace is built, and by die().
+NPM_PID=""
+npm_step() {
+    local fox="$ROOT/tools/foxglove_check" key
+    [[ -f "$fox/package-lock.json" ]] || return 0
+    key="$( (cat "$fox/package-lock.json"; node --version 2>/dev/null || true) | sha)"
+    if [[ $FORCE == 0 && -d "$fox/node_modules" \
+          && "$(cat "$fox/node_modules/.dualstage-npm" 2>/dev/null)" == "$key" ]]; then
+        say "node packages up to date (tools/foxglove_check)"
+    elif ! command -v npm >/dev/null 2>&1 || ! command -v node >/dev/null 2>&1; then
+        say "note: node/npm not found: tools/foxglove_check not installed (the Foxglove" \
+            "decoding tests will be skipped, or fail under make test)"
+    else
+        say "npm ci in tools/foxglove_check ($(grep -c '"node_modules/' \
+            "$fox/package-lock.json") packages, beside the pins; log tools/foxglove_check/npm.log)"
+        if (cd "$fox" && run_with_progress "$fox/npm.log" npm_status \
+                npm ci --no-audit --no-fund); then
+            echo "$key" > "$fox/node_modules/.dualstage-npm"
+            say "npm ci done (tools/foxglove_check)"
+        else
+            # not fatal: make run and simulate do not need it; make test fails those tests
+            say "warning: npm ci failed in tools/foxglove_check:" \
+                "$(grep -m1 -i 'err' "$fox/npm.log" | cut -c1-160); see $fox/npm.log"
+        fi
+    fi
+    return 0
+}
+npm_join() {
+    if [[ -n "${NPM_PID:-}" ]]; then
+        wait "$NPM_PID" || true
+        NPM_PID=""
+    fi
+}
+npm_step &
+NPM_PID=$!
+
 # --- venv ---------------------------------------------------------------------------------
 WANT_VENV="$MODE python$PYVER"
 if [[ ! -x "$VENV/bin/python" ]]; then
@@ -141,6 +188,25 @@ if [[ ! -x "$VENV/bin/python" ]]; then
     echo "$WANT_VENV" > "$STAMPS/venv"
 fi
 VPY="$VENV/bin/python"
+
+# install_with_pip: the pins of $REQ with pip (the fallback of uv); dies with the reason
+install_with_pip() {
+    say "installing pinned packages from requirements.lock ($PIN_COUNT pins; log .venv/.dualstage/pip.log)"
+    pip_args=(--disable-pip-version-check --no-deps --progress-bar off)
+    [[ $FORCE == 1 ]] && pip_args+=(--force-reinstall)
+    if ! run_with_progress "$STAMPS/pip.log" pip_status \
+            "$VPY" -m pip install "${pip_args[@]}" -r "$REQ"; then
+        log="$STAMPS/pip.log"
+        if grep -qiE "Could not fetch|NewConnectionError|Max retries exceeded|Name or service not known|Temporary failure in name resolution|Network is unreachable|ConnectTimeout|ReadTimeout|ProxyError|SSLError" "$log"; then
+            why="$(grep -m1 -oE "Failed to establish a new connection: [^')]*|Temporary failure in name resolution|Name or service not known|Network is unreachable|Read timed out|Connect(ion)? ?[Tt]imeout[^')]*|SSLError[^')]*|ProxyError[^')]*" "$log" || true)"
+            die "package registry unreachable (${why:-see log}); pip could not download the pins; see $log"
+        fi
+        if grep -q "No matching distribution found for" "$log"; then
+            die "pip: $(grep -m1 -o 'No matching distribution found for.*' "$log") (registry has no such pin?); see $log"
+        fi
+        die "pip install failed: $(grep -m1 '^ERROR' "$log" | cut -c1-200); see $log"
+    fi
+}
 
 # --- pinned packages ----------------------------------------------------------------------
 DEPS_KEY="$( (cat "$LOCK"; echo "$WANT_VENV") | sha)"
@@ -165,21 +231,31 @@ for line in open(sys.argv[1]):
 EOF
     fi
     PIN_COUNT="$(grep -c '==' "$REQ" || true)"
-    say "installing pinned packages from requirements.lock ($PIN_COUNT pins; log .venv/.dualstage/pip.log)"
-    pip_args=(--disable-pip-version-check --no-deps --progress-bar off)
-    [[ $FORCE == 1 ]] && pip_args+=(--force-reinstall)
-    if ! run_with_progress "$STAMPS/pip.log" pip_status \
-            "$VPY" -m pip install "${pip_args[@]}" -r "$REQ"; then
-        log="$STAMPS/pip.log"
-        if grep -qiE "Could not fetch|NewConnectionError|Max retries exceeded|Name or service not known|Temporary failure in name resolution|Network is unreachable|ConnectTimeout|ReadTimeout|ProxyError|SSLError" "$log"; then
-            why="$(grep -m1 -oE "Failed to establish a new connection: [^')]*|Temporary failure in name resolution|Name or service not known|Network is unreachable|Read timed out|Connect(ion)? ?[Tt]imeout[^')]*|SSLError[^')]*|ProxyError[^')]*" "$log" || true)"
-            die "package registry unreachable (${why:-see log}); pip could not download the pins; see $log"
+    # uv (its own pin in requirements.lock) installs the same pins about ten times faster
+    # than pip; pip is the fallback when uv cannot be had or fails, and with
+    # DUALSTAGE_INSTALLER=pip. --link-mode copy: repair_cmake_paths.py rewrites files of
+    # the venv in place, which must not reach uv's cache through hard links.
+    UV_PIN="$(grep -m1 -oE '^uv==[^ ;]+' "$REQ" || true)"
+    installed=""
+    if [[ -n "$UV_PIN" && "${DUALSTAGE_INSTALLER:-uv}" != "pip" ]]; then
+        say "installing pinned packages from requirements.lock with $UV_PIN ($PIN_COUNT pins;" \
+            "log .venv/.dualstage/uv.log)"
+        uv_args=(pip install --python "$VPY" --no-deps --link-mode copy)
+        [[ $FORCE == 1 ]] && uv_args+=(--reinstall)
+        if [[ "$("$VENV/bin/uv" --version 2>/dev/null | cut -d' ' -f2)" != "${UV_PIN#uv==}" ]] \
+                && ! "$VPY" -m pip install --disable-pip-version-check --no-deps \
+                    --progress-bar off "$UV_PIN" > "$STAMPS/uv.log" 2>&1; then
+            say "  $UV_PIN could not be installed ($(grep -m1 '^ERROR' "$STAMPS/uv.log" \
+                | cut -c1-120)): installing with pip instead"
+        elif run_with_progress "$STAMPS/uv.log" uv_status \
+                "$VENV/bin/uv" "${uv_args[@]}" -r "$REQ"; then
+            installed=uv
+        else
+            say "  uv failed ($(grep -m1 -E '^(error|  Caused by)' "$STAMPS/uv.log" \
+                | cut -c1-120)): installing with pip instead"
         fi
-        if grep -q "No matching distribution found for" "$log"; then
-            die "pip: $(grep -m1 -o 'No matching distribution found for.*' "$log") (registry has no such pin?); see $log"
-        fi
-        die "pip install failed: $(grep -m1 '^ERROR' "$log" | cut -c1-200); see $log"
     fi
+    [[ -n "$installed" ]] || install_with_pip
     if [[ -z "$ROS_PREFIX" ]]; then
         "$VPY" -m pip check > "$STAMPS/pip-check.log" 2>&1 \
             || die "inconsistent pins in requirements.lock: $(head -n1 "$STAMPS/pip-check.log"); run make lock"
@@ -190,31 +266,7 @@ else
     say "pinned packages up to date"
 fi
 
-# --- node packages of the Foxglove check (tools/foxglove_check) ---------------------------
-# The libraries Foxglove decodes recordings with, pinned by package-lock.json; the tests use
-# them to check that every recording opens in Foxglove. Skipped (with a note) without npm,
-# a warning if npm ci fails (the rest of the project does not need it).
-FOX="$ROOT/tools/foxglove_check"
-if [[ -f "$FOX/package-lock.json" ]]; then
-    NPM_KEY="$( (cat "$FOX/package-lock.json"; node --version 2>/dev/null || true) | sha)"
-    if [[ $FORCE == 0 && -d "$FOX/node_modules" \
-          && "$(cat "$FOX/node_modules/.dualstage-npm" 2>/dev/null)" == "$NPM_KEY" ]]; then
-        say "node packages up to date (tools/foxglove_check)"
-    elif ! command -v npm >/dev/null 2>&1 || ! command -v node >/dev/null 2>&1; then
-        say "note: node/npm not found: tools/foxglove_check not installed (the Foxglove" \
-            "decoding tests will be skipped, or fail under make test)"
-    else
-        say "npm ci in tools/foxglove_check ($(grep -c '"node_modules/' "$FOX/package-lock.json") packages; log tools/foxglove_check/npm.log)"
-        if (cd "$FOX" && run_with_progress "$FOX/npm.log" npm_status \
-                npm ci --no-audit --no-fund); then
-            echo "$NPM_KEY" > "$FOX/node_modules/.dualstage-npm"
-        else
-            # not fatal: make run and simulate do not need it; make test fails those tests
-            say "warning: npm ci failed in tools/foxglove_check:" \
-                "$(grep -m1 -i 'err' "$FOX/npm.log" | cut -c1-160); see $FOX/npm.log"
-        fi
-    fi
-fi
+npm_join
 
 # --- workspace ----------------------------------------------------------------------------
 mkdir -p "$WS/src"
@@ -273,6 +325,10 @@ say "colcon build: ${CHANGED[*]}"
         if [[ -n "$_val" ]]; then export "$_var=$_val"; else unset "$_var"; fi
     done
     unset COLCON_PREFIX_PATH
+    # colcon's default make flags are -jN -lN: the load limit makes the message package's ~70
+    # compiles run one at a time whenever other work loads the machine (2.5 min instead of
+    # under one). -jN alone; this also drops the flags of an outer `make` (its variables).
+    export MAKEFLAGS="-j$(nproc)"
     if [[ -z "$ROS_PREFIX" ]]; then
         # ROS 2 from wheels: the venv is the only underlay
         export LD_LIBRARY_PATH="$VENV/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
