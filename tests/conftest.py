@@ -9,8 +9,8 @@ Shared test setup.
   several checkouts) never share a graph, where a pid-derived id collided 1 time in 101.
 - `make test` runs the tests in pytest-xdist workers: each worker is its own process, so each
   holds its own domain id (the lock above) and no two workers share a graph. Tests of a module
-  with a module- or class-scoped fixture (one expensive run read by several tests) are kept on
-  one worker (`--dist loadgroup`, the module as group), so the fixture still runs once.
+  with an expensive module- or class-scoped fixture (one run read by several tests) are kept
+  on one worker (`--dist loadgroup`, the module as group), so the fixture still runs once.
 - Tests marked `ros` need rclpy and the built workspace (`make test` provides both). Outside
   `make test` they are skipped when rclpy is missing; under `make test`
   (DUALSTAGE_REQUIRE_ROS=1) a missing rclpy fails them instead.
@@ -81,15 +81,27 @@ def ros_test_environment():
 
 
 SHARED_SCOPES = ('module', 'class', 'package')
+# Module-scoped fixtures that only read a file (milliseconds): computing one on each worker
+# costs nothing, so their tests are spread over the workers like any other. Every other
+# module-scoped fixture (a closed-loop run, a graph run, a recording) keeps its module's tests
+# on one worker, where it runs once.
+CHEAP_SHARED_FIXTURES = frozenset({'scenario', 'plant', 'base_cfg', 'model', 'tool',
+                                   'foxglove'})
+
+
+def shares_an_expensive_fixture(item) -> bool:
+    """Return True if the test uses a module/class-scoped fixture that is not cheap."""
+    info = getattr(item, '_fixtureinfo', None)
+    if info is None:
+        return False
+    return any(d.scope in SHARED_SCOPES and name not in CHEAP_SHARED_FIXTURES
+               for name, fixturedefs in info.name2fixturedefs.items() for d in fixturedefs)
 
 
 def pytest_collection_modifyitems(config, items):
-    """Group tests sharing a module-scoped fixture; skip `ros` tests when rclpy is missing."""
+    """Group tests sharing an expensive module fixture; skip `ros` tests without rclpy."""
     for item in items:
-        info = getattr(item, '_fixtureinfo', None)
-        defs = info.name2fixturedefs.values() if info is not None else ()
-        if item.get_closest_marker('xdist_group') is None and any(
-                d.scope in SHARED_SCOPES for fixturedefs in defs for d in fixturedefs):
+        if item.get_closest_marker('xdist_group') is None and shares_an_expensive_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     _skip_ros_without_rclpy(items)
 
