@@ -104,10 +104,20 @@ def test_the_sim_starts_once_the_recorder_joins_and_it_gets_tick_zero(rclpy_cont
     assert not sim.started and plotted == []
     recorder = listener('recorder', recorded)
     executor.add_node(recorder)
-    spin_until(executor, sim, lambda: len(recorded) >= 3, 60.0)
-    assert sim.started
-    assert [int(m.step) for m in recorded[:3]] == [0, 1, 2]     # nothing lost at the start
-    shut(executor, nodes + [recorder, sim])
+    try:
+        # a lockstep state awaited longer than sim.resend_after_s (wall time) is published
+        # again by design, so a loaded machine may deliver a step twice: judge the distinct
+        # steps in their order of arrival
+        spin_until(executor, sim, lambda: len(distinct_steps(recorded)) >= 3, 60.0)
+        assert sim.started
+        assert distinct_steps(recorded)[:3] == [0, 1, 2]     # nothing lost at the start
+    finally:   # a failure must not leave these nodes on the domain for the next test
+        shut(executor, nodes + [recorder, sim])
+
+
+def distinct_steps(states: list) -> list:
+    """Return the steps of `states` without repeats, in their order of first arrival."""
+    return list(dict.fromkeys(int(m.step) for m in states))
 
 
 def test_the_sim_process_exit_status_says_it_never_started(tmp_path):
