@@ -50,10 +50,13 @@ XDIST = -n $(TEST_WORKERS) --dist loadgroup
 test: bootstrap
 	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(XDIST) $(PYTEST_ARGS) tests
 
-# markers in pytest.ini; DUALSTAGE_TEST_FAST=1: tests/budget.py's smaller example counts
+# markers in pytest.ini; DUALSTAGE_TEST_FAST=1: tests/budget.py's smaller example counts.
+# The core tests are CPU-bound: one worker per core (FAST_WORKERS=0: one process)
+FAST_WORKERS ?= auto
+
 test-fast: bootstrap
-	@$(ENV) && DUALSTAGE_TEST_FAST=1 python -m pytest -m 'not ros and not slow and not process' \
-		$(PYTEST_ARGS) tests
+	@$(ENV) && DUALSTAGE_TEST_FAST=1 python -m pytest -n $(FAST_WORKERS) --dist loadgroup \
+		-m 'not ros and not slow and not process' $(PYTEST_ARGS) tests
 
 bench: bootstrap
 	@$(ENV) && python bench/run_all.py $(BENCH_ARGS)
