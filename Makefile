@@ -42,13 +42,21 @@ simulate: bootstrap
 	@$(ENV) && mkdir -p $(OUT)/simulate && ros2run dualstage_sim simulate --params $(PARAMS) \
 		--out $(OUT)/simulate
 
-test: bootstrap
-	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(PYTEST_ARGS) tests
+# pytest-xdist workers (TEST_WORKERS=0: one process); --dist loadgroup keeps the tests of a
+# module-scoped fixture on one worker (tests/conftest.py)
+TEST_WORKERS ?= 3
+XDIST = -n $(TEST_WORKERS) --dist loadgroup
 
-# markers in pytest.ini; DUALSTAGE_TEST_FAST=1: tests/budget.py's smaller example counts
+test: bootstrap
+	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(XDIST) $(PYTEST_ARGS) tests
+
+# markers in pytest.ini; DUALSTAGE_TEST_FAST=1: tests/budget.py's smaller example counts.
+# The core tests are CPU-bound: one worker per core (FAST_WORKERS=0: one process)
+FAST_WORKERS ?= auto
+
 test-fast: bootstrap
-	@$(ENV) && DUALSTAGE_TEST_FAST=1 python -m pytest -m 'not ros and not slow and not process' \
-		$(PYTEST_ARGS) tests
+	@$(ENV) && DUALSTAGE_TEST_FAST=1 python -m pytest -n $(FAST_WORKERS) --dist loadgroup \
+		-m 'not ros and not slow and not process' $(PYTEST_ARGS) tests
 
 bench: bootstrap
 	@$(ENV) && python bench/run_all.py $(BENCH_ARGS)
