@@ -79,14 +79,16 @@
                                   #     Ref at the last target, governor only, random.csv:
                                   #     (growth, tol) (1.4, 0.1) 25.50 s, (2, 0.1) 25.29 s,
                                   #     (2, 0.3) 23.82 s; grid.csv 12.52 / 12.42 / 12.39 s.
-      cruise_cap_factor: 1.0      # [-] ref speed per axis <= (d - delta_pos) / Ts = 0.218 m/s,
-                                  #     the fastest steady cruise eq. 19 admits (0 = off).
-                                  #     Governor only, grid / dense_grid / random /
-                                  #     sparse_jumps: off 12.99 / 12.65 / 25.83 / 12.06 s,
-                                  #     1.0 12.68 / 10.44 / 26.15 / 13.06 s, 0.9 12.39 / 9.88 /
-                                  #     23.82 / 11.86 s (but at 0.9 most slowdowns fail Prop. 1:
-                                  #     the cap then does eq. 19's work, and the default
-                                  #     scenario would leave the paper's regime).
+      cruise_cap_factor: 0.0      # [-] off (the default since issue 13): with the chord-form
+                                  #     stroke rows and the look-ahead search no cruise cap is
+                                  #     needed, and removing it made every pattern faster
+                                  #     (closed loop, cap 1.0 -> off: grid 10.73 -> 8.99 s,
+                                  #     random 20.64 -> 17.95, irregular 2.55 -> 2.13,
+                                  #     dense_grid 9.17 -> 7.68, sparse_jumps 10.51 -> 8.61;
+                                  #     every target reached, every limit held). factor > 0:
+                                  #     ref speed per axis <= factor (d - delta_pos) / Ts
+                                  #     (0.218 m/s at 1.0), the steady cruise of the old
+                                  #     per-period rows; bisect needs it (12.79 s with it).
       align_arrivals: true        # [-] each move's final deceleration and arrival on a fine
                                   #     tick: with it 80/80 grid targets within 10 um at the
                                   #     arrival tick, without 54/80 (beam error up to 31 um).

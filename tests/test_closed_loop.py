@@ -92,16 +92,15 @@ def test_default_scenario_meets_every_limit(grid_run):
 
 def test_default_scenario_keeps_the_paper_regime(grid_run, scenario):
     # The paper's regime: the fine stroke, not the coarse stage, limits the speed. With the
-    # chord-form rows and per-step boxes (issue 13) the checks no longer slow the default
-    # grid down: what limits ref is the cruise cap (d - delta_pos) / Ts, derived from the fine
-    # stroke; every slowdown left names the first condition that failed (eq. 19 or Prop. 1).
+    # chord-form rows, per-step boxes and the look-ahead search (issue 13) no cruise cap is
+    # set: ref stays far below v_max,s, and every slowdown names the first condition that
+    # failed (eq. 19 or Prop. 1).
     causes = [e.cause for e in grid_run.events if e.kind == EventKind.SLOWDOWN]
     assert all('eq. 19' in c or 'reachability' in c for c in causes), causes
-    plant, ts = scenario.plant, scenario.plant.timing.ts_s
-    cap = np.array([plant.stroke_bound_m(a) - scenario.governor.delta_pos_m
-                    for a in ('x', 'y')]) / ts
+    assert scenario.governor.cruise_cap_factor == 0.0
+    v_max = np.array([c.v_max_mps for c in scenario.plant.coarse])
     speed = np.abs(grid_run.trajectory.ref_vel_mps).max(axis=0)
-    assert np.all(speed <= cap * (1 + 1e-9)) and np.any(speed > 0.9 * cap), (speed, cap)
+    assert np.all(speed < 0.5 * v_max), (speed, v_max)
     assert grid_run.metrics['max_coarse_speed_ratio'] < 0.5
 
 

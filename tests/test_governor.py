@@ -208,16 +208,20 @@ def test_grid_is_finished_feasibly_and_in_order():
     np.testing.assert_allclose(h.y.ys_bar_m, pattern.targets_m[-1, 1], atol=ROUNDING_M)
     assert h.x.terminal[1] == 0.0 and h.y.terminal[1] == 0.0
     assert all(s.finished for s in steps[steps.index(finish):])
-    # With the default cruise cap and the per-step box sizing (issue 13.2) nothing binds
-    # here: no slowdown, and some boxes grew. The fixed box of the paper binds (Prop. 1)
-    # and its slowdowns are reported; the previous bisect settings (no cap, no alignment,
-    # growth 1.4, tolerance 0.1, fixed box) slow down later too, so that SLOWED statuses
-    # are checked.
-    assert not any(e.kind == EventKind.SLOWDOWN for s in steps for e in s.events)
-    sizes = [s.horizon[ax].delta_vel_mps for s in steps for ax in range(2)]
-    assert max(np.max(steps.initial_dv), max(sizes)) > cfg.delta_vel_mps   # a box grew
-    assert steps[-1].horizon.x.delta_vel_mps == cfg.delta_vel_mps           # and shrank back
-    fixed = GovernorConfig(delta_vel_max_factor=1.0)
+    # With the old cruise cap (factor 1; off by default since issue 13) and the per-step
+    # box sizing (issue 13.2) nothing binds here: no slowdown, and some boxes grew. The
+    # fixed box of the paper binds (Prop. 1) and its slowdowns are reported; the previous
+    # bisect settings (no cap, no alignment, growth 1.4, tolerance 0.1, fixed box) slow down
+    # later too, so that SLOWED statuses are checked.
+    capped = GovernorConfig(cruise_cap_factor=1.0)
+    gov_c, steps_c = run(PLANT, capped, pattern)
+    assert gov_c.finished
+    recheck(PLANT, capped, pattern, steps_c)
+    assert not any(e.kind == EventKind.SLOWDOWN for s in steps_c for e in s.events)
+    sizes = [s.horizon[ax].delta_vel_mps for s in steps_c for ax in range(2)]
+    assert max(np.max(steps_c.initial_dv), max(sizes)) > cfg.delta_vel_mps   # a box grew
+    assert steps_c[-1].horizon.x.delta_vel_mps == cfg.delta_vel_mps         # and shrank back
+    fixed = GovernorConfig(cruise_cap_factor=1.0, delta_vel_max_factor=1.0)
     gov_f, steps_f = run(PLANT, fixed, pattern)
     assert gov_f.finished
     recheck(PLANT, fixed, pattern, steps_f)
@@ -237,11 +241,12 @@ def test_grid_is_finished_feasibly_and_in_order():
 
 
 def test_ours_caps_the_cruise_at_eq_19_and_arrives_on_ticks():
-    # Default (bisect): ref never faster than (d - delta_pos) / Ts per axis, the steady cruise
-    # eq. 19 admits, and every target is reached at a tick. Paper mode ignores both.
+    # With the cruise cap (factor 1): ref never faster than (d - delta_pos) / Ts per axis, the
+    # steady cruise of the per-period rows, and every target is reached at a tick. Paper
+    # mode ignores both.
     pattern = Pattern.from_points([(0.0, 0.0), (0.06, 0.0), (0.06, 0.012), (0.0, 0.03)],
                                   [0.0, 0.0, 0.0123, 0.0])
-    cfg = GovernorConfig()
+    cfg = GovernorConfig(cruise_cap_factor=1.0)
     gov, steps = run(PLANT, cfg, pattern)
     assert gov.finished
     recheck(PLANT, cfg, pattern, steps)

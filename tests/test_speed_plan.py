@@ -220,14 +220,15 @@ def test_lookahead_keeps_the_cruise_where_bisect_brakes():
     # the look-ahead search commits speeds its plan can keep: fewer fallback steps and ref on
     # the last target sooner (the first 10 targets of random.csv, long diagonal jumps, with
     # the chord-form rows and per-step boxes of issue 13: 1 -> 0 fallbacks, 6.53 -> 5.76 s;
-    # on a small grid nothing binds any more and the two searches tie)
+    # on a small grid nothing binds any more and the two searches tie); both with the
+    # cruise cap of bisect (factor 1: without it bisect's deep slowdowns are the issue)
     from dualstage_common.pattern import load_pattern_csv
     shipped = load_pattern_csv(Path(__file__).resolve().parent.parent / 'config' / 'patterns'
                                / 'random.csv')
     pattern = Pattern.from_points(shipped.targets_m[:10])
     fallbacks, done_s = {}, {}
     for search in ('bisect', 'lookahead'):
-        cfg = GovernorConfig(speed_search=search)
+        cfg = GovernorConfig(speed_search=search, cruise_cap_factor=1.0)
         gov, steps = run(PLANT, cfg, pattern)
         assert gov.finished
         fallbacks[search] = sum(s.status == GovernorStatus.FALLBACK for s in steps)

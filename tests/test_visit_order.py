@@ -19,7 +19,8 @@ from dualstage_governor.visit_order import MoveTimeModel, optimized_order, path_
 PLANT = PlantConfig.from_params({})
 OPTIMIZED = GovernorConfig(visit_order='optimized')
 PATTERN_DIR = Path(__file__).resolve().parent.parent / 'config' / 'patterns'
-MODEL = MoveTimeModel.from_plant(PLANT, OPTIMIZED.delta_pos_m, OPTIMIZED.cruise_cap_factor)
+# a model with the cruise cap (factor 1; the default is 0, off since issue 13)
+MODEL = MoveTimeModel.from_plant(PLANT, OPTIMIZED.delta_pos_m, 1.0)
 
 
 targets_strategy = st.integers(3, 30).flatmap(lambda n: st.lists(

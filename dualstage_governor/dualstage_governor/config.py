@@ -50,14 +50,15 @@ class GovernorConfig(ParamGroup):
     slowdown_factor ** max_slowdown_iters. In 'bisect' a start faster than the new limit sheds
     the excess at the full ref deceleration (a slowdown must be able to slow down quickly).
 
-    cruise_cap_factor ('bisect' only; 0: off): the ref speed limit of each axis becomes
+    cruise_cap_factor (0, the default since issue 13: off): the ref speed limit of each axis
+    becomes
     min(v_ref, factor (d - delta_pos) / Ts), the fastest steady cruise that eq. 19 admits
     (Governor.cruise_cap_mps); the acceleration limit stays a_ref. Without it the speed scale
     lowers the speed and the acceleration together, and the search keeps committing speeds
     that no stopping tail can shed later (deep slowdowns, slow recoveries). A tighter ref
     limit only: every check stays as it is. Ref at the last target, governor only, on
     grid / dense_grid / random / sparse_jumps of config/patterns/ (with align_arrivals,
-    scale_growth 2, scale_rel_tol 0.3): factor 1.0 (default): 12.68 / 10.44 / 26.15 /
+    scale_growth 2, scale_rel_tol 0.3; per-period rows, before issue 13): factor 1.0: 12.68 / 10.44 / 26.15 /
     13.06 s, 0.95: 12.37 / 10.14 / 25.37 / 12.14 s, 0.9: 12.39 / 9.88 / 23.82 / 11.86 s, off:
     12.99 / 12.65 / 25.83 / 12.06 s; the previous defaults (no cap, no alignment,
     scale_growth 1.4, scale_rel_tol 0.1): 14.67 / 16.01 / 28.12 / 12.78 s. Below 1 the cap
@@ -120,9 +121,9 @@ class GovernorConfig(ParamGroup):
                                       'may grow from one coarse step to the next [-] '
                                       '(bisect only)', lb=1.0, ub=1000.0)
     cruise_cap_factor: float = param_field(
-        1.0, 'ref speed limit per axis: min(v_ref, factor (d - delta_pos) / Ts), the steady '
-        'cruise eq. 19 admits, and the fine stage\'s hold cap (Governor.hold_cap_mps) '
-        '(bisect only; 0: both off) [-]', lb=0.0, ub=10.0)
+        0.0, 'ref speed limit per axis: min(v_ref, factor (d - delta_pos) / Ts), the steady '
+        'cruise of the per-period stroke rows, and (bisect) the fine stage\'s hold cap '
+        '(Governor.hold_cap_mps); 0: off (lookahead keeps the hold cap) [-]', lb=0.0, ub=10.0)
     align_arrivals: bool = param_field(
         True, 'final deceleration and arrival of every move on fine ticks (bisect only)')
     soft_stop_factor: float = param_field(
