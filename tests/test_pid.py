@@ -158,3 +158,26 @@ def test_rejects_bad_period_and_bad_gains():
         FinePidConfig(kp=-1.0)
     with pytest.raises(ValueError):
         FinePidConfig(feedforward=1)
+
+
+@pytest.mark.parametrize('sign', [1.0, -1.0])
+def test_a_target_beyond_the_stroke_leaves_the_plant_inside_it(sign):
+    # a safe stop: the coarse stage brakes away from a held reference and the fine target
+    # runs slowly past d_max,f (the stage can stop within a tick: v / Tf < a_max,f); the
+    # exact inverse drives the plant onto the clamped target, which must leave it inside its
+    # stroke at every tick, rounding included. (A target that runs into the stroke faster
+    # overshoots it: the acceleration-safe command cannot stop it in one tick; README, known
+    # limitations.)
+    cfg = FinePidConfig()
+    ctrl = FineController(AXIS, TF_S, cfg)
+    plant = FinePlant(AXIS, TF_S, substeps=4)
+    plant.reset(0.0, 0.0)
+    d = AXIS.stroke_m
+    v = 0.2 * AXIS.a_max_mps2 * TF_S        # a slow run past the stroke, well inside the limits
+    peak = 0.0
+    for i in range(int(1.5 * d / v / TF_S)):
+        target = sign * min(v * (i + 1) * TF_S, 1.5 * d)
+        plant.advance(ctrl.step_exact(target, plant.pos_m, plant.vel_mps))
+        peak = max(peak, abs(plant.pos_m))
+    assert peak <= d
+    assert peak >= d * (1.0 - 1e-9)          # it did reach the stroke

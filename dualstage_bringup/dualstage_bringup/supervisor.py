@@ -330,13 +330,7 @@ class Supervisor:
         while sim.running:
             self.sample_cpu()
             self._read_status()
-            for child in self.group.exited():
-                if child.name in (sim.name, recorder.name) or child.name in self._died:
-                    continue
-                self._died.append(child.name)
-                how = 'died' if (child.returncode or 0) < 0 else 'ended during the run'
-                self.say(f'{child.name} {how} ({child.describe_exit()}); the sim\'s watchdog '
-                         'takes over')
+            self._note_ended_controllers(sim.name, recorder.name)
             if not recorder.running:
                 # the recording is gone: nothing of the rest would be kept; stop safely
                 outcome = self._failed(recorder, 'failed', started=True, recorder_failed=True)
@@ -349,7 +343,20 @@ class Supervisor:
                 return self._brake(outcome)
             self._maybe_progress()
             time.sleep(POLL_S)
+        # a controller that ended before the sim, seen only now (this loop may have been
+        # descheduled past both exits): nothing has been stopped yet, so it ended on its own
+        self._note_ended_controllers(sim.name, recorder.name)
         return self._sim_ended()
+
+    def _note_ended_controllers(self, sim_name: str, recorder_name: str) -> None:
+        """Note (once each, and say) the controllers that have exited during the run."""
+        for child in self.group.exited():
+            if child.name in (sim_name, recorder_name) or child.name in self._died:
+                continue
+            self._died.append(child.name)
+            how = 'died' if (child.returncode or 0) < 0 else 'ended during the run'
+            self.say(f'{child.name} {how} ({child.describe_exit()}); the sim\'s watchdog '
+                     'takes over')
 
     def _sim_ended(self) -> RunOutcome:
         """The sim has exited: wait (bounded) for the recorder to see the end, judge it."""

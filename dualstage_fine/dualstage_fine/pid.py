@@ -12,6 +12,13 @@ from dualstage_common.fine_model import admissible_command_bound_m, inverse_comm
 from dualstage_fine.zoh_inverse import ZohInverse
 
 
+# A target is clamped this much inside the stroke (relative): the exact inverse puts y_f(i+1)
+# on the target to float precision only (about 1e-16 relative), and a target clamped to the
+# stroke itself (a safe stop: the coarse stage brakes away from a held reference) must not
+# leave the plant 4e-16 beyond its limit. 1e-12 of 10 mm is 10 fm.
+STROKE_ROUNDING_MARGIN = 1e-12
+
+
 def _clip(value: float, bound: float) -> float:
     return -bound if value < -bound else (bound if value > bound else value)
 
@@ -60,7 +67,7 @@ class FineController:
              measured_m: float) -> float:
         """Return the command u_f [m] to hold over the coming tick Tf."""
         ax = self.axis
-        pos = _clip(float(target_m), ax.stroke_m)
+        pos = _clip(float(target_m), ax.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN))
         vel = _clip(float(target_vel_mps), ax.v_max_mps)
         acc = _clip(float(target_acc_mps2), ax.a_max_mps2)
         error = pos - float(measured_m)
@@ -102,7 +109,7 @@ class FineController:
         next measured state.
         """
         ax = self.axis
-        nxt = _clip(float(next_target_m), ax.stroke_m)
+        nxt = _clip(float(next_target_m), ax.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN))
         meas, meas_v = float(measured_m), float(measured_vel_mps)
         error = (self._pred_m - meas) if self._pred_m is not None else 0.0
         if self._prev_error_m is not None:
