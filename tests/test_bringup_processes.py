@@ -46,6 +46,12 @@ CHILD = textwrap.dedent("""
         except (OSError, ValueError):
             return False
 
+    def started(n):
+        try:
+            return int(open(path(n)).read()) > 0
+        except (OSError, ValueError):
+            return False
+
     def write_json(n, data):
         open(path(n + '.tmp'), 'w').write(json.dumps(data))
         os.replace(path(n + '.tmp'), path(n))
@@ -116,6 +122,8 @@ CHILD = textwrap.dedent("""
         # the sim's watchdog: a controller gone -> brake to rest, ABORTED, exit SAFE_STOP
         gone = behaviour.rsplit('_', 1)[1]
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        while not started(gone):   # a loaded machine may start it after the sim
+            time.sleep(0.02)
         while alive(gone):
             time.sleep(0.05)
         time.sleep(0.2)
