@@ -78,6 +78,13 @@ def stream_of(traj, band_m=None, file_index=None):
                                          file_index=file_index))
 
 
+def path_stream(file_index=None):
+    """Return (trajectory of path(), its ref, its beam, a stream_of it) for the stream tests."""
+    traj = trajectory(path())
+    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
+    return traj, traj['ref_pos_m'], beam, stream_of(traj, file_index=file_index)
+
+
 def test_stream_pairs_ref_and_beam_whichever_comes_first():
     # the ref of a period comes ahead of its states, or (late) after them: same arrivals
     traj = trajectory(path())
@@ -99,10 +106,7 @@ def test_stream_pairs_ref_and_beam_whichever_comes_first():
 
 
 def test_stream_settles_an_arrival_at_its_tick_once_both_halves_are_there():
-    traj = trajectory(path())
-    ref = traj['ref_pos_m']
-    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
-    stream = stream_of(traj, file_index=[4, 7, 2])
+    _, ref, beam, stream = path_stream(file_index=[4, 7, 2])
     for i in range(15):
         assert [a.index for a in stream.on_ref(i, ref[i])] == []
     settled = {}
@@ -114,10 +118,7 @@ def test_stream_settles_an_arrival_at_its_tick_once_both_halves_are_there():
 
 
 def test_stream_ignores_duplicates_and_old_ticks_and_finishes_once():
-    traj = trajectory(path())
-    ref = traj['ref_pos_m']
-    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
-    stream = stream_of(traj)
+    _, ref, beam, stream = path_stream()
     assert len(stream.on_ref(0, ref[0]) + stream.on_beam(0, beam[0])) == 1
     assert stream.on_beam(0, beam[0]) == [] and stream.on_ref(0, ref[0]) == []
     for i in (1, 2, 3):
@@ -138,10 +139,7 @@ def test_stream_ignores_duplicates_and_old_ticks_and_finishes_once():
 def test_a_lost_ref_sample_never_stalls_the_stream():
     # refs of ticks 12-16 lost (an overflowing queue): target 1, on which ref rests exactly
     # at tick 14, is settled among the ticks received, and target 2 still arrives
-    traj = trajectory(path())
-    ref = traj['ref_pos_m']
-    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
-    stream = stream_of(traj)
+    traj, ref, beam, stream = path_stream()
     got = []
     for i in range(len(ref)):
         got += stream.on_beam(i, beam[i])
@@ -153,10 +151,7 @@ def test_a_lost_ref_sample_never_stalls_the_stream():
 
 
 def test_a_late_ref_sample_replaces_the_lost_one_before_its_tick_is_fed():
-    traj = trajectory(path())
-    ref = traj['ref_pos_m']
-    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
-    stream = stream_of(traj)
+    traj, ref, beam, stream = path_stream()
     got = []
     for i in range(len(ref)):          # the refs first (the governor runs ahead) ...
         if i != 14:
@@ -172,10 +167,7 @@ def test_a_late_ref_sample_replaces_the_lost_one_before_its_tick_is_fed():
 
 def test_stream_drops_unpaired_ticks_at_the_end_and_leaves_their_target_out():
     # the governor went silent before target 2's arrival: no ref, no arrival for it
-    traj = trajectory(path())
-    ref = traj['ref_pos_m']
-    beam = traj['coarse_pos_m'] + traj['fine_pos_m']
-    stream = stream_of(traj)
+    _, ref, beam, stream = path_stream()
     got = []
     for i in range(len(ref)):
         if i < 20:
