@@ -180,3 +180,24 @@ def test_coarse_reference_carries_the_chord_form_both_ways():
     for name in ('ref_x_m', 'ref_y_m', 'chord_dev_x_m', 'chord_dev_y_m'):
         setattr(msg, name, [])
     assert not any(h.chord_form for h in coarse_horizon_of(msg))
+
+
+def test_target_arrival_round_trips_through_its_message():
+    # dualstage_sim.ros_convert.target_arrival_msg, serialized as the sim publishes it, read
+    # back by the report's arrivals_from_messages: the same arrival, stamped with its tick
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from dualstage_common import topics
+    from dualstage_common.ros_convert import stamp_ns, stamp_of
+    from dualstage_msgs.msg import TargetArrival as TargetArrivalMsg
+    from dualstage_sim.arrivals import TargetArrival
+    from dualstage_sim.recording import arrivals_from_messages
+    from dualstage_sim.ros_convert import target_arrival_msg
+    arrivals = [TargetArrival(7, 0, 0, (0.0, 0.0), True),
+                TargetArrival(3, 1, 2**31 - 1, (1.2345678901234e-6, -3.5e-7), True),
+                TargetArrival(12, 2, 40_001, (-2e-5, 1e-3), False)]
+    tf_ns = 1_000_000
+    msgs = [deserialize_message(serialize_message(
+        target_arrival_msg(a, stamp_of(a.tick * tf_ns))), TargetArrivalMsg) for a in arrivals]
+    assert [stamp_ns(m.header.stamp) for m in msgs] == [a.tick * tf_ns for a in arrivals]
+    assert arrivals_from_messages([(topics.ARRIVALS, m) for m in msgs]) == arrivals

@@ -5,7 +5,6 @@ from __future__ import annotations
 import time
 from typing import Sequence
 
-from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -26,6 +25,7 @@ from dualstage_msgs.msg import GovernorEvent, StageState, TargetArrival
 from dualstage_sim.arrivals import ArrivalDetector, arrival_band_m, ArrivalStream
 from dualstage_sim.arrivals import TargetArrival as CoreArrival
 from dualstage_sim.config import SimConfig
+from dualstage_sim.ros_convert import target_arrival_msg
 from dualstage_sim.supervisor import SimSupervisor
 from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
@@ -36,19 +36,6 @@ START_GATE_PERIOD_S = 0.02    # wall time between two looks at the state's subsc
 # topic's depth, overflowed with both cores busy); a sample still lost is handled by
 # ArrivalStream (its tick counts as outside every band).
 REF_QUEUE_DEPTH = 10_000
-
-
-def target_arrival_msg(arrival: CoreArrival, stamp: Time) -> TargetArrival:
-    """Return the TargetArrival message of an arrival (dualstage_sim.arrivals)."""
-    msg = TargetArrival()
-    msg.header.stamp = stamp
-    msg.target_index = int(arrival.index)
-    msg.visit_index = int(arrival.visit)
-    msg.tick = int(arrival.tick)
-    msg.beam_error_x_m = float(arrival.beam_error_m[0])
-    msg.beam_error_y_m = float(arrival.beam_error_m[1])
-    msg.reached = bool(arrival.reached)
-    return msg
 
 
 def _supervised(name: str, doc: str) -> property:
