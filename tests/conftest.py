@@ -80,6 +80,16 @@ def ros_test_environment():
             os.environ[key] = value
 
 
+@pytest.fixture
+def ros_context():
+    """Yield an initialised rclpy context of the test's own; shut it down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
 SHARED_SCOPES = ('module', 'class', 'package')
 # Module-scoped fixtures that only read a file (milliseconds): computing one on each worker
 # costs nothing, so their tests are spread over the workers like any other. Every other

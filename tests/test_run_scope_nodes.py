@@ -9,16 +9,6 @@ from graph_harness import DEFAULT_PARAMS, IRREGULAR, overrides
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture
-def context():
-    import rclpy
-    from rclpy.context import Context
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def spin_until(executor, condition, timeout_s):
     deadline = time.monotonic() + timeout_s
     while not condition() and time.monotonic() < deadline:
@@ -27,7 +17,7 @@ def spin_until(executor, condition, timeout_s):
 
 
 @pytest.mark.parametrize('mine', ['', 'bench-1'])
-def test_governor_answers_only_states_of_its_run(context, mine):
+def test_governor_answers_only_states_of_its_run(ros_context, mine):
     """
     The governor's first step comes from the StageState of tick 0: a foreign one is counted
     and ignored; the node's own (default '' or -p run_id) is answered, with its run id.
@@ -42,9 +32,9 @@ def test_governor_answers_only_states_of_its_run(context, mine):
 
     extra = {'run_id': mine} if mine else {}
     governor = GovernorNode(parameter_overrides=overrides(DEFAULT_PARAMS, IRREGULAR, **extra),
-                            context=context)
-    probe = rclpy.create_node('probe', context=context)
-    executor = SingleThreadedExecutor(context=context)
+                            context=ros_context)
+    probe = rclpy.create_node('probe', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(governor)
     executor.add_node(probe)
     refs = []
@@ -68,11 +58,11 @@ def test_governor_answers_only_states_of_its_run(context, mine):
         probe.destroy_node()
 
 
-def test_run_id_comes_from_the_environment_when_not_given(context, monkeypatch):
+def test_run_id_comes_from_the_environment_when_not_given(ros_context, monkeypatch):
     from dualstage_common.run_scope import RUN_ID_ENV
     from dualstage_mpc.mpc_node import MpcNode
     monkeypatch.setenv(RUN_ID_ENV, 'shell-run-7')
-    mpc = MpcNode(parameter_overrides=overrides(DEFAULT_PARAMS, IRREGULAR), context=context)
+    mpc = MpcNode(parameter_overrides=overrides(DEFAULT_PARAMS, IRREGULAR), context=ros_context)
     try:
         assert mpc.run.run_id == 'shell-run-7'
     finally:

@@ -18,16 +18,6 @@ ARRIVAL_TICK = REST_TICKS + MOVE_TICKS     # ref exactly on target 1 from this t
 TICKS = ARRIVAL_TICK + 6
 
 
-@pytest.fixture
-def context():
-    import rclpy
-    from rclpy.context import Context
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def spin_until(executor, condition, timeout_s=60.0):
     """Spin until condition(); the timeout only guards a hang (progress ends the wait)."""
     deadline = time.monotonic() + timeout_s
@@ -58,7 +48,7 @@ def make_sim(tmp_path, context, **params):
     return SimNode(parameter_overrides=ov, context=context)
 
 
-def test_the_sim_publishes_each_arrival_at_its_tick_from_ref_and_the_plants(tmp_path, context):
+def test_the_sim_publishes_each_arrival_at_its_tick_from_ref_and_the_plants(tmp_path, ros_context):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -66,12 +56,12 @@ def test_the_sim_publishes_each_arrival_at_its_tick_from_ref_and_the_plants(tmp_
     from dualstage_common.ros_support import qos_for
     from dualstage_msgs.msg import FineReference, TargetArrival
 
-    sim = make_sim(tmp_path, context)
-    camera = rclpy.create_node('camera', context=context)
+    sim = make_sim(tmp_path, ros_context)
+    camera = rclpy.create_node('camera', context=ros_context)
     got = []
     camera.create_subscription(TargetArrival, topics.ARRIVALS, got.append,
                                qos_for(topics.ARRIVALS))
-    executor = SingleThreadedExecutor(context=context)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(sim)
     executor.add_node(camera)
     assert spin_until(executor, lambda: sim.arrivals_pub.get_subscription_count() == 1)
@@ -108,7 +98,7 @@ def test_the_sim_publishes_each_arrival_at_its_tick_from_ref_and_the_plants(tmp_
     sim.destroy_node()
 
 
-def test_the_start_gate_waits_for_the_recorder_on_the_arrivals_too(tmp_path, context):
+def test_the_start_gate_waits_for_the_recorder_on_the_arrivals_too(tmp_path, ros_context):
     # volatile topics: target 0 arrives at tick 0, so a recorder seen on the state but not
     # yet matched on the arrivals is still waited for, by name
     import rclpy
@@ -118,10 +108,10 @@ def test_the_start_gate_waits_for_the_recorder_on_the_arrivals_too(tmp_path, con
     from dualstage_common.ros_support import qos_for
     from dualstage_msgs.msg import StageState, TargetArrival
 
-    sim = make_sim(tmp_path, context, **{'sim.start_nodes': 'recorder',
-                                         'sim.start_subscribers': 1})
-    recorder = rclpy.create_node('recorder', context=context)
-    executor = SingleThreadedExecutor(context=context)
+    sim = make_sim(tmp_path, ros_context, **{'sim.start_nodes': 'recorder',
+                                             'sim.start_subscribers': 1})
+    recorder = rclpy.create_node('recorder', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(sim)
     executor.add_node(recorder)
     assert sim.start_gate_missing() == ['recorder']
@@ -129,7 +119,7 @@ def test_the_start_gate_waits_for_the_recorder_on_the_arrivals_too(tmp_path, con
                                  qos_for(topics.STATE))
     assert spin_until(executor, lambda: sim.start_gate_missing() == [
         f'recorder on {topics.ARRIVALS}'])
-    camera = rclpy.create_node('camera', context=context)    # a subscriber of another name
+    camera = rclpy.create_node('camera', context=ros_context)    # a subscriber of another name
     executor.add_node(camera)
     camera.create_subscription(TargetArrival, topics.ARRIVALS, lambda m: None,
                                qos_for(topics.ARRIVALS))
