@@ -22,17 +22,6 @@ ROOT = Path(__file__).resolve().parent.parent
 N_PER_TOPIC = 40
 
 
-@pytest.fixture
-def ros_context():
-    """Yield an initialised rclpy context of its own; shut it down afterwards."""
-    import rclpy
-    from rclpy.context import Context
-    context = Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 def make_message(topic, i):
     """Return the i-th test message of `topic`: header stamp 1 s + i ms + a topic offset."""
     from dualstage_common import topics

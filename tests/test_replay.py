@@ -21,17 +21,6 @@ N_STATE = 100  # 0.2 s of recording
 
 
 @pytest.fixture
-def ros_context():
-    """Yield an initialised rclpy context of its own; shut it down afterwards."""
-    import rclpy
-    from rclpy.context import Context
-    context = Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-@pytest.fixture
 def recording(tmp_path):
     """Write a small bag: state every 2 ms, coarse_cmd every 5th tick, 2 events."""
     from rclpy.serialization import serialize_message
