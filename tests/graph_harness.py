@@ -136,6 +136,18 @@ def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
     return sim, received, wall
 
 
+def spin_until(executor, condition: Callable[[], bool], timeout_s: float = 60.0) -> bool:
+    """
+    Spin executor until condition() or timeout_s of wall time; return condition().
+
+    Progress ends the wait; the timeout only guards a hang.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    return condition()
+
+
 def drain(executor, received: list, quiet_s: float = 0.5, cap_s: float = 60.0) -> None:
     """
     Spin until the probe has received nothing new for quiet_s, at most cap_s.

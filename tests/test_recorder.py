@@ -8,11 +8,11 @@ import struct
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
 from dualstage_bag import bag_reader
+from graph_harness import spin_until
 from paced_publisher import (durable_count, go_when_matched, read_sent, RECORDER,
                              recorder_env, recorder_matched, start_publisher, wait_durable)
 
@@ -48,14 +48,6 @@ def make_message(topic, i):
 def stamp_ns(msg):
     """Return the header stamp of msg [ns]."""
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-
-def spin_until(executor, condition, timeout):
-    """Spin until condition() or the timeout; return condition()."""
-    deadline = time.monotonic() + timeout
-    while not condition() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
-    return condition()
 
 
 def test_header_stamp_decoding():

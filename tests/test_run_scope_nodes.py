@@ -1,19 +1,10 @@
 """A node started by hand takes only its own run's messages (parameter run_id)."""
 
-import time
-
 import pytest
 
-from graph_harness import DEFAULT_PARAMS, IRREGULAR, overrides
+from graph_harness import DEFAULT_PARAMS, IRREGULAR, overrides, spin_until
 
 pytestmark = pytest.mark.ros
-
-
-def spin_until(executor, condition, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while not condition() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
-    return condition()
 
 
 @pytest.mark.parametrize('mine', ['', 'bench-1'])

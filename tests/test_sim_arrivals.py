@@ -1,11 +1,9 @@
 """The sim node publishes one TargetArrival per target as it happens, and gates its start on it."""
 
-import time
-
 import numpy as np
 import pytest
 
-from graph_harness import DEFAULT_PARAMS, overrides
+from graph_harness import DEFAULT_PARAMS, overrides, spin_until
 
 pytestmark = pytest.mark.ros
 
@@ -16,14 +14,6 @@ REST_TICKS = 5        # ref rests on target 0 for ticks 0-4
 MOVE_TICKS = 10       # then ramps to target 1 over 10 ticks (100 um per tick, far outside band)
 ARRIVAL_TICK = REST_TICKS + MOVE_TICKS     # ref exactly on target 1 from this tick on
 TICKS = ARRIVAL_TICK + 6
-
-
-def spin_until(executor, condition, timeout_s=60.0):
-    """Spin until condition(); the timeout only guards a hang (progress ends the wait)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
-    return condition()
 
 
 def pattern_file(tmp_path):
