@@ -71,16 +71,26 @@ def stress_horizons(plant: PlantConfig, steps: int):
                 for k in range(steps))
 
 
-def run_paired(plant: PlantConfig, x0: np.ndarray, horizons) -> dict:
-    """Close the loop with OSQP, solve PQP on the same data; return per-solver records."""
-    mpcs = {s: DualAxisMpc(plant.coarse, plant.timing, MpcConfig(solver=s)) for s in SOLVERS}
+def run_paired(plant: PlantConfig, x0: np.ndarray, horizons,
+               solvers: tuple[str, ...] = SOLVERS, cfg: MpcConfig | None = None) -> dict:
+    """
+    Close the loop with OSQP, solve PQP on the same data; return per-solver records.
+
+    solvers: the solvers timed ('osqp' first: its torques close the loop); cfg: the MPC
+    settings (default: MpcConfig's), with the solver of each column.
+    """
+    cfg = cfg or MpcConfig()
+    if solvers[0] != 'osqp':
+        raise ValueError(f'the loop is closed with osqp: solvers must start with it, {solvers}')
+    mpcs = {s: DualAxisMpc(plant.coarse, plant.timing, dataclasses.replace(cfg, solver=s))
+            for s in solvers}
     a = [m.a for m in mpcs['osqp'].axes]
     b = [m.b for m in mpcs['osqp'].axes]
-    rec = {s: {'t': [], 'it': [], 'status': []} for s in SOLVERS}
+    rec = {s: {'t': [], 'it': [], 'status': []} for s in solvers}
     x = x0.copy()
     for horizon in horizons:
         applied = None
-        for s in SOLVERS:
+        for s in solvers:
             t0 = time.perf_counter()
             res = mpcs[s].solve(x, horizon)
             rec[s]['t'].append(time.perf_counter() - t0)

@@ -1,24 +1,28 @@
 #!/usr/bin/env python3
 """
-Throughput (issue 8): inspection time of our governor against the paper's and two bounds.
+Throughput (issues 8 and 13): inspection time of our governor against the paper's and bounds.
 
 For each pattern (config/patterns/grid.csv, the default, and the three made by
 tools/make_patterns.py: random.csv, dense_grid.csv, sparse_jumps.csv) the offline closed loop
-(governor + MPC + fine PID, dualstage_sim.closed_loop.run) runs with
-- ours: the governor of config/default.yaml (speed_search bisect with its defaults);
-- before: the same with the bisect settings this issue started from (scale_growth 1.4,
-  scale_rel_tol 0.1, no cruise cap, no tick-aligned arrivals), for the before/after numbers;
+(governor + MPC + fine PID, dualstage_sim.closed_loop.run, through governed_run) runs with
+- ours: the governor of config/default.yaml (speed_search lookahead, no cruise cap);
+- before: bisect with the settings issue 8 started from (scale_growth 1.4, scale_rel_tol
+  0.1, no cruise cap, no tick-aligned arrivals), for the before/after numbers;
 - paper: Algorithm 1 as printed (speed_search paper: sigma = 0.9 from full speed each step);
-- optimized (random.csv only): ours with governor.visit_order optimized (issue 13, item 4),
-  with its ratio to ours in the given order (goal: at most 0.7x, every limit held and every
-  target reached);
-and the analytic baselines of dualstage_sim.baselines: the fine-only lower bound (ref at the
-fine limits, stroke ignored) and the coarse-only machine (bang-bang at the coarse limits).
-Each row gives the inspection time, the targets reached (beam within sim.target_tol_m at the
-arrival tick) and every limit ratio (metrics.RATIO_KEYS, a ratio above 1 is a violated limit);
-a second table the ratios of ours to the others. Goals: ours at least 15 % shorter than paper
-and within 1.5x of the fine-only bound on the default pattern; on every pattern, every ratio
-<= 1 and every target reached, for ours and for paper.
+- optimized (random.csv only): ours with governor.visit_order optimized (issue 13, item 4);
+and the analytic bounds of dualstage_sim.baselines (not machines: no plant, nothing judged):
+the fine-only lower bound (ref at the fine limits, stroke ignored) and the coarse-only machine
+(bang-bang at the coarse limits). Each run row gives the inspection time, the targets reached
+(beam within sim.target_tol_m at the arrival tick) and every plant-measured limit ratio
+(metrics.RATIO_KEYS, above 1 is a broken limit), judged by dualstage_sim.verdict as `simulate`
+does; a second table the ratios of ours to the others. Then, alone (no pool beside it), the
+governor's time per step and the MPC's (OSQP, N = 40) on the default pattern (step_timing).
+
+Goals, each computed from this run: issue 13's (grid <= 9.0 s; every pattern >= 20 % faster
+than issue 13's today, TODAY_S; random.csv optimized <= 0.7x given; the ratio to the
+fine-only bound; governor p99 per step < Ts/4; MPC OSQP mean at N = 40 <= 0.5 ms), issue
+8's (ours >= 15 % shorter than paper, within 1.5x of the fine-only bound on grid), and for
+ours and paper every limit held and every target reached on every pattern.
 
 bench_section(quick) (bench/run_all.py): every pattern, 2 workers; quick: the default
 pattern, ours and paper only. Usage: python3 bench/throughput.py [--quick] [--workers 2]
@@ -27,18 +31,21 @@ pattern, ours and paper only. Usage: python3 bench/throughput.py [--quick] [--wo
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from multiprocessing import Pool
+import os
 import sys
 import time
 
 import bench_paths  # noqa: F401 - puts the sources on sys.path
 
+import numpy as np  # noqa: E402
+
 from dualstage_sim.baselines import coarse_only_bound, fine_only_bound  # noqa: E402
-from dualstage_sim.closed_loop import run  # noqa: E402
 from dualstage_sim.metrics import RATIO_KEYS  # noqa: E402
 from dualstage_sim.scenario import Scenario  # noqa: E402
+from governed_run import run_governed  # noqa: E402
 from report_format import all_goals_met, goal, print_section, section, table  # noqa: E402
+from step_timing import governor_step_times_s, mpc_solve_times_s  # noqa: E402
 
 from bench_paths import DEFAULT_PARAMS  # noqa: E402
 from bench_paths import PATTERN_DIR  # noqa: E402
@@ -56,34 +63,23 @@ MACHINES = {
 # Machines run on only some patterns: governor.visit_order optimized on random.csv (issue 13).
 ONLY_ON = {'optimized': ('random',)}
 GOAL_OPTIMIZED_RATIO = 0.7    # random.csv: optimized visiting order <= 0.7x the given order
+GOAL_GRID_S = 9.0             # issue 13: the default grid in at most 9.0 s
+GOAL_FASTER = 0.20            # issue 13: every pattern at least 20 % faster than 'today'
+# 'Today' of issue 13 [s]: ours on each pattern when the issue was filed (issue 13 text: grid
+# 12.68 s; bench/results.md of commit e2ed798, the throughput section before issue 13).
+TODAY_S = {'grid': 12.68, 'random': 26.154, 'dense_grid': 10.444, 'sparse_jumps': 13.062}
+GOAL_GOVERNOR_P99_TS = 0.25   # the governor's p99 time per step below Ts / 4
+GOAL_MPC_MEAN_S = 0.5e-3      # the MPC's OSQP mean per step (both axes) at N = 40
+MPC_N = 40                    # the paper's horizon
 GOAL_SHORTER = 0.15           # ours at least 15 % shorter than paper (default pattern)
 GOAL_FINE_ONLY_FACTOR = 1.5   # ours within 1.5x of the fine-only bound (default pattern)
 
 
-def limits_met(metrics: dict) -> bool:
-    """Return True if every ratio is <= 1, every target was reached and the time is known."""
-    return (all(metrics[k] is not None and metrics[k] <= 1.0 for k in RATIO_KEYS)
-            and metrics['points_reached'] == metrics['points_total']
-            and metrics['inspection_time_s'] is not None)
-
-
 def _run(job: tuple[str, str, str]) -> dict:
-    """Run one governed machine on one pattern; return what the tables need."""
+    """Run one governed machine on one pattern (governed_run.run_governed)."""
     params, pattern_name, machine = job
-    base = Scenario.from_yaml(params)
-    scenario = dataclasses.replace(base, governor=dataclasses.replace(
-        base.governor, **MACHINES[machine]))
-    pattern = scenario.load_pattern(PATTERN_DIR / f'{pattern_name}.csv')
-    t0 = time.perf_counter()
-    result = run(scenario, pattern, progress=False)
-    wall = time.perf_counter() - t0
-    m = result.metrics
-    end = 'finished' if result.finished else ('STALLED' if result.stalled else 'time cap')
-    print(f'throughput: {pattern_name} / {machine}: {m["inspection_time_s"]} s, '
-          f'{m["points_reached"]}/{m["points_total"]} targets, {end}, {wall:.1f} s wall',
-          file=sys.stderr, flush=True)
-    return {'pattern': pattern_name, 'machine': machine, 'metrics': m, 'end': end,
-            'ok': result.finished and limits_met(m), 'wall_s': wall}
+    return run_governed(params, PATTERN_DIR / f'{pattern_name}.csv', MACHINES[machine],
+                        pattern_name, machine, 'throughput')
 
 
 def _bounds(params: str, pattern_name: str) -> dict:
@@ -115,13 +111,31 @@ def measure(params: str, patterns: tuple[str, ...], machines: tuple[str, ...],
     return runs, bounds, time.perf_counter() - t0
 
 
+def measure_timing(params: str, pattern_name: str = DEFAULT_PATTERN) -> dict:
+    """Time the governor per step and the MPC (OSQP, N = 40) per step, alone, on a pattern."""
+    path = PATTERN_DIR / f'{pattern_name}.csv'
+    load0 = os.getloadavg()[0]
+    print(f'throughput: timing the governor and the MPC on {pattern_name}', file=sys.stderr,
+          flush=True)
+    gov = governor_step_times_s(params, path)
+    mpc, iters = mpc_solve_times_s(params, path, MPC_N)
+    return {'pattern': pattern_name, 'ts_s': Scenario.from_yaml(params).plant.timing.ts_s,
+            'governor_steps': int(gov.size), 'governor_mean_s': float(gov.mean()),
+            'governor_p99_s': float(np.percentile(gov, 99)),
+            'governor_max_s': float(gov.max()), 'mpc_n': MPC_N, 'mpc_steps': int(mpc.size),
+            'mpc_mean_s': float(mpc.mean()), 'mpc_p50_s': float(np.median(mpc)),
+            'mpc_p99_s': float(np.percentile(mpc, 99)), 'mpc_iterations_per_axis': iters,
+            'load_avg_1min': [load0, os.getloadavg()[0]]}
+
+
 def _r3(value: float | None) -> float | None:
     return None if value is None else round(float(value), 3)
 
 
 def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
-                 machines: tuple[str, ...], wall_s: float, workers: int) -> dict:
-    """Build the bench section from the measurements."""
+                 machines: tuple[str, ...], wall_s: float, workers: int,
+                 timing: dict | None = None) -> dict:
+    """Build the bench section from the measurements (timing: measure_timing's)."""
     cols = (['pattern', 'machine', 'inspection [s]', 'points', 'limits met']
             + [k.replace('max_', '').replace('_ratio', '') for k in RATIO_KEYS])
     rows, ratio_rows = [], []
@@ -133,12 +147,13 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
             m = r['metrics']
             rows.append([p, mach, _r3(m['inspection_time_s']),
                          f'{m["points_reached"]}/{m["points_total"]}',
-                         'yes' if r['ok'] else f'NO ({r["end"]})'] +
+                         'yes' if r['ok'] else 'NO (' + '; '.join(
+                             [r['end']] + r['problems']) + ')'] +
                         [_r3(m[k]) for k in RATIO_KEYS])
         for name in ('fine_only', 'coarse_only'):
             b = bounds[p][name]
             rows.append([p, name.replace('_', '-') + ' bound', _r3(b['inspection_time_s']),
-                         f'-/{b["points_total"]}', '-']
+                         f'-/{b["points_total"]}', 'n/a (analytic bound)']
                         + [_r3(b['max_fine_stroke_ratio']) if k == 'max_fine_stroke_ratio'
                            else None for k in RATIO_KEYS])
         ours = runs[(p, 'ours')]['metrics']['inspection_time_s']
@@ -162,15 +177,20 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
             line.append(None)
     notes = [f'{len(runs)} closed-loop runs in {wall_s:.1f} s wall on {workers} worker(s).',
              'points: targets whose beam error at the arrival tick is within '
-             'sim.target_tol_m; limits met: finished, every ratio <= 1, every target reached.',
+             'sim.target_tol_m; limits met: dualstage_sim.verdict on the run\'s metrics, as '
+             '`simulate` judges a run: finished, every limit ratio <= 1 measured on the '
+             'plants\' own trajectories (inside ticks), every target reached, no MPC step '
+             'unsolved.',
              'ours: config/default.yaml; before: the bisect settings issue 8 started from '
              '(scale_growth 1.4, scale_rel_tol 0.1, no cruise cap, no tick-aligned arrivals); '
              'paper: speed_search paper (Algorithm 1, sigma 0.9 from full speed each step); '
              'optimized: ours with governor.visit_order optimized (random.csv only; the '
              'bounds are those of the file order).',
-             'The bounds are analytic (dualstage_sim.baselines): only their stroke ratio is '
-             'defined (fine-only ignores the stroke: its ratio is the pattern extent over '
-             'd_max,f).']
+             'A bound row is not a machine: no plant, no MPC, no closed loop. It is analytic '
+             '(dualstage_sim.baselines): a time that no machine with these limits can beat '
+             '(fine-only: ref at the fine limits, stroke ignored) or the coarse stage alone '
+             '(bang-bang at its limits). Only its stroke ratio is defined (fine-only ignores '
+             'the stroke: its ratio is the pattern extent over d_max,f); it is not judged.']
     tables = [table('Inspection time and limit ratios per pattern', cols, rows, notes),
               table('Ratios of inspection times (ours / other)',
                     ['pattern', 'ours [s]', 'ours/paper', 'ours/before', 'ours/fine-only',
@@ -193,11 +213,48 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
             goals.append(goal(
                 f'ours <= {GOAL_FINE_ONLY_FACTOR}x the fine-only bound ({d})',
                 f'{t_o / t_f:.2f}x ({t_o:.3f} s vs {t_f:.3f} s)', met,
-                '' if met else 'the bound moves ref at the fine limits (3 m/s) and ignores '
-                'the 10 mm fine stroke; with the stroke, eq. 19 (rows 25f-25i hold both '
-                'samples of a period against its whole ref range) admits a steady ref speed '
-                'of at most (d - delta_pos) / Ts = 0.22 m/s per axis, so 1.5x the bound is '
-                'out of reach with these rows'))
+                '' if met else 'issue 8\'s goal: the bound moves ref at the fine limits and '
+                'ignores the fine stroke (its stroke ratio on this pattern: '
+                f'{bounds[d]["fine_only"]["max_fine_stroke_ratio"]:.1f}); with the stroke '
+                'the coarse stage must carry the beam (chord rows of eq. 19: a period\'s '
+                'ref may move at most d - delta_pos - w from the coarse chord)'))
+    if (d, 'ours') in runs:
+        r = runs[(d, 'ours')]
+        t_o = r['metrics']['inspection_time_s']
+        met = r['ok'] and t_o is not None and t_o <= GOAL_GRID_S
+        goals.append(goal(f'{d}: ours <= {GOAL_GRID_S} s (every limit held, every target '
+                          'reached)', f'{t_o} s', met,
+                          '' if met else ('limits not met' if not r['ok'] else 'too slow')))
+    for p in patterns:
+        if (p, 'ours') not in runs or p not in TODAY_S:
+            continue
+        r = runs[(p, 'ours')]
+        t_o, t_0 = r['metrics']['inspection_time_s'], TODAY_S[p]
+        met = r['ok'] and t_o is not None and t_o <= (1.0 - GOAL_FASTER) * t_0
+        goals.append(goal(f'{p}: ours >= {GOAL_FASTER:.0%} faster than issue 13\'s today '
+                          f'({t_0} s)', '-' if t_o is None else
+                          f'{1.0 - t_o / t_0:.1%} faster ({t_o:.3f} s)', met,
+                          '' if met else ('limits not met' if not r['ok'] else 'too slow')))
+    if (d, 'ours') in runs and runs[(d, 'ours')]['metrics']['inspection_time_s']:
+        t_o = runs[(d, 'ours')]['metrics']['inspection_time_s']
+        t_f = bounds[d]['fine_only']['inspection_time_s']
+        goals.append(goal(f'{d}: the ratio to the fine-only bound reported',
+                          f'{t_o / t_f:.2f}x ({t_o:.3f} s vs {t_f:.3f} s)',
+                          runs[(d, 'ours')]['ok'], '' if runs[(d, 'ours')]['ok']
+                          else 'the run did not meet its limits'))
+    if timing is not None:
+        ts = timing['ts_s']
+        p99, mean = timing['governor_p99_s'], timing['mpc_mean_s']
+        load = '/'.join(f'{v:.2f}' for v in timing['load_avg_1min'])
+        met = p99 < GOAL_GOVERNOR_P99_TS * ts
+        goals.append(goal(f'{timing["pattern"]}: governor p99 time per step < Ts/4 '
+                          f'({GOAL_GOVERNOR_P99_TS * ts * 1e3:g} ms)', f'{p99 * 1e3:.3f} ms',
+                          met, '' if met else f'load average {load} (2 shared cores)'))
+        met = mean <= GOAL_MPC_MEAN_S
+        goals.append(goal(f'{timing["pattern"]}: MPC OSQP mean per step (both axes) at '
+                          f'N = {timing["mpc_n"]} <= {GOAL_MPC_MEAN_S * 1e3:g} ms',
+                          f'{mean * 1e3:.3f} ms (p50 {timing["mpc_p50_s"] * 1e3:.3f} ms)', met,
+                          '' if met else f'load average {load} (2 shared cores)'))
     for p in patterns:
         if (p, 'optimized') not in runs or (p, 'ours') not in runs:
             continue
@@ -235,7 +292,8 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
     data = {'runs': [{'pattern': p, 'machine': m, 'metrics': r['metrics'], 'end': r['end'],
                       'limits_met': r['ok'], 'wall_s': r['wall_s']}
                      for (p, m), r in runs.items()],
-            'bounds': bounds, 'machines': MACHINES, 'wall_s': wall_s, 'workers': workers}
+            'bounds': bounds, 'machines': MACHINES, 'wall_s': wall_s, 'workers': workers,
+            'today_s': TODAY_S, 'timing': timing}
     return section('throughput', 'Throughput: ours against the paper and the bounds (issue 8)',
                    tables, goals, data)
 
@@ -245,7 +303,8 @@ def bench_section(quick: bool = False) -> dict:
     patterns = (DEFAULT_PATTERN,) if quick else PATTERNS
     machines = ('ours', 'paper') if quick else tuple(MACHINES)
     runs, bounds, wall = measure(str(DEFAULT_PARAMS), patterns, machines, DEFAULT_WORKERS)
-    return make_section(runs, bounds, patterns, machines, wall, DEFAULT_WORKERS)
+    timing = measure_timing(str(DEFAULT_PARAMS))
+    return make_section(runs, bounds, patterns, machines, wall, DEFAULT_WORKERS, timing)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -259,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     patterns = (DEFAULT_PATTERN,) if args.quick else PATTERNS
     machines = ('ours', 'paper') if args.quick else tuple(MACHINES)
     runs, bounds, wall = measure(args.params, patterns, machines, args.workers)
-    sec = make_section(runs, bounds, patterns, machines, wall, args.workers)
+    timing = measure_timing(args.params)
+    sec = make_section(runs, bounds, patterns, machines, wall, args.workers, timing)
     print_section(sec)
     return 0 if all_goals_met(sec) else 1
 
