@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import enum
+import functools
 
 import numpy as np
 
@@ -142,6 +143,14 @@ def box_within_limits(model: AxisFeasibilityModel, x: np.ndarray,
                 and abs(x[1]) <= speed_room_mps(model, delta_vel_mps))
 
 
+@functools.lru_cache(maxsize=8)
+def _tick_fractions(nf: int) -> np.ndarray:
+    """Return i / nf, i = 0..nf-1 (read-only: shared by every call)."""
+    frac = np.arange(nf) / nf
+    frac.flags.writeable = False
+    return frac
+
+
 def chord_deviation_m(samples_m: np.ndarray, ends_m: np.ndarray) -> np.ndarray:
     """
     Return w [m] per period: the largest |ref - chord| over the fine samples of the period.
@@ -152,10 +161,8 @@ def chord_deviation_m(samples_m: np.ndarray, ends_m: np.ndarray) -> np.ndarray:
     """
     samples_m = np.asarray(samples_m, dtype=float)
     ends_m = np.asarray(ends_m, dtype=float)
-    nf = samples_m.shape[-1]
     start = samples_m[..., :1]
-    frac = np.arange(nf) / nf
-    chord = start + (ends_m[..., None] - start) * frac
+    chord = start + (ends_m[..., None] - start) * _tick_fractions(samples_m.shape[-1])
     return np.abs(samples_m - chord).max(axis=-1)
 
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 import math
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -326,16 +326,23 @@ class Governor:
         n_cp = self._n_cp
         blocks = committed[:, :n_cp * nf].reshape(2, n_cp, nf)
         ends = committed[:, nf:n_cp * nf + 1:nf]
-        return {'m': m, 'i_fix': i_fix, 'part': part,
-                'ref_max': np.maximum(blocks.max(axis=2), ends).T,
-                'ref_min': np.minimum(blocks.min(axis=2), ends).T,
-                'ref_end': ends.T, 'chord_dev': chord_deviation_m(blocks, ends).T,
-                'var_committed': committed[:, n_cp * nf:],
-                'prev_row': self._boxes.view(m - 1, m)[0]}
+        ref_max = np.maximum(blocks.max(axis=2), ends).T
+        ref_min = np.minimum(blocks.min(axis=2), ends).T
+        chord_dev = chord_deviation_m(blocks, ends).T
+        prev_row = self._boxes.view(m - 1, m)[0]
+        # rows M-1 and M of step M's own check: all but M's box centre and delta_vel are
+        # the same for every candidate (filled per candidate in _evaluate)
+        step_m = np.zeros((2, ROW_WIDTH))
+        step_m[0] = prev_row
+        step_m[1, 4:12] = np.concatenate([ref_max[0], ref_min[0], ends.T[0], chord_dev[0]])
+        return {'m': m, 'i_fix': i_fix, 'part': part, 'ref_max': ref_max, 'ref_min': ref_min,
+                'ref_end': ends.T, 'chord_dev': chord_dev,
+                'var_committed': committed[:, n_cp * nf:], 'prev_row': prev_row,
+                'box_sizes': self._box_sizes(prev_row[12:14]), 'step_m': step_m}
 
     def _evaluate(self, ctx: dict, plan: PiecewiseReference, end: RefCursor,
                   arrivals: list[tuple[float, int]], scale: float,
-                  ahead: Optional[PiecewiseReference] = None,
+                  ahead: Optional[Callable[[], PiecewiseReference]] = None,
                   one_step: bool = True) -> _Candidate:
         """
         Sample a candidate and check step M, then M with a stopping tail: soft, else hard.
@@ -343,21 +350,20 @@ class Governor:
         The hard tail (brake at the full ref deceleration, docs/internals.md) is always
         tried when the soft one fails, so every candidate the hard tail alone would accept is
         accepted; the tail that passed becomes the fallback. A look-ahead tail (`ahead`,
-        speed_plan) is tried first; if it passes, the candidate is `ahead` with it as its
-        fallback; if not, the soft and hard tails follow unless one_step is False.
+        speed_plan; made by the callable only once step M has passed) is tried first; if it
+        passes, the candidate is `ahead` with it as its fallback; if not, the soft and hard
+        tails follow unless one_step is False.
         """
         nf = self.nf
         block = plan.sample_block(self._t_new)
         # x_bar(M..M+J) from the committed ticks and the candidate's (eq. 10); the tail adds on.
         head = ctx['part'] + self._f[:, self._c0:self._c0 + nf] @ block[:, :4]
-        step_m = np.concatenate([ctx['prev_row'][None, :],
-                                 np.concatenate([head[0], ctx['ref_max'][0], ctx['ref_min'][0],
-                                                 ctx['ref_end'][0], ctx['chord_dev'][0],
-                                                 np.zeros(2)])[None, :]])
+        step_m = ctx['step_m'].copy()       # rows M-1, M: the candidate's centre of box(M)
+        step_m[1, :4] = head[0]
         # step M does not depend on the tail; its box may take any of the sizes offered
         sizes = []
         bad = None
-        for dv in self._box_sizes(ctx['prev_row'][12:14]):
+        for dv in ctx['box_sizes']:
             step_m[1, 12:14] = dv
             why = self.checker.first_violation(step_m)
             if why is None:
@@ -368,7 +374,7 @@ class Governor:
                               self._cause(ctx['m'], bad))
         ctx = {**ctx, 'sizes': sizes}
         if ahead is not None:
-            cand = self._with_tail(ctx, block, head, end, arrivals, scale, ahead)
+            cand = self._with_tail(ctx, block, head, end, arrivals, scale, ahead())
             if cand.ok or not one_step:
                 return replace(cand, ahead=cand.ok)
         cand = None
@@ -473,8 +479,9 @@ class Governor:
         plan, _, arrivals = plan_reference(
             self._cursor, self.route, scale, ts + self._ahead_s, True,
             self.tf_s if cfg.align_arrivals else 0.0, 1.0)
-        ahead = continued_stopping_plan(plan, arrivals, self.route, ts, self._ahead_s,
-                                        self._soft_stop_s)
+        def ahead() -> PiecewiseReference:
+            return continued_stopping_plan(plan, arrivals, self.route, ts, self._ahead_s,
+                                           self._soft_stop_s)
         return self._evaluate(ctx, plan, plan.cursor_at(ts), [a for a in arrivals if a[0] <= ts],
                               scale, ahead, one_step)
 
