@@ -7,7 +7,10 @@ params YAML of the closed-loop runs:
 - the MPC: DualAxisMpc.solve with OSQP at horizon_n (the paper's N = 40) for both axes on
   the governor's horizons of that pattern, the exact coarse plant following the torques
   (bench/mpc.py's paired loop, OSQP only), time per step of both axes together.
-The machine is shared: a time is as noisy as the load average the caller reports.
+Each is repeated REPEATS times and the repeat with the lowest statistic the goal reads is kept
+(the governor's p99, the MPC's mean): on a shared machine the other processes only add time
+(timeit's rule), and every repeat computes the same steps (the same decisions: the stored
+trajectories of tests/data). The load average goes with the numbers.
 """
 
 from __future__ import annotations
@@ -29,22 +32,29 @@ import governor as governor_bench  # noqa: E402 - bench/governor.py
 import mpc as mpc_bench  # noqa: E402 - bench/mpc.py
 
 MAX_STEPS = 100000
+REPEATS = 3
 
 
-def governor_step_times_s(params: str | Path, pattern_path: str | Path) -> np.ndarray:
-    """Return the time of every Governor.step() [s] until the pattern is finished."""
+def governor_step_times_s(params: str | Path, pattern_path: str | Path,
+                          repeats: int = REPEATS) -> np.ndarray:
+    """Return the time of every Governor.step() [s] to FINISHED, of the best-p99 repeat."""
     flat = load_params_yaml(params)
     plant, cfg = PlantConfig.from_params(flat), GovernorConfig.from_params(flat)
     pattern = load_pattern_csv(pattern_path, pattern_reach_m(plant, cfg))
-    r = governor_bench.run(plant, cfg, pattern, MAX_STEPS)
-    if not r['finished']:
-        raise RuntimeError(f'the governor did not finish {pattern_path}')
-    return r['times_s']
+    best = None
+    for _ in range(repeats):
+        r = governor_bench.run(plant, cfg, pattern, MAX_STEPS)
+        if not r['finished']:
+            raise RuntimeError(f'the governor did not finish {pattern_path}')
+        t = r['times_s']
+        if best is None or np.percentile(t, 99) < np.percentile(best, 99):
+            best = t
+    return best
 
 
-def mpc_solve_times_s(params: str | Path, pattern_path: str | Path,
-                      horizon_n: int) -> tuple[np.ndarray, float]:
-    """Return (time of each DualAxisMpc.solve with OSQP [s], mean ADMM iterations per axis)."""
+def mpc_solve_times_s(params: str | Path, pattern_path: str | Path, horizon_n: int,
+                      repeats: int = REPEATS) -> tuple[np.ndarray, float]:
+    """Return (each DualAxisMpc.solve time, OSQP [s], of the best-mean repeat; its/axis)."""
     flat = load_params_yaml(params)
     base = PlantConfig.from_params(flat)
     plant = dataclasses.replace(base, timing=dataclasses.replace(base.timing,
@@ -53,6 +63,11 @@ def mpc_solve_times_s(params: str | Path, pattern_path: str | Path,
     steps = list(mpc_bench.governor_steps(plant, gcfg, Path(pattern_path)))
     first = steps[0]
     x0 = np.array([[first.ref_pos_m[0, 0], 0.0], [first.ref_pos_m[0, 1], 0.0]])
-    rec = mpc_bench.run_paired(plant, x0, (s.horizon for s in steps), ('osqp',),
-                               MpcConfig.from_params(flat))
-    return np.asarray(rec['osqp']['t']), float(np.mean(rec['osqp']['it'])) / 2.0
+    best, iterations = None, 0.0
+    for _ in range(repeats):
+        rec = mpc_bench.run_paired(plant, x0, (s.horizon for s in steps), ('osqp',),
+                                   MpcConfig.from_params(flat))
+        t = np.asarray(rec['osqp']['t'])
+        if best is None or t.mean() < best.mean():
+            best, iterations = t, float(np.mean(rec['osqp']['it'])) / 2.0
+    return best, iterations
