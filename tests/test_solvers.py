@@ -217,6 +217,31 @@ def test_warm_start_needs_no_more_iterations_than_a_cold_start(solver_name):
     assert totals[True] < totals[False]
 
 
+def test_osqp_warm_start_meets_the_dynamics_rows_after_the_first():
+    cfg = MpcConfig(solver='osqp')
+    n = 20
+    ref = make_reference(AXIS, TS_S, n + 2, 5, ys_offset_m=0.002)
+    qp = CoarseQp(A, B, n, AXIS, cfg)
+    solver = make_solver(qp, cfg)
+    solver.update(qp.parameters(ref.x_true[0], ref.horizon(0, n)))
+    solver.cold_start()
+    assert solver.solve().status == SolverStatus.SOLVED
+    z = solver.shifted_primal()
+    last = solver._last_x
+    _, a_mat = qp.sparse_matrices()
+    # dynamics rows x~(i+1) - A~ x~(i) - B~ u~(i): the shifted ones keep the solution's own
+    # residuals (ADMM's, ~1e-10), the extrapolated last instant has none
+    dyn, dyn_before = a_mat[:2 * n] @ z, a_mat[:2 * n] @ last
+    np.testing.assert_allclose(dyn[2:-2], dyn_before[4:], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dyn[-2:], 0.0, rtol=0, atol=1e-15)
+    kept = last[3 * n - 2:] - qp.a_n @ last[3 * n - 2:] - qp.b_n * last[n - 1]
+    assert np.abs(kept).max() > 1e-6        # keeping the last state would not meet the row
+    # the shift: torques and states one instant earlier (the last torque kept)
+    np.testing.assert_array_equal(z[:n - 1], last[1:n])
+    assert z[n - 1] == last[n - 1]
+    np.testing.assert_array_equal(z[n:3 * n - 2], last[n + 2:])
+
+
 @pytest.mark.parametrize('value,expected', [
     (osqp.SolverStatus.OSQP_SOLVED, SolverStatus.SOLVED),
     (osqp.SolverStatus.OSQP_SOLVED_INACCURATE, SolverStatus.MAX_ITER),
