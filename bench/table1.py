@@ -178,6 +178,20 @@ def make_section(by_key: dict, sweep_wall_s: float, workers: int, base_rows: lis
     goals = [goal('Table 1: every cell met every limit (ratios <= 1, every target reached)',
                   f'{n - len(bad)}/{n} cells' + (f'; failed (delta_vel, delta_pos): {bad}'
                                                  if bad else ''), not bad)]
+    if len(dps) > 1:
+        # as in the paper's Table 1 (every row rises): a larger terminal box in position costs
+        # stroke room (eq. 19: d - delta_pos), so the time rises with delta_pos
+        falls = []
+        for dv in dvs:
+            t = [by_key[(dp, dv)][2]['inspection_time_s'] for dp in dps]
+            falls += [(dv, dps[i], dps[i + 1]) for i in range(len(t) - 1)
+                      if t[i] is None or t[i + 1] is None or t[i + 1] < t[i]]
+        steps = len(dvs) * (len(dps) - 1)
+        goals.append(goal('Table 1: the inspection time rises with delta_pos in every row, as '
+                          'in the paper', f'{steps - len(falls)}/{steps} steps of delta_pos '
+                          'rise or stay', not falls,
+                          '' if not falls else 'falls (delta_vel, from, to delta_pos): '
+                          + ', '.join(map(str, falls))))
     data = {'cells': [{'delta_pos_m': dp, 'delta_vel_mps': dv, 'end': c[5], 'ok': c[3],
                        'wall_s': c[4], 'metrics': c[2]}
                       for (dp, dv), c in sorted(by_key.items())],
