@@ -68,6 +68,9 @@ GOAL_FASTER = 0.20            # issue 13: every pattern at least 20 % faster tha
 # 'Today' of issue 13 [s]: ours on each pattern when the issue was filed (issue 13 text: grid
 # 12.68 s; bench/results.md of commit e2ed798, the throughput section before issue 13).
 TODAY_S = {'grid': 12.68, 'random': 26.154, 'dense_grid': 10.444, 'sparse_jumps': 13.062}
+# issue 13: grid at least 44 % below the paper-faithful governor's 16.10 s of the issue text
+PAPER_FAITHFUL_TODAY_S = 16.10
+GOAL_BELOW_PAPER_TODAY = 0.44
 GOAL_GOVERNOR_P99_TS = 0.25   # the governor's p99 time per step below Ts / 4
 GOAL_MPC_MEAN_S = 0.5e-3      # the MPC's OSQP mean per step (both axes) at N = 40
 MPC_N = 40                    # the paper's horizon
@@ -202,11 +205,25 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
         t_p = runs[(d, 'paper')]['metrics']['inspection_time_s']
         if t_o is not None and t_p is not None:
             gain = 1.0 - t_o / t_p
-            goals.append(goal(f'ours >= {GOAL_SHORTER:.0%} shorter than paper ({d})',
+            r_p = runs[(d, 'paper')]
+            mp = r_p['metrics']
+            why = f'only {gain:.1%} shorter on this run'
+            if not r_p['ok']:
+                why += (f'; paper\'s run is not a finished inspection: it reached '
+                        f'{mp["points_reached"]}/{mp["points_total"]} targets (its time '
+                        'counts the targets it missed as visited)')
+            goals.append(goal(f'ours >= {GOAL_SHORTER:.0%} shorter than paper ({d}, this run)',
                               f'{gain:.1%} shorter ({t_o:.3f} s vs {t_p:.3f} s)',
-                              gain >= GOAL_SHORTER,
-                              '' if gain >= GOAL_SHORTER else
-                              f'only {gain:.1%} shorter on this run'))
+                              gain >= GOAL_SHORTER, '' if gain >= GOAL_SHORTER else why))
+    if (d, 'ours') in runs and runs[(d, 'ours')]['metrics']['inspection_time_s']:
+        r = runs[(d, 'ours')]
+        t_o = r['metrics']['inspection_time_s']
+        gain = 1.0 - t_o / PAPER_FAITHFUL_TODAY_S
+        met = r['ok'] and gain >= GOAL_BELOW_PAPER_TODAY
+        goals.append(goal(f'{d}: ours >= {GOAL_BELOW_PAPER_TODAY:.0%} below issue 13\'s '
+                          f'paper-faithful {PAPER_FAITHFUL_TODAY_S} s',
+                          f'{gain:.1%} below ({t_o:.3f} s)', met,
+                          '' if met else ('limits not met' if not r['ok'] else 'too slow')))
         t_f = bounds[d]['fine_only']['inspection_time_s']
         if t_o is not None:
             met = t_o <= GOAL_FINE_ONLY_FACTOR * t_f
