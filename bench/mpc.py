@@ -86,14 +86,15 @@ def run_paired(plant: PlantConfig, x0: np.ndarray, horizons,
             for s in solvers}
     a = [m.a for m in mpcs['osqp'].axes]
     b = [m.b for m in mpcs['osqp'].axes]
-    rec = {s: {'t': [], 'it': [], 'status': []} for s in solvers}
+    rec = {s: {'t': [], 'cpu': [], 'it': [], 'status': []} for s in solvers}
     x = x0.copy()
     for horizon in horizons:
         applied = None
         for s in solvers:
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             res = mpcs[s].solve(x, horizon)
             rec[s]['t'].append(time.perf_counter() - t0)
+            rec[s]['cpu'].append(time.thread_time() - c0)
             rec[s]['it'].append(res.x.iterations + res.y.iterations)
             rec[s]['status'] += [int(res.x.status), int(res.y.status)]
             if s == 'osqp':

@@ -32,7 +32,7 @@ import governor as governor_bench  # noqa: E402 - bench/governor.py
 import mpc as mpc_bench  # noqa: E402 - bench/mpc.py
 
 MAX_STEPS = 100000
-REPEATS = 3
+REPEATS = 5
 
 
 def governor_step_times_s(params: str | Path, pattern_path: str | Path,
@@ -53,8 +53,13 @@ def governor_step_times_s(params: str | Path, pattern_path: str | Path,
 
 
 def mpc_solve_times_s(params: str | Path, pattern_path: str | Path, horizon_n: int,
-                      repeats: int = REPEATS) -> tuple[np.ndarray, float]:
-    """Return (each DualAxisMpc.solve time, OSQP [s], of the best-mean repeat; its/axis)."""
+                      repeats: int = REPEATS) -> tuple[np.ndarray, np.ndarray, float]:
+    """
+    Return the best-mean repeat's times of each DualAxisMpc.solve with OSQP, both axes.
+
+    (wall [s], CPU of the thread [s], ADMM iterations per axis and step); CPU time leaves out
+    the time the thread waited for a core (another process on the shared machine).
+    """
     flat = load_params_yaml(params)
     base = PlantConfig.from_params(flat)
     plant = dataclasses.replace(base, timing=dataclasses.replace(base.timing,
@@ -63,11 +68,12 @@ def mpc_solve_times_s(params: str | Path, pattern_path: str | Path, horizon_n: i
     steps = list(mpc_bench.governor_steps(plant, gcfg, Path(pattern_path)))
     first = steps[0]
     x0 = np.array([[first.ref_pos_m[0, 0], 0.0], [first.ref_pos_m[0, 1], 0.0]])
-    best, iterations = None, 0.0
+    best, cpu, iterations = None, None, 0.0
     for _ in range(repeats):
         rec = mpc_bench.run_paired(plant, x0, (s.horizon for s in steps), ('osqp',),
                                    MpcConfig.from_params(flat))
         t = np.asarray(rec['osqp']['t'])
         if best is None or t.mean() < best.mean():
-            best, iterations = t, float(np.mean(rec['osqp']['it'])) / 2.0
-    return best, iterations
+            best, cpu = t, np.asarray(rec['osqp']['cpu'])
+            iterations = float(np.mean(rec['osqp']['it'])) / 2.0
+    return best, cpu, iterations

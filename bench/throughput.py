@@ -121,13 +121,14 @@ def measure_timing(params: str, pattern_name: str = DEFAULT_PATTERN) -> dict:
     print(f'throughput: timing the governor and the MPC on {pattern_name}', file=sys.stderr,
           flush=True)
     gov = governor_step_times_s(params, path)
-    mpc, iters = mpc_solve_times_s(params, path, MPC_N)
+    mpc, mpc_cpu, iters = mpc_solve_times_s(params, path, MPC_N)
     return {'pattern': pattern_name, 'ts_s': Scenario.from_yaml(params).plant.timing.ts_s,
             'governor_steps': int(gov.size), 'governor_mean_s': float(gov.mean()),
             'governor_p99_s': float(np.percentile(gov, 99)),
             'governor_max_s': float(gov.max()), 'mpc_n': MPC_N, 'mpc_steps': int(mpc.size),
             'mpc_mean_s': float(mpc.mean()), 'mpc_p50_s': float(np.median(mpc)),
             'mpc_p99_s': float(np.percentile(mpc, 99)), 'mpc_iterations_per_axis': iters,
+            'mpc_cpu_mean_s': float(mpc_cpu.mean()),
             'load_avg_1min': [load0, os.getloadavg()[0]]}
 
 
@@ -270,7 +271,10 @@ def make_section(runs: dict, bounds: dict, patterns: tuple[str, ...],
         met = mean <= GOAL_MPC_MEAN_S
         goals.append(goal(f'{timing["pattern"]}: MPC OSQP mean per step (both axes) at '
                           f'N = {timing["mpc_n"]} <= {GOAL_MPC_MEAN_S * 1e3:g} ms',
-                          f'{mean * 1e3:.3f} ms (p50 {timing["mpc_p50_s"] * 1e3:.3f} ms)', met,
+                          f'{mean * 1e3:.3f} ms (p50 {timing["mpc_p50_s"] * 1e3:.3f} ms; CPU '
+                          f'{timing["mpc_cpu_mean_s"] * 1e3:.3f} ms; '
+                          f'{timing["mpc_iterations_per_axis"]:.1f} ADMM iterations per axis)',
+                          met,
                           '' if met else f'load average {load} (2 shared cores)'))
     for p in patterns:
         if (p, 'optimized') not in runs or (p, 'ours') not in runs:
