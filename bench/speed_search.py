@@ -2,21 +2,24 @@
 """
 Speed search (issue 13, item 3): bisect against lookahead, with and without the cruise cap.
 
-The offline closed loop (dualstage_sim.closed_loop.run, what `simulate` runs) on each pattern
-of config/patterns/ with config/default.yaml and four governors:
+The offline closed loop (dualstage_sim.closed_loop.run, what `simulate` runs, through
+governed_run) on each pattern of config/patterns/ with config/default.yaml and four governors:
 - bisect: speed_search bisect (the default before issue 13.3: the largest scale feasible for
-  one step, with the cruise cap);
+  one step), with the cruise cap (cruise_cap_factor CAP_FACTOR = 1, the default before 13);
 - bisect, no cap: the same with cruise_cap_factor 0;
 - lookahead: speed_search lookahead (dualstage_governor.speed_plan, the default: the largest
   scale whose own plan stays feasible for lookahead_steps), with the cruise cap;
-- lookahead, no cap: the same with cruise_cap_factor 0 (the hold cap stays).
-Each row gives the inspection time per search and what removing the cap changes; the
-goals: every run within its limits (every plant-measured ratio <= 1, every target reached),
-lookahead no slower than bisect on every pattern, with and without the cap, and removing
-the cap never slower with lookahead.
+- lookahead, no cap: the same with cruise_cap_factor 0 (the default; the hold cap stays).
+Then lookahead with and without the cap on sweep cases: bench/sweep.py's pattern families on
+the default machine (SWEEP_CASES_PER_FAMILY each, SWEEP_POINTS points), in one table with
+the patterns, counting the cases where no cap is slower. Goals: every run within its limits
+(dualstage_sim.verdict: every plant-measured ratio <= 1, every target reached), lookahead no
+slower than bisect on every pattern, with and without the cap, and removing the cap never
+slower with lookahead (patterns and sweep cases).
 
-bench_section(quick) (bench/run_all.py): every pattern, 2 workers; quick: grid only.
-Usage: python3 bench/speed_search.py [--quick] [--workers 2]
+bench_section(quick) (bench/run_all.py): every pattern and 3 cases per family, 2 workers;
+quick: grid only, 1 case per family.
+Usage: python3 bench/speed_search.py [--quick] [--workers 2] [--sweep-cases 3]
 """
 
 from __future__ import annotations
