@@ -289,6 +289,21 @@ class ChainChecker:
         axis, what = self.meaning[j]
         return i + 1, axis, what
 
+    def first_violations(self, chains: np.ndarray) -> list[tuple[int, int, Violation] | None]:
+        """Return first_violation of each chain of chains (k, n+1, 14), in one product."""
+        f = chains[:, :-1] @ self.w_prev + chains[:, 1:] @ self.w_next
+        bad = (f < self.lo) | (f > self.hi)
+        out: list[tuple[int, int, Violation] | None] = []
+        for b in bad:
+            first = int(b.argmax())
+            if not b.flat[first]:
+                out.append(None)
+                continue
+            i, j = divmod(first, b.shape[1])
+            axis, what = self.meaning[j]
+            out.append((i + 1, axis, what))
+        return out
+
     def feasible(self, rows: np.ndarray) -> bool:
         """Return True if every step of the chain passes every check."""
         return self.first_violation(rows) is None

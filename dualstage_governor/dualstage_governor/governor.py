@@ -358,14 +358,14 @@ class Governor:
         block = plan.sample_block(self._t_new)
         # x_bar(M..M+J) from the committed ticks and the candidate's (eq. 10); the tail adds on.
         head = ctx['part'] + self._f[:, self._c0:self._c0 + nf] @ block[:, :4]
-        step_m = ctx['step_m'].copy()       # rows M-1, M: the candidate's centre of box(M)
-        step_m[1, :4] = head[0]
+        # rows M-1, M for each box size offered: the candidate's centre of box(M)
+        step_m = np.repeat(ctx['step_m'][None], len(ctx['box_sizes']), axis=0)
+        step_m[:, 1, :4] = head[0]
+        step_m[:, 1, 12:14] = ctx['box_sizes']
         # step M does not depend on the tail; its box may take any of the sizes offered
         sizes = []
         bad = None
-        for dv in ctx['box_sizes']:
-            step_m[1, 12:14] = dv
-            why = self.checker.first_violation(step_m)
+        for dv, why in zip(ctx['box_sizes'], self.checker.first_violations(step_m)):
             if why is None:
                 sizes.append(dv)
             bad = bad or why
