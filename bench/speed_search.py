@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 from multiprocessing import Pool
 from pathlib import Path
-import sys
 import tempfile
 import time
 
