@@ -32,7 +32,7 @@ import governor as governor_bench  # noqa: E402 - bench/governor.py
 import mpc as mpc_bench  # noqa: E402 - bench/mpc.py
 
 MAX_STEPS = 100000
-REPEATS = 5
+REPEATS = 10
 
 
 def governor_step_times_s(params: str | Path, pattern_path: str | Path,
