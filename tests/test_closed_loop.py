@@ -123,7 +123,10 @@ def test_without_governor_the_fine_stroke_is_exceeded(scenario):
     pattern = scenario.load_pattern(IRREGULAR)
     result = run(scenario, pattern, progress=False,
                  reference=UngovernedReference(scenario.plant, scenario.governor, pattern))
-    assert result.metrics['max_fine_stroke_ratio'] > 1.0
+    # the fine target ref - y_s leaves the stroke (1.92x); the stage itself does not, since
+    # the fine loop's braking envelope (dualstage_fine.stroke_brake) stops it inside
+    assert result.metrics['target_fine_stroke_ratio'] > 1.0
+    assert result.metrics['max_fine_stroke_ratio'] <= 1.0
 
 
 @pytest.fixture(scope='module')

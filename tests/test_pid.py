@@ -165,9 +165,9 @@ def test_a_target_beyond_the_stroke_leaves_the_plant_inside_it(sign):
     # a safe stop: the coarse stage brakes away from a held reference and the fine target
     # runs slowly past d_max,f (the stage can stop within a tick: v / Tf < a_max,f); the
     # exact inverse drives the plant onto the clamped target, which must leave it inside its
-    # stroke at every tick, rounding included. (A target that runs into the stroke faster
-    # overshoots it: the acceleration-safe command cannot stop it in one tick; README, known
-    # limitations.)
+    # stroke at every tick, rounding included. (A target that runs into the stroke faster:
+    # tests/test_stroke_brake.py.) The braking envelope holds the plant a_max,f Tf^2 / 8
+    # inside the stroke (the room its position may take between ticks).
     cfg = FinePidConfig()
     ctrl = FineController(AXIS, TF_S, cfg)
     plant = FinePlant(AXIS, TF_S, substeps=4)
@@ -180,4 +180,5 @@ def test_a_target_beyond_the_stroke_leaves_the_plant_inside_it(sign):
         plant.advance(ctrl.step_exact(target, plant.pos_m, plant.vel_mps))
         peak = max(peak, abs(plant.pos_m))
     assert peak <= d
-    assert peak >= d * (1.0 - 1e-9)          # it did reach the stroke
+    assert peak >= ctrl.brake.bound_m * (1.0 - 1e-9)     # it did reach the stroke
+    assert ctrl.brake.bound_m == pytest.approx(d - AXIS.a_max_mps2 * TF_S ** 2 / 8.0)

@@ -9,6 +9,7 @@ import numpy as np
 from dualstage_common.plant_config import FineAxisConfig, PlantConfig
 from dualstage_fine.config import FinePidConfig
 from dualstage_common.fine_model import admissible_command_bound_m, inverse_command_m
+from dualstage_fine.stroke_brake import StrokeBrake
 from dualstage_fine.zoh_inverse import ZohInverse
 
 
@@ -50,6 +51,7 @@ class FineController:
         self._d_pole = tau / (tau + self.tf_s)
         self._d_gain = cfg.kd_s / (tau + self.tf_s)
         self.inverse = ZohInverse(axis, self.tf_s)
+        self.brake = StrokeBrake(self.inverse, axis.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN))
         self.reset()
 
     def reset(self) -> None:
@@ -60,6 +62,8 @@ class FineController:
         self.saturated = False
         self.acc_limited = 0       # ticks whose command the acceleration interval moved
         self.acc_infeasible = 0    # ticks from which no command could hold a_max,f
+        self.brake_limited = 0     # ticks whose command the braking envelope moved
+        self.brake_outside = 0     # ticks that started outside the braking envelope
         self._prev_error_m: float | None = None
         self._pred_m: float | None = None      # step_exact: the model's y_f(i+1)
 
@@ -121,13 +125,43 @@ class FineController:
         unclamped = feedforward + self.cfg.kp * error + self.derivative_m
         limited = _clip(unclamped, self.command_limit_m)
         safe = self.inverse.safe_command(limited, meas, meas_v, ax.a_max_mps2)
-        command = _clip(safe.command_m, self.command_limit_m)
+        command = self._braked(_clip(safe.command_m, self.command_limit_m), meas, meas_v)
         self.acc_limited += int(safe.limited)
         self.acc_infeasible += int(not safe.feasible)
         self.saturated = command != unclamped
         self._pred_m = self.inverse.next_state(meas, meas_v, command)[0]
         self.last_command_m = command
         return command
+
+
+    def _braked(self, command_m: float, pos_m: float, vel_mps: float) -> float:
+        """
+        Return command_m, or the nearest command after which the plant can still brake.
+
+        The braking envelope (stroke_brake): the state after the tick must lie in a set from
+        which a braking law stops the stage inside its stroke with |y''| <= a_max,f. A moved
+        command must keep the tick within a_max,f too (ZohInverse's peak bound); if none of
+        the envelope's intervals allows one, the braking law of the current state is applied
+        (within a_max,f by construction). A state already outside the envelope (it can only
+        start there) keeps its command and is counted.
+        """
+        brake, inverse = self.brake, self.inverse
+        nxt_p, nxt_v = inverse.next_state(pos_m, vel_mps, command_m)
+        if brake.admits(nxt_p, nxt_v):
+            return command_m
+        law = brake.law_of(pos_m, vel_mps)
+        if law is None:
+            self.brake_outside += 1
+            return command_m
+        self.brake_limited += 1
+        a_max, lim = self.axis.a_max_mps2, self.command_limit_m
+        best = brake.law_command(law, pos_m, vel_mps)
+        for lo, hi in brake.intervals(pos_m, vel_mps):
+            u = min(max(command_m, lo), hi)
+            if abs(u - command_m) < abs(best - command_m) and abs(u) <= lim \
+                    and inverse.peak_acceleration_mps2(pos_m, vel_mps, u) <= a_max:
+                best = u
+        return best
 
 
 class DualFineController:
