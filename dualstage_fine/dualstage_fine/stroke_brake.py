@@ -110,7 +110,7 @@ class StrokeBrake:
         return pos_m + law.gain_s * vel_mps
 
     def intervals(self, pos_m: float, vel_mps: float) -> list[tuple[float, float]]:
-        """Return, per law, the interval of u whose next state lies in S_j (empty ones left out)."""
+        """Return the intervals of u whose next state lies in some S_j (empty ones omitted)."""
         a00, a01, a10, a11 = self._a
         b0, b1 = self._b
         p0 = a00 * pos_m + a01 * vel_mps         # x(i+1) = (p0 + b0 u, v0 + b1 u)
