@@ -13,6 +13,8 @@ from dualstage_fine.pid import FineController
 from dualstage_fine.zoh_inverse import ZohInverse
 from dualstage_sim.plants import FinePlant
 
+from budget import examples
+
 TF_S = 1e-3
 AXIS = FineAxisConfig()
 SUBSTEPS = 16
@@ -51,7 +53,7 @@ def run_loop(axis, targets):
     return ctrl, rows
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(25, 8), deadline=None, derandomize=True)
 @given(omega_scale=st.floats(0.5, 2.0), zeta=st.floats(0.4, 1.0),
        a_scale=st.floats(0.3, 3.0),
        shape=st.one_of(

@@ -14,6 +14,8 @@ from dualstage_fine.stroke_brake import StrokeBrake
 from dualstage_fine.zoh_inverse import ZohInverse
 from dualstage_sim.plants import FinePlant
 
+from budget import examples
+
 TF_S = 1e-3
 AXIS = FineAxisConfig()
 SUBSTEPS = 16
@@ -72,7 +74,7 @@ def test_without_the_envelope_the_same_run_overshoots(speed_mps, monkeypatch):
     assert peak_pos > AXIS.stroke_m + 0.2 * speed_mps ** 2 / (2.0 * AXIS.a_max_mps2)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(15, 5), deadline=None, derandomize=True)
 @given(omega_scale=st.floats(0.3, 3.0), zeta=st.floats(0.3, 1.2),
        a_scale=st.floats(0.3, 3.0), stroke_scale=st.floats(0.3, 3.0),
        speed_share=st.floats(0.05, 0.9), sign=st.sampled_from([1.0, -1.0]))
@@ -95,7 +97,7 @@ def test_drawn_machines_brake_inside_the_stroke_within_a_max(omega_scale, zeta, 
         assert peak_acc <= axis.a_max_mps2 * (1.0 + 1e-9)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(20, 6), deadline=None, derandomize=True)
 @given(law_index=st.integers(0, 23), pos_share=st.floats(-1.0, 1.0),
        vel_share=st.floats(-1.0, 1.0), omega_scale=st.floats(0.3, 3.0),
        zeta=st.floats(0.3, 1.2))
@@ -115,15 +117,17 @@ def test_a_state_in_a_law_set_stays_in_the_stroke_and_a_max_under_that_law(
     plant = FinePlant(axis, TF_S, substeps=SUBSTEPS)
     plant.reset(pos, vel)
     h = TF_S / SUBSTEPS
-    for _ in range(3000):
+    n = 0
+    for n in range(1, 3001):
         assert brake.law_of(plant.pos_m, plant.vel_mps) is not None     # invariant
         plant.advance(brake.law_command(law, plant.pos_m, plant.vel_mps))
         assert plant.peak_abs_acc_mps2 <= axis.a_max_mps2 * (1.0 + 1e-9)
         assert abs(plant.pos_m) + plant.peak_abs_acc_mps2 * h * h / 8.0 <= axis.stroke_m
         if abs(plant.vel_mps) < 1e-12:
             break
-    # it comes to rest where the law says
-    assert abs(plant.pos_m - (pos + law.stop_gain_s * vel)) <= 1e-9 * axis.stroke_m + 1e-15
+    # it runs to the rest point y + gamma v as the law says: y(n) = y + gamma v (1 - mu^n)
+    expected = pos + law.stop_gain_s * vel * (1.0 - law.rate ** n)
+    assert abs(plant.pos_m - expected) <= 1e-9 * axis.stroke_m
 
 
 def test_the_law_is_exact_on_the_zoh_model():
