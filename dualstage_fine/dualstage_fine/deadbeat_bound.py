@@ -68,7 +68,8 @@ class DeadbeatBound:
         self.pole = a11 - b1 * a01 / b0                     # p
         self.speed_input = b1 * self.tf_s / b0              # g
         self.ramp_ratio = self.speed_input / (1.0 - self.pole)   # kappa
-        c_vel, d = inverse._c[:, 1], inverse._d
+        c, d = inverse.acceleration_rows
+        c_vel = c[:, 1]
         g_q = c_vel - d * a01 / b0                          # a per unit q (s = 0)
         g_s = self.ramp_ratio * g_q + d * self.tf_s / b0    # a per unit s (q = 0)
         ax = inverse.axis
@@ -77,7 +78,7 @@ class DeadbeatBound:
         def amp(g0: float, vel: float) -> float:           # S per unit input at t = 0
             return math.hypot(g0, (-w * w * vel - 2.0 * z * w * g0) / w)
 
-        exc = inverse._excursion_per_amp
+        exc = inverse.excursion_per_amplitude
         self.speed_gain_ps = (float(np.abs(g_s).max())
                               + exc * amp(float(g_s[0]), self.ramp_ratio))          # G_s
         self.lead_gain_ps = float(np.abs(g_q).max()) + exc * amp(float(g_q[0]), 1.0)   # G_q

@@ -78,14 +78,15 @@ class StrokeBrake:
         if not self._b[1] > 0.0:
             raise ValueError(f'fine plant: B[1] = {b[1]} is not > 0')
         w, z = float(ax.omega_radps), float(ax.zeta)
+        c, d = inverse.acceleration_rows
         laws = []
         for r in np.geomspace(RATE_MIN, RATE_MAX, RATE_COUNT):
             mu = 1.0 - float(r)
             k = (mu - self._a[3]) / self._b[1]
             delta = self._a[1] + self._b[0] * k
-            rho = inverse._c[:, 1] + inverse._d * k            # y'' per unit v at t_m
+            rho = c[:, 1] + d * k            # y'' per unit v at t_m
             sigma = math.hypot(rho[0], (-w * w - 2.0 * z * w * rho[0]) / w)
-            peak = float(np.abs(rho).max()) + inverse._excursion_per_amp * sigma
+            peak = float(np.abs(rho).max()) + inverse.excursion_per_amplitude * sigma
             laws.append(BrakeLaw(k, mu, delta / (1.0 - mu), self.a_max_mps2 / peak))
         # the fastest-stopping law first: the one a state uses when several admit it
         self.laws = tuple(sorted(laws, key=lambda law: law.stop_gain_s))

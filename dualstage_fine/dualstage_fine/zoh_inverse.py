@@ -83,6 +83,16 @@ class ZohInverse:
         # chord excursion of y'' per unit of oscillator amplitude S (module docstring)
         self._excursion_per_amp = (1.0 + 2.0 * z) * (w * h) ** 2 / 8.0
 
+    @property
+    def acceleration_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return (c (M+1, 2), d (M+1,)): y''(t_m) = c[m] . x(i) + d[m] u at t_m = m Tf / M."""
+        return self._c, self._d
+
+    @property
+    def excursion_per_amplitude(self) -> float:
+        """Return the chord excursion bound of y'' between samples per unit amplitude S [-]."""
+        return self._excursion_per_amp
+
     def command_to(self, next_pos_m: float, pos_m: float, vel_mps: float) -> float:
         """Return the u [m] that brings the position from (pos, vel) to next_pos_m in Tf."""
         return (next_pos_m - self._a00 * pos_m - self._a01 * vel_mps) / self._b0
