@@ -43,9 +43,10 @@ simulate: bootstrap
 		--out $(OUT)/simulate
 
 # pytest-xdist workers (TEST_WORKERS=0: one process); --dist loadgroup keeps the tests of a
-# module-scoped fixture on one worker (tests/conftest.py)
+# module-scoped fixture on one worker; --no-loadscope-reorder hands the work units out in
+# conftest's order, longest first (tests/conftest.py, tests/test_costs.json)
 TEST_WORKERS ?= 3
-XDIST = -n $(TEST_WORKERS) --dist loadgroup
+XDIST = -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 test: bootstrap
 	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(XDIST) $(PYTEST_ARGS) tests
@@ -56,7 +57,7 @@ FAST_WORKERS ?= auto
 
 test-fast: bootstrap
 	@$(ENV) && DUALSTAGE_TEST_FAST=1 python -m pytest -n $(FAST_WORKERS) --dist loadgroup \
-		-m 'not ros and not slow and not process' $(PYTEST_ARGS) tests
+		--no-loadscope-reorder -m 'not ros and not slow and not process' $(PYTEST_ARGS) tests
 
 bench: bootstrap
 	@$(ENV) && python bench/run_all.py $(BENCH_ARGS)

@@ -11,6 +11,11 @@ Shared test setup.
   holds its own domain id (the lock above) and no two workers share a graph. Tests of a module
   with an expensive module- or class-scoped fixture (one run read by several tests) are kept
   on one worker (`--dist loadgroup`, the module as group), so the fixture still runs once.
+- The work units (a group, or a test on its own) run longest first (`order_by_cost`): costs
+  measured in tests/test_costs.json, else an estimate from the test's markers. With
+  `--no-loadscope-reorder` (make test) xdist hands the units out in that order, so the last
+  minute is short tests on every worker instead of one worker's long tail.
+  DUALSTAGE_STORE_COSTS=FILE writes this run's per-test durations (s) to FILE.
 - Tests marked `ros` need rclpy and the built workspace (`make test` provides both). Outside
   `make test` they are skipped when rclpy is missing; under `make test`
   (DUALSTAGE_REQUIRE_ROS=1) a missing rclpy fails them instead.
@@ -18,6 +23,7 @@ Shared test setup.
 
 import fcntl
 import importlib.util
+import json
 import os
 from pathlib import Path
 import sys
@@ -98,12 +104,84 @@ def shares_an_expensive_fixture(item) -> bool:
                for name, fixturedefs in info.name2fixturedefs.items() for d in fixturedefs)
 
 
+COSTS_FILE = ROOT / 'tests' / 'test_costs.json'
+# Estimated cost (s, under make test's xdist) of a test without a measured one, by marker: a
+# graph of node processes, an in-process graph, other processes, a slow core test, the rest.
+MARKER_COSTS_S = (({'ros', 'process'}, 20.0), ({'ros'}, 5.0), ({'process'}, 3.0),
+                  ({'slow'}, 5.0))
+DEFAULT_COST_S = 0.05
+
+
+def load_costs(path: Path = COSTS_FILE) -> dict[str, float]:
+    """Return the measured seconds per test node id of `path` ({} if missing or unreadable)."""
+    try:
+        costs = json.loads(path.read_text())['seconds']
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    return {k: float(v) for k, v in costs.items() if isinstance(v, (int, float))}
+
+
+def estimated_cost_s(item, costs: dict[str, float]) -> float:
+    """Return the test's measured cost, else the estimate of its markers (s)."""
+    if item.nodeid in costs:
+        return costs[item.nodeid]
+    marks = {m.name for m in item.iter_markers()}
+    for needs, cost in MARKER_COSTS_S:
+        if needs <= marks:
+            return cost
+    return DEFAULT_COST_S
+
+
+def work_unit(item) -> str:
+    """Return what xdist's loadgroup schedules as one unit: the test's group, or itself."""
+    group = item.get_closest_marker('xdist_group')
+    return f'@{group.args[0]}' if group is not None and group.args else item.nodeid
+
+
+def order_by_cost(items, costs: dict[str, float]) -> None:
+    """
+    Reorder `items` in place: work units by total cost, highest first (ties: collection order).
+
+    The tests of one unit stay together in their collection order, so a module fixture shared
+    by a group is still set up once, in one process as under xdist.
+    """
+    units: dict[str, list] = {}
+    for item in items:
+        units.setdefault(work_unit(item), []).append(item)
+    total = {name: sum(estimated_cost_s(i, costs) for i in members)
+             for name, members in units.items()}
+    order = sorted(units, key=lambda name: -total[name])   # stable: ties keep their order
+    items[:] = [item for name in order for item in units[name]]
+
+
 def pytest_collection_modifyitems(config, items):
-    """Group tests sharing an expensive module fixture; skip `ros` tests without rclpy."""
+    """Group tests sharing expensive fixtures, longest units first; skip ros without rclpy."""
     for item in items:
         if item.get_closest_marker('xdist_group') is None and shares_an_expensive_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    order_by_cost(items, load_costs())
     _skip_ros_without_rclpy(items)
+
+
+_MEASURED_S: dict[str, float] = {}
+
+
+def pytest_runtest_logreport(report):
+    """Add up each test's setup, call and teardown time (for DUALSTAGE_STORE_COSTS)."""
+    if os.environ.get('DUALSTAGE_STORE_COSTS'):
+        _MEASURED_S[report.nodeid] = _MEASURED_S.get(report.nodeid, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session):
+    """Write the measured costs to DUALSTAGE_STORE_COSTS (the controller, or one process)."""
+    target = os.environ.get('DUALSTAGE_STORE_COSTS')
+    if not target or hasattr(session.config, 'workerinput') or not _MEASURED_S:
+        return
+    path = Path(target)
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(json.dumps({'seconds': {k: round(v, 2) for k, v in
+                                           sorted(_MEASURED_S.items())}}, indent=1) + '\n')
+    tmp.replace(path)
 
 
 def _skip_ros_without_rclpy(items):

@@ -7,7 +7,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from conftest import CHEAP_SHARED_FIXTURES, shares_an_expensive_fixture
+from conftest import (CHEAP_SHARED_FIXTURES, COSTS_FILE, DEFAULT_COST_S, estimated_cost_s,
+                      load_costs, order_by_cost, shares_an_expensive_fixture)
 
 TESTS = Path(__file__).resolve().parent
 
@@ -37,6 +38,61 @@ def test_every_test_of_an_expensive_shared_fixture_carries_its_module_group(requ
     for item in request.session.items:
         if shares_an_expensive_fixture(item):
             assert item in grouped, item.nodeid
+
+
+class FakeMark(SimpleNamespace):
+    """A marker as item.iter_markers() yields it."""
+
+
+class FakeTest:
+    """The parts of a pytest item that order_by_cost reads."""
+
+    def __init__(self, nodeid, *marks, group=None):
+        self.nodeid = nodeid
+        self.marks = [FakeMark(name=m, args=()) for m in marks]
+        if group is not None:
+            self.marks.append(FakeMark(name='xdist_group', args=(group,)))
+
+    def iter_markers(self):
+        return iter(self.marks)
+
+    def get_closest_marker(self, name):
+        return next((m for m in self.marks if m.name == name), None)
+
+    def __repr__(self):
+        return self.nodeid
+
+
+def test_longest_work_units_go_first_and_a_group_stays_together_in_its_order():
+    items = [FakeTest('a.py::quick'), FakeTest('b.py::one', group='b'),
+             FakeTest('c.py::graph', 'ros', 'process'), FakeTest('b.py::two', group='b'),
+             FakeTest('d.py::measured'), FakeTest('e.py::quick')]
+    costs = {'b.py::one': 4.0, 'b.py::two': 4.0, 'd.py::measured': 30.0}
+    order_by_cost(items, costs)
+    # d (30 s measured) > c (20 s: a graph of processes, unmeasured) > group b (8 s) > the
+    # quick ones, which keep their collection order
+    assert [i.nodeid for i in items] == ['d.py::measured', 'c.py::graph', 'b.py::one',
+                                         'b.py::two', 'a.py::quick', 'e.py::quick']
+    assert estimated_cost_s(FakeTest('x.py::t', 'slow'), {}) == 5.0
+    assert estimated_cost_s(FakeTest('x.py::t'), {}) == DEFAULT_COST_S
+
+
+def test_costs_file_reads_back_and_a_broken_one_is_no_costs(tmp_path):
+    assert load_costs(tmp_path / 'missing.json') == {}
+    (tmp_path / 'bad.json').write_text('{"seconds": ')
+    assert load_costs(tmp_path / 'bad.json') == {}
+    (tmp_path / 'ok.json').write_text('{"seconds": {"t.py::a": 2, "t.py::b": "x"}}')
+    assert load_costs(tmp_path / 'ok.json') == {'t.py::a': 2.0}
+    shipped = load_costs(COSTS_FILE)
+    assert shipped and all(k.startswith('tests/test_') and '::' in k for k in shipped)
+
+
+def test_this_sessions_items_run_longest_unit_first(request):
+    """The collection of this session (make test: all of it) is in order_by_cost's order."""
+    items = list(request.session.items)
+    again = list(items)
+    order_by_cost(again, load_costs())
+    assert again == items
 
 
 @pytest.mark.process
