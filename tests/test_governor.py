@@ -453,7 +453,11 @@ def scenarios(draw):
     return plant, cfg, Pattern.from_points(pts, dwell)
 
 
-@settings(derandomize=True, max_examples=examples(100, 8), deadline=None,
+# 40 derandomized machines (the same ones on every run; each ~0.8 s): enough to draw every
+# sampled option (nf, N, n_fir, the three speed searches, both soft stops) several times and
+# 2-4 targets, and the full governor is run and rechecked on each (issue 17.4: 100 cost 90 s
+# of the suite). The guarantee at scale is bench/sweep.py's 200 closed-loop cases (make bench).
+@settings(derandomize=True, max_examples=examples(40, 8), deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.large_base_example])
 @given(scenario=scenarios())
 def test_random_scenarios_are_feasible_and_finish(scenario):
