@@ -340,9 +340,15 @@ say "colcon build: ${CHANGED[*]}"
     set +e
     # `python -m colcon` so that setup.py runs on the venv's interpreter and the installed
     # executables get its shebang (a system colcon would give them /usr/bin/python3)
+    # Workers: at least 4. The message package builds alone (everything depends on it) and
+    # its compiles are MAKEFLAGS' -jN; after it, the ament_python packages are a chain
+    # common -> {bag, fine, governor, mpc} -> sim -> bringup of mostly waiting (setup.py
+    # start-up, colcon's environment scripts), whose 4-wide level would take two rounds
+    # with one worker per core (issue 17.4)
+    workers=$(( $(nproc) > 4 ? $(nproc) : 4 ))
     run_with_progress log/bootstrap-colcon.log colcon_status \
         "$VENV/bin/python" -m colcon build --symlink-install --packages-select "${CHANGED[@]}" \
-        --parallel-workers "$(nproc)" \
+        --executor parallel --parallel-workers "$workers" \
         --event-handlers console_cohesion- console_start_end+ summary+ \
         --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$VENV/bin/python"
     rc=$?
