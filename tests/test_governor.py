@@ -453,10 +453,11 @@ def scenarios(draw):
     return plant, cfg, Pattern.from_points(pts, dwell)
 
 
-# 40 derandomized machines (the same ones on every run; each ~0.8 s): enough to draw every
-# sampled option (nf, N, n_fir, the three speed searches, both soft stops) several times and
-# 2-4 targets, and the full governor is run and rechecked on each (issue 17.4: 100 cost 90 s
-# of the suite). The guarantee at scale is bench/sweep.py's 200 closed-loop cases (make bench).
+# 40 derandomized machines (the same ones on every run; each ~0.8 s), the full governor run
+# and rechecked on each. They draw every sampled option at least 7 times (counted: nf 10/25:
+# 33/7; N 3/12/40: 10/18/12; n_fir 100/250: 10/30; search paper/lookahead/bisect: 10/15/15;
+# soft stop 0.5/1.0: 9/31; 2/3/4 targets: 9/9/22). 100 cost 90 s of make test (issue 17.4);
+# the guarantee at scale is bench/sweep.py's 200 closed-loop cases (make bench).
 @settings(derandomize=True, max_examples=examples(40, 8), deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.large_base_example])
 @given(scenario=scenarios())
