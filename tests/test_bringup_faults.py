@@ -25,6 +25,11 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.process]
 # Kill at the state of this tick: 1.5 s into the irregular pattern (3.85 s long), both stages
 # moving; by progress, not by wall time (the graph's speed depends on the machine's load).
 KILL_TICK = 1500
+# The faults whose tests read only the recording, the logs and the exit status skip the
+# report (plots and metrics of a run cut short: ~3 s of CPU each that nothing here reads;
+# --no-report changes neither the exit status of a failed run nor anything before it). The
+# mpc kill and the foreign-messages run keep it: they check its metrics or its verdict.
+NO_REPORT = '--no-report'
 STARTED_RE = re.compile(r'^bringup: started (\w+) \(pid (\d+)\)')
 DOMAIN_RE = re.compile(r' on ROS_DOMAIN_ID (\d+), run id ')
 
@@ -213,7 +218,7 @@ def test_recorder_sigkilled_in_the_graph_keeps_everything_it_had_flushed(tmp_pat
     from paced_publisher import durable_count
     # the probe joins once the run is on: the sim starts when the graph's own subscribers
     # (recorder included) listen, and must not count the probe as one of them
-    run = Bringup.running(tmp_path / 'out')
+    run = Bringup.running(tmp_path / 'out', NO_REPORT)
     probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)
@@ -252,7 +257,7 @@ def test_recorder_sigkilled_in_the_graph_keeps_everything_it_had_flushed(tmp_pat
 
 def test_a_killed_sim_leaves_a_bag_ending_with_an_event_saying_so(tmp_path):
     from dualstage_common import topics
-    run = Bringup.running(tmp_path / 'out')
+    run = Bringup.running(tmp_path / 'out', NO_REPORT)
     probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)
@@ -272,7 +277,7 @@ def test_a_killed_sim_leaves_a_bag_ending_with_an_event_saying_so(tmp_path):
 
 def test_ctrl_c_brings_the_stages_to_rest_before_the_graph_goes_down(tmp_path):
     from dualstage_common import topics
-    run = Bringup.running(tmp_path / 'out')
+    run = Bringup.running(tmp_path / 'out', NO_REPORT)
     probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)    # both stages moving
