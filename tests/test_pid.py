@@ -2,6 +2,7 @@
 
 import dataclasses
 
+from budget import examples
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
@@ -117,7 +118,7 @@ def test_saturation_is_clean_and_antiwindup_limits_overshoot():
     assert np.abs(u).max() <= limit
 
 
-@settings(max_examples=60, deadline=None, derandomize=True)
+@settings(derandomize=True, max_examples=examples(60, 12), deadline=None)
 @given(st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-50.0, 50.0),
                           st.floats(-1e4, 1e4), st.floats(-1.0, 1.0)),
                 min_size=1, max_size=30))

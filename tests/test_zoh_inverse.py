@@ -1,5 +1,6 @@
 """Tests for dualstage_fine.zoh_inverse and the exact mode of the fine loop (issue 16.2)."""
 
+from budget import examples
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ def tick_peak_acceleration(axis, pos, vel, u, tf_s=TF_S, n=FINE_SUBSTEPS):
     return plant.peak_abs_acc_mps2
 
 
-@settings(max_examples=60, deadline=None)
+@settings(derandomize=True, max_examples=examples(60, 12), deadline=None)
 @given(pos=st.floats(-0.01, 0.01), vel=st.floats(-0.5, 0.5), nxt=st.floats(-0.01, 0.01))
 def test_one_step_inverse_lands_exactly_on_the_next_position(pos, vel, nxt):
     inv = ZohInverse(AXIS, TF_S)
@@ -37,7 +38,7 @@ def test_one_step_inverse_lands_exactly_on_the_next_position(pos, vel, nxt):
     assert plant.pos_m == pytest.approx(nxt, abs=1e-15)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(derandomize=True, max_examples=examples(80, 12), deadline=None)
 @given(pos=st.floats(-0.01, 0.01), vel=st.floats(-0.4, 0.4), wanted=st.floats(-0.02, 0.02))
 def test_a_feasible_safe_command_holds_the_acceleration_limit_inside_the_tick(pos, vel,
                                                                               wanted):
@@ -151,7 +152,7 @@ def test_step_exact_pid_corrects_a_model_error_without_offset():
     assert plant.pos_m == pytest.approx(2e-4, abs=1e-9)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(derandomize=True, max_examples=examples(40, 8), deadline=None)
 @given(pos=st.floats(-0.005, 0.005), vel=st.floats(-0.2, 0.2), wanted=st.floats(-0.01, 0.01))
 def test_a_fast_light_stage_whose_acceleration_gain_changes_sign_in_a_tick(pos, vel, wanted):
     # w_f Tf = 2.5 rad at zeta 0.3: d(t) = dy''/du turns negative inside the tick
