@@ -88,11 +88,22 @@ def test_costs_file_reads_back_and_a_broken_one_is_no_costs(tmp_path):
 
 
 def test_this_sessions_items_run_longest_unit_first(request):
-    """The collection of this session (make test: all of it) is in order_by_cost's order."""
-    items = list(request.session.items)
-    again = list(items)
-    order_by_cost(again, load_costs())
-    assert again == items
+    """
+    In this session (make test: every test) each group's tests are consecutive and the tests
+    on their own come longest first (a -k/-m selection drops tests of a group, not order).
+    """
+    from conftest import work_unit
+    costs = load_costs()
+    units = [work_unit(item) for item in request.session.items]
+    seen, previous = set(), None
+    for unit in units:
+        if unit != previous:
+            assert unit not in seen, f'the tests of {unit} are split up'
+            seen.add(unit)
+        previous = unit
+    alone = [estimated_cost_s(item, costs) for item in request.session.items
+             if not work_unit(item).startswith('@')]
+    assert alone == sorted(alone, reverse=True)
 
 
 @pytest.mark.process
