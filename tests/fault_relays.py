@@ -30,8 +30,11 @@ class Relay(Node):
     """
     Forward each of `wanted` topics onto relayed_topic(name, topic), with faults.
 
-    drop_share: share of messages dropped (seeded, independent per message) unless
-    keep(topic, msg) says the message must pass; duplicate_every: every n-th forwarded message
+    drop_share: share of messages dropped unless keep(topic, msg) says the message must pass;
+    whether one is dropped is drawn from (seed, topic, step, its arrival count for that step)
+    alone, so the same messages are lost whatever the order in which two topics' messages
+    interleave and however many states the sim re-sends (both depend on the machine's load;
+    one shared random stream made the lost horizons load-dependent); duplicate_every: every n-th forwarded message
     is sent twice; replay_every / replay_lag: every n-th forwarded message is followed by a
     copy of the one forwarded replay_lag messages before it (an out-of-order, stale stamp).
     Counts per topic: forwarded, dropped, injected (copies sent), upstream_repeats (messages
@@ -42,7 +45,7 @@ class Relay(Node):
                  duplicate_every: int = 0, replay_every: int = 0, replay_lag: int = 30,
                  seed: int = 1, keep: Callable[[str, object], bool] = lambda t, m: False):
         super().__init__(f'relay_{name}')
-        self.rng = random.Random(seed)
+        self.seed = seed
         self.drop_share = drop_share
         self.duplicate_every = duplicate_every
         self.replay_every = replay_every
@@ -53,6 +56,7 @@ class Relay(Node):
         self.dropped_steps: dict[str, list[int]] = defaultdict(list)
         self._pubs = {}
         self._seen: dict[str, set] = defaultdict(set)
+        self._arrivals: dict[str, dict[int, int]] = defaultdict(lambda: defaultdict(int))
         self._history: dict[str, deque] = {}
         for topic in wanted:
             cls = getattr(dmsg, topics.TOPIC_TYPES[topic].rsplit('/', 1)[1])
@@ -62,12 +66,18 @@ class Relay(Node):
             self.create_subscription(cls, topic, lambda m, t=topic: self.on_message(t, m),
                                      qos_for(topic))
 
+    def draw(self, topic: str, step: int, arrival: int) -> float:
+        """Return the uniform [0, 1) draw of the arrival-th copy of `step` on `topic`."""
+        return random.Random(f'{self.seed}/{topic}/{step}/{arrival}').random()
+
     def on_message(self, topic: str, msg) -> None:
         c = self.counts[topic]
         step = int(msg.step)
         repeat = step in self._seen[topic]
+        arrival = self._arrivals[topic][step]
+        self._arrivals[topic][step] += 1
         if self.drop_share and not self.keep(topic, msg) and \
-                self.rng.random() < self.drop_share:
+                self.draw(topic, step, arrival) < self.drop_share:
             c['dropped'] += 1
             self.dropped_steps[topic].append(step)
             return

@@ -165,17 +165,43 @@ def test_fine_killed_fine_goes_to_neutral_coarse_brakes(rclpy_context, plant):
     assert_within_limits(plant, received, sim.fault_tick)
 
 
+LOSSY_SEED = 7
+# What Relay(drop_share=0.10, seed=LOSSY_SEED) drops, by step, on any machine: the horizons of
+# these coarse steps, and the first copy of these period-start states (of the 94 periods)
+LOSSY_DROPPED_REFS = [15, 28, 55, 56, 73, 86, 88, 93]
+LOSSY_DROPPED_PERIOD_STATES = [25, 175, 475, 525, 1125, 1525, 2025, 2175, 2325]
+
+
+def test_the_lossy_relay_drops_the_same_messages_whatever_their_interleaving():
+    # a shared random stream made the lost horizons depend on how states and horizons
+    # interleave and how many states the sim re-sent (4 of 95 lost, once, under load)
+    from types import SimpleNamespace
+
+    from fault_relays import Relay
+    relay = SimpleNamespace(seed=LOSSY_SEED)
+    refs = [k for k in range(1, 95) if Relay.draw(relay, topics.COARSE_REF, k, 0) < 0.10]
+    assert refs == LOSSY_DROPPED_REFS
+    backwards = [k for k in reversed(range(1, 95))
+                 if Relay.draw(relay, topics.COARSE_REF, k, 0) < 0.10]
+    assert backwards[::-1] == refs
+    periods = [i for i in range(0, 94 * 25, 25) if Relay.draw(relay, topics.STATE, i, 0) < 0.10]
+    assert periods == LOSSY_DROPPED_PERIOD_STATES
+    # a re-sent copy gets a draw of its own
+    assert Relay.draw(relay, topics.STATE, 25, 1) != Relay.draw(relay, topics.STATE, 25, 0)
+
+
 def test_lossy_coarse_ref_and_state_to_mpc(rclpy_context, plant):
     # 10 % of the MPC's coarse_ref and state messages are lost (not the first horizon,
     # without which no MPC can start): lost horizons get the shifted plan, lost states are
-    # re-delivered by the sim; the run still finishes within every limit.
+    # re-delivered by the sim; the run still finishes within every limit. Which ones are
+    # lost depends on the seed alone (LOSSY_DROPPED_REFS), not on the machine's load.
     from dualstage_msgs.msg import CoarseCommand
     from fault_relays import Relay, remap_args
     wanted = [topics.COARSE_REF, topics.STATE]
     relay: list = []
 
     def make():
-        relay.append(Relay('mpc', wanted, drop_share=0.10, seed=7,
+        relay.append(Relay('mpc', wanted, drop_share=0.10, seed=LOSSY_SEED,
                            keep=lambda t, m: t == topics.COARSE_REF and m.step == 0))
         return relay
 
