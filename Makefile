@@ -48,16 +48,23 @@ simulate: bootstrap
 TEST_WORKERS ?= 3
 XDIST = -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
+# One OpenBLAS/OpenMP thread per test process and its children (nodes, bringup): the
+# matrices are small, and on 2 busy cores the BLAS threads' spin-waits cost more CPU than
+# they save (tests/test_zoh_inverse.py: 32 s of CPU with the default, 3 s with one; the
+# results are the same). An OPENBLAS_NUM_THREADS of the caller is kept.
+BLAS_ENV = OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1}
+
 test: bootstrap
-	@$(ENV) && DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(XDIST) $(PYTEST_ARGS) tests
+	@$(ENV) && $(BLAS_ENV) DUALSTAGE_REQUIRE_ROS=1 python -m pytest $(XDIST) $(PYTEST_ARGS) tests
 
 # markers in pytest.ini; DUALSTAGE_TEST_FAST=1: tests/budget.py's smaller example counts.
 # The core tests are CPU-bound: one worker per core (FAST_WORKERS=0: one process)
 FAST_WORKERS ?= auto
 
 test-fast: bootstrap
-	@$(ENV) && DUALSTAGE_TEST_FAST=1 python -m pytest -n $(FAST_WORKERS) --dist loadgroup \
-		--no-loadscope-reorder -m 'not ros and not slow and not process' $(PYTEST_ARGS) tests
+	@$(ENV) && $(BLAS_ENV) DUALSTAGE_TEST_FAST=1 python -m pytest -n $(FAST_WORKERS) \
+		--dist loadgroup --no-loadscope-reorder -m 'not ros and not slow and not process' \
+		$(PYTEST_ARGS) tests
 
 bench: bootstrap
 	@$(ENV) && python bench/run_all.py $(BENCH_ARGS)

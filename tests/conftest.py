@@ -39,6 +39,11 @@ for pkg in reversed(PYTHON_PACKAGES):
     if path not in sys.path:
         sys.path.insert(0, path)
 
+# One BLAS thread in the processes the tests start (as make test sets for pytest itself):
+# small matrices, and spinning BLAS threads on a busy 2-core machine only cost CPU
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
 DOMAIN_IDS = 101          # ids 1..101 (Fast DDS allows 0..232 on one host)
 _DOMAIN_LOCKS = []       # the open lock file of this run's id (released at exit)
 

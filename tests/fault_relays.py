@@ -34,8 +34,8 @@ class Relay(Node):
     whether one is dropped is drawn from (seed, topic, step, its arrival count for that step)
     alone, so the same messages are lost whatever the order in which two topics' messages
     interleave and however many states the sim re-sends (both depend on the machine's load;
-    one shared random stream made the lost horizons load-dependent); duplicate_every: every n-th forwarded message
-    is sent twice; replay_every / replay_lag: every n-th forwarded message is followed by a
+    one shared random stream made the lost horizons load-dependent); duplicate_every: every
+    n-th forwarded message is sent twice; replay_every / replay_lag: every n-th forwarded message is followed by a
     copy of the one forwarded replay_lag messages before it (an out-of-order, stale stamp).
     Counts per topic: forwarded, dropped, injected (copies sent), upstream_repeats (messages
     whose step this relay had already forwarded, e.g. the sim's re-sent states).
