@@ -45,7 +45,10 @@ simulate: bootstrap
 # pytest-xdist workers (TEST_WORKERS=0: one process); --dist loadgroup keeps the tests of a
 # module-scoped fixture on one worker; --no-loadscope-reorder hands the work units out in
 # conftest's order, longest first (tests/conftest.py, tests/test_costs.json)
-TEST_WORKERS ?= 3
+# 4 on 2 cores: the process tests spend part of their time waiting on children (the domain
+# probe's discovery wait, process start-up), which a fourth worker fills (fresh clone, idle:
+# pytest 321 s with 3 workers, 301 s with 4)
+TEST_WORKERS ?= 4
 XDIST = -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 # One OpenBLAS/OpenMP thread per test process and its children (nodes, bringup): the
