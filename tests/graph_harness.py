@@ -20,6 +20,11 @@ IRREGULAR = ROOT / 'config' / 'patterns' / 'irregular.csv'
 # default, was seen to pass under load: the run then ends in a safe stop, correctly, but it is
 # not the run the test looks at). A dead node is not what these tests are about.
 LOADED_MACHINE_WATCHDOGS = {'sim.watchdog_s': 30.0, 'sim.governor_watchdog_s': 30.0}
+# Lockstep: the nodes' wall-clock reference timeouts and the sim's command timeout for a test
+# whose graph runs beside a load spike it makes itself (a second bringup, a message flood); the
+# order of config/default.yaml kept (the nodes' 10 s under the sim's 40 s)
+LOADED_MACHINE_LOCKSTEP = {'mpc.ref_timeout_s': 10.0, 'fine_pid.ref_timeout_s': 10.0,
+                           'sim.lockstep_timeout_s': 40.0}
 
 
 def params_file(path: Path, base: Path = DEFAULT_PARAMS, **dotted: Any) -> Path:

@@ -37,8 +37,9 @@ DOMAIN_RE = re.compile(r' on ROS_DOMAIN_ID (\d+), run id ')
 class Bringup:
     """A bringup process whose children's pids are read from its output as it goes."""
 
-    def __init__(self, out: Path, *extra: str, pattern: Path = PATTERN) -> None:
-        cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
+    def __init__(self, out: Path, *extra: str, pattern: Path = PATTERN,
+                 params: Path = PARAMS) -> None:
+        cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(params),
                '--pattern', str(pattern), '--out', str(out), '--name', 'run', '--timeout',
                '300', *extra]   # on the test run's own domain (conftest)
         self.folder = out / 'run'
@@ -73,9 +74,10 @@ class Bringup:
         return self.pids[name]
 
     @classmethod
-    def running(cls, out: Path, *extra: str, pattern: Path = PATTERN) -> 'Bringup':
+    def running(cls, out: Path, *extra: str, pattern: Path = PATTERN,
+                params: Path = PARAMS) -> 'Bringup':
         """Start a bringup and return once every child is up and the sim has started."""
-        run = cls(out, *extra, pattern=pattern)
+        run = cls(out, *extra, pattern=pattern, params=params)
         for name in ('recorder', 'governor', 'mpc', 'fine', 'sim'):
             run.wait_started(name)
         run.wait_sim_running()
@@ -306,12 +308,22 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     """
     A second bringup on the domain is refused (domain, remedy); messages of another run id
     injected into the running graph are counted and ignored: the run is unharmed.
+
+    The second bringup's start-up and the injected flood load the machine while the graph
+    runs: on two busy cores a period's refs once came 0.5 s (fine_pid.ref_timeout_s, wall)
+    late, the fine node took the governor for gone and held its reference for the rest of the
+    run. The graph here gets the lockstep timeouts of a loaded machine
+    (graph_harness.LOADED_MACHINE_LOCKSTEP): what it tests is the refusal and the foreign
+    messages, not the timeouts (tests/test_graph_faults.py tests those).
     """
     import rclpy
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
     from dualstage_msgs.msg import FineCommand, StageState
-    run = Bringup.running(tmp_path / 'a', pattern=ROOT / 'config' / 'patterns' / 'grid.csv')
+    from graph_harness import LOADED_MACHINE_LOCKSTEP, params_file
+    params = params_file(tmp_path / 'params.yaml', base=PARAMS, **LOADED_MACHINE_LOCKSTEP)
+    run = Bringup.running(tmp_path / 'a', pattern=ROOT / 'config' / 'patterns' / 'grid.csv',
+                          params=params)
     second = subprocess.run(
         [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
          '--pattern', str(PATTERN), '--out', str(tmp_path / 'b'), '--domain-id',
