@@ -281,28 +281,21 @@ class ChainChecker:
     def first_violation(self, rows: np.ndarray) -> tuple[int, int, Violation] | None:
         """Return (step offset 1..n, axis, Violation) of the first failure, or None."""
         f = self.features(rows)
-        bad = (f < self.lo) | (f > self.hi)
+        return self._first_of((f < self.lo) | (f > self.hi))
+
+    def first_violations(self, chains: np.ndarray) -> list[tuple[int, int, Violation] | None]:
+        """Return first_violation of each chain of chains (k, n+1, 14), in one product."""
+        f = chains[:, :-1] @ self.w_prev + chains[:, 1:] @ self.w_next
+        return [self._first_of(b) for b in (f < self.lo) | (f > self.hi)]
+
+    def _first_of(self, bad: np.ndarray) -> tuple[int, int, Violation] | None:
+        """Return (step offset, axis, Violation) of the first True of bad (n, features)."""
         first = int(bad.argmax())                    # first True in step order, or 0
         if not bad.flat[first]:
             return None
         i, j = divmod(first, bad.shape[1])
         axis, what = self.meaning[j]
         return i + 1, axis, what
-
-    def first_violations(self, chains: np.ndarray) -> list[tuple[int, int, Violation] | None]:
-        """Return first_violation of each chain of chains (k, n+1, 14), in one product."""
-        f = chains[:, :-1] @ self.w_prev + chains[:, 1:] @ self.w_next
-        bad = (f < self.lo) | (f > self.hi)
-        out: list[tuple[int, int, Violation] | None] = []
-        for b in bad:
-            first = int(b.argmax())
-            if not b.flat[first]:
-                out.append(None)
-                continue
-            i, j = divmod(first, b.shape[1])
-            axis, what = self.meaning[j]
-            out.append((i + 1, axis, what))
-        return out
 
     def feasible(self, rows: np.ndarray) -> bool:
         """Return True if every step of the chain passes every check."""
