@@ -51,7 +51,8 @@ class FineController:
         self._d_pole = tau / (tau + self.tf_s)
         self._d_gain = cfg.kd_s / (tau + self.tf_s)
         self.inverse = ZohInverse(axis, self.tf_s)
-        self.brake = StrokeBrake(self.inverse, axis.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN))
+        self.target_bound_m = axis.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN)  # [m] target clamp
+        self.brake = StrokeBrake(self.inverse, self.target_bound_m)
         self.reset()
 
     def reset(self) -> None:
@@ -71,7 +72,7 @@ class FineController:
              measured_m: float) -> float:
         """Return the command u_f [m] to hold over the coming tick Tf."""
         ax = self.axis
-        pos = _clip(float(target_m), ax.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN))
+        pos = _clip(float(target_m), self.target_bound_m)
         vel = _clip(float(target_vel_mps), ax.v_max_mps)
         acc = _clip(float(target_acc_mps2), ax.a_max_mps2)
         error = pos - float(measured_m)
@@ -113,7 +114,7 @@ class FineController:
         next measured state.
         """
         ax = self.axis
-        nxt = _clip(float(next_target_m), ax.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN))
+        nxt = _clip(float(next_target_m), self.target_bound_m)
         meas, meas_v = float(measured_m), float(measured_vel_mps)
         error = (self._pred_m - meas) if self._pred_m is not None else 0.0
         if self._prev_error_m is not None:
