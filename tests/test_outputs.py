@@ -325,6 +325,48 @@ def test_full_tmpfs_while_recording(tiny_fs, prefix):
         assert rosbags_count(bag) == kept
 
 
+def fill_disk(folder):
+    """Write a filler file into `folder` until its file system refuses (ENOSPC)."""
+    with open(folder / 'filler', 'wb', buffering=0) as filler:
+        with pytest.raises(OSError) as full:
+            while True:
+                filler.write(bytes(4096))
+    assert full.value.errno == errno.ENOSPC
+
+
+def test_status_file_is_still_updated_on_a_full_disk(tiny_fs):
+    from dualstage_bag.status_file import STATUS_BLOCK_BYTES, write_status_file
+    status = tiny_fs / 'recorder.status.json'
+    write_status_file(status, json.dumps({'write_failure': None}))
+    assert status.stat().st_size == STATUS_BLOCK_BYTES  # padded to a block it keeps
+    fill_disk(tiny_fs)
+    with pytest.raises(OSError) as no_room:  # what the replacement alone would do
+        bag_writer.write_text_atomic(status, 'x')
+    assert no_room.value.errno == errno.ENOSPC
+    failure = 'cannot write run_0.mcap: [Errno 28 ENOSPC] No space left on device'
+    write_status_file(status, json.dumps({'write_failure': failure}))  # in place
+    assert json.loads(status.read_text()) == {'write_failure': failure}
+    assert status.stat().st_size == STATUS_BLOCK_BYTES
+    assert sorted(p.name for p in tiny_fs.iterdir()) == ['filler', 'recorder.status.json']
+    with pytest.raises(OSError) as grown:  # a second block cannot be had
+        write_status_file(status, json.dumps({'x': 'y' * STATUS_BLOCK_BYTES}))
+    assert grown.value.errno == errno.ENOSPC
+    assert json.loads(status.read_text()) == {'write_failure': failure}  # the old one kept
+
+
+def test_status_text_is_padded_to_whole_blocks():
+    from dualstage_bag.status_file import padded_status_text, STATUS_BLOCK_BYTES
+    for body in ('{}', '{}\n', '"' + 'a' * (STATUS_BLOCK_BYTES - 3) + '"',
+                 '"' + 'a' * (STATUS_BLOCK_BYTES - 2) + '"'):
+        text = padded_status_text(body)
+        assert len(text) % STATUS_BLOCK_BYTES == 0 and text.endswith('\n')
+        # never a spare block: the body and its newline, then less than a block of spaces
+        assert len(text) - (len(body.rstrip()) + 1) < STATUS_BLOCK_BYTES
+        assert json.loads(text) == json.loads(body)
+    with pytest.raises(ValueError, match='ASCII'):
+        padded_status_text('"\u00e9"'.encode().decode('unicode_escape'))
+
+
 # -- output folders -------------------------------------------------------------------------
 def test_check_output_dir(tmp_path):
     assert check_output_dir(tmp_path / 'a' / 'b') == tmp_path / 'a' / 'b'

@@ -28,6 +28,7 @@ from dualstage_common.run_scope import cdr_run_id, validate_run_id
 from dualstage_bag.bag_writer import BagWriteError, BagWriter, write_text_atomic
 from dualstage_bag.msg_definitions import full_definition
 from dualstage_bag.qos_profiles import QosProfile
+from dualstage_bag.status_file import write_status_file
 from dualstage_bag.step_gaps import message_step, StepGaps
 
 # Wall time between two forced chunk flushes, and the period of the timer that forces them
@@ -52,8 +53,9 @@ DRAIN_MAX_S = 10.0
 COUNTS_SUFFIX = '.counts.json'
 # --status FILE: a small JSON the recorder replaces (atomically) every STATUS_PERIOD_S while
 # anything changed: ready, publishers matched per topic, messages per topic, the run's sim
-# time (last /dualstage/state stamp), targets reached, the end event. bringup reads it
-# instead of the recorder's log lines.
+# time (last /dualstage/state stamp), targets reached, the end event, a write failure. bringup
+# reads it instead of the recorder's log lines. It is padded to whole blocks so that it can
+# still be updated on a full disk (dualstage_bag.status_file).
 STATUS_PERIOD_S = 0.25
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -369,7 +371,7 @@ class RecorderNode(Node):
         self._status_n = received
         self._status_dirty = False
         try:
-            write_text_atomic(self.status_file, json.dumps(self.status()) + '\n')
+            write_status_file(self.status_file, json.dumps(self.status()))
         except OSError as exc:
             self.get_logger().warning(f'cannot write {self.status_file}: {exc}')
 
