@@ -56,7 +56,8 @@ DEFAULT_WORKERS = 2
 MACHINES = {
     'ours': {},
     'before': {'speed_search': 'bisect', 'scale_growth': 1.4, 'scale_rel_tol': 0.1,
-               'cruise_cap_factor': 0.0, 'align_arrivals': False},
+               'cruise_cap_factor': 0.0, 'align_arrivals': False,
+               'plan_cruise_cap_factor': 0.0},      # one plan, as before issue 13.3
     'paper': {'speed_search': 'paper'},
     'optimized': {'visit_order': 'optimized'},
 }

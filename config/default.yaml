@@ -89,6 +89,12 @@
                                   #     ref speed per axis <= factor (d - delta_pos) / Ts
                                   #     (0.218 m/s at 1.0), the steady cruise of the old
                                   #     per-period rows; bisect needs it (12.79 s with it).
+      plan_cruise_cap_factor: 1.0 # [-] before the run the governor plans the whole pattern
+                                  #     with cruise_cap_factor and with this cap and runs the
+                                  #     faster plan (dualstage_governor.pattern_plan): without
+                                  #     the cap never slower than with it, by construction
+                                  #     (an 8-point serpentine: 0.42 -> 0.31 s; the shipped
+                                  #     patterns keep the no-cap plan). 0: one plan.
       align_arrivals: true        # [-] each move's final deceleration and arrival on a fine
                                   #     tick: with it 80/80 grid targets within 10 um at the
                                   #     arrival tick, without 54/80 (beam error up to 31 um).

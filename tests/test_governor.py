@@ -212,7 +212,8 @@ def test_grid_is_finished_feasibly_and_in_order():
     # box sizing (issue 13.2) nothing binds here: no slowdown, and some boxes grew. The
     # fixed box of the paper binds (Prop. 1) and its slowdowns are reported; the previous
     # bisect settings (no cap, no alignment, growth 1.4, tolerance 0.1, fixed box) slow down
-    # later too, so that SLOWED statuses are checked.
+    # later too, so that SLOWED statuses are checked (one plan: the whole-pattern planning of
+    # issue 13.3 would run the capped plan here).
     capped = GovernorConfig(cruise_cap_factor=1.0)
     gov_c, steps_c = run(PLANT, capped, pattern)
     assert gov_c.finished
@@ -228,7 +229,8 @@ def test_grid_is_finished_feasibly_and_in_order():
     assert any(e.kind == EventKind.SLOWDOWN for s in steps_f for e in s.events)
     assert all(s.horizon.x.delta_vel_mps == fixed.delta_vel_mps for s in steps_f)
     before = GovernorConfig(speed_search='bisect', cruise_cap_factor=0.0, align_arrivals=False,
-                            scale_growth=1.4, scale_rel_tol=0.1, delta_vel_max_factor=1.0)
+                            scale_growth=1.4, scale_rel_tol=0.1, delta_vel_max_factor=1.0,
+                            plan_cruise_cap_factor=0.0)
     gov_b, steps_b = run(PLANT, before, pattern)
     assert gov_b.finished
     recheck(PLANT, before, pattern, steps_b)

@@ -65,6 +65,15 @@ class GovernorConfig(ParamGroup):
     does eq. 19's work and most slowdowns fail Prop. 1 instead (the default scenario keeps
     the paper's regime, eq. 19 first, at 1.0).
 
+    plan_cruise_cap_factor (1.0; dualstage_governor.pattern_plan): the governor's decisions
+    depend only on the pattern and the parameters (ref and ys_bar, never a measurement), so
+    the whole run can be planned before it starts. With a factor f > 0 other than
+    cruise_cap_factor (and speed_search not 'paper') the governor first plans the pattern
+    twice, with cruise_cap_factor and with f (the capped plan), each to the time its ref
+    rests on the last target plus its dwell, and then runs the faster plan (ties: its own).
+    So the default (no cap) is never slower than the capped governor (cruise_cap_factor f,
+    one plan), by construction. Planning costs about two governor-only runs before step 0.
+
     align_arrivals ('bisect' only): every move's final deceleration and its arrival fall on
     fine ticks (profile._tick_aligned_phases), dwells are held to the next tick. The fine
     stage's tick-mean feedforward cannot follow an acceleration step inside a tick; at a
@@ -124,6 +133,12 @@ class GovernorConfig(ParamGroup):
         0.0, 'ref speed limit per axis: min(v_ref, factor (d - delta_pos) / Ts), the steady '
         'cruise of the per-period stroke rows, and (bisect) the fine stage\'s hold cap '
         '(Governor.hold_cap_mps); 0: off (lookahead keeps the hold cap) [-]', lb=0.0, ub=10.0)
+    plan_cruise_cap_factor: float = param_field(
+        1.0, 'whole-pattern planning (issue 13.3, dualstage_governor.pattern_plan): before '
+        'the run the governor plans the pattern with its own cruise_cap_factor and with this '
+        'one, and runs the plan whose ref is on the last target (plus its dwell) first; ties '
+        'keep its own; 0, or equal to cruise_cap_factor, or speed_search paper: one plan [-]',
+        lb=0.0, ub=10.0)
     align_arrivals: bool = param_field(
         True, 'final deceleration and arrival of every move on fine ticks (bisect only)')
     soft_stop_factor: float = param_field(

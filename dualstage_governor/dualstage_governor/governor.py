@@ -51,6 +51,7 @@ from dualstage_governor.fir import fir_taps
 from dualstage_governor.profile import (continued_stopping_plan, PiecewiseReference,
                                         plan_reference, ref_limits, RefCursor, Route,
                                         stopping_plan)
+from dualstage_governor.pattern_plan import candidate_configs, PatternPlan, plan_pattern
 from dualstage_governor.speed_plan import lookahead_search, SpeedSearchConfig
 from dualstage_governor.visit_order import apply_visit_order
 
@@ -141,7 +142,12 @@ class Governor:
 
     Start: everything at rest on the first target (ref, ys_bar, the boxes); ref stays there
     for max(dwell of the first target, N_fir Tf), which makes ys_bar(0) the target itself.
-    The constructor commits steps 1..N; their events come with step 0.
+    The constructor commits steps 1..N; their events come with step 0. Before that, with
+    cfg.plan_cruise_cap_factor on, it plans the whole pattern (pattern_plan: its own plan and
+    the capped one, each as a governor of its own) and then runs the faster: self.cfg is the
+    chosen candidate's configuration, self.requested_cfg the one given, self.plan the
+    outcome (None without planning). progress receives planning's progress lines (None:
+    stderr, only if planning lasts over a second).
 
     Events (CoarseStep.events): SLOWDOWN when the top scale failed and a slower one was
     committed (cause: the first failed check), FALLBACK when the stopping tail is followed,
@@ -151,10 +157,20 @@ class Governor:
     the step (NOMINAL at scale 1, SLOWED, FALLBACK), FINISHED or STALLED overriding it.
     """
 
-    def __init__(self, plant: PlantConfig, cfg: GovernorConfig, pattern: Pattern):
+    def __init__(self, plant: PlantConfig, cfg: GovernorConfig, pattern: Pattern,
+                 progress: Optional[Callable[[str], None]] = None):
         # cfg.visit_order: the targets are planned in this order (a no-op for a pattern the
         # scenario reordered already); events name targets by pattern.file_index.
         pattern = apply_visit_order(pattern, plant, cfg)
+        self.requested_cfg = cfg
+        self.plan: Optional[PatternPlan] = None
+        candidates = candidate_configs(cfg)
+        if len(candidates) > 1:
+            # pattern_plan: every candidate on the order fixed above, the fastest plan kept;
+            # this governor then commits exactly that plan's steps (same inputs, same run)
+            self.plan = plan_pattern(candidates, lambda c: Governor(
+                plant, replace(c, visit_order='given'), pattern), progress)
+            cfg = self.plan.config
         self.plant, self.cfg, self.pattern = plant, cfg, pattern
         timing = plant.timing
         self.nf, self.horizon_n = timing.nf, timing.horizon_n
@@ -700,6 +716,16 @@ class Governor:
     def stalled(self) -> bool:
         """Return True once STALLED has been reported."""
         return self._stalled
+
+    @property
+    def planned_done_s(self) -> Optional[float]:
+        """Return when ref rests on the last target plus its dwell [s], once committed."""
+        return None if self._done_time_s is None else float(self._done_time_s)
+
+    @property
+    def committed_until_s(self) -> float:
+        """Return the time of the last committed ref sample [s]."""
+        return (self._ref.end - 1) * self.tf_s
 
     @property
     def start_hold_s(self) -> float:

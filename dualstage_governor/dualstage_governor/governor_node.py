@@ -58,7 +58,11 @@ class GovernorNode(Node):
         if not pattern_file:
             raise ValueError('governor: parameter pattern_file is required')
         pattern = load_pattern_csv(pattern_file, reach_m=pattern_reach_m(plant, cfg))
-        self.governor = Governor(plant, cfg, pattern)
+        # whole-pattern planning (pattern_plan) runs here, before step 0; its progress lines
+        # (only if it lasts over a second) and its summary go to the node's log
+        self.governor = Governor(plant, cfg, pattern, progress=self.get_logger().info)
+        if self.governor.plan is not None:
+            self.get_logger().info('governor: ' + self.governor.plan.summary())
         self.nf = plant.timing.nf
         self.tf_ns = round(plant.timing.tf_s * 1e9)
         self.next_k = 0
