@@ -164,6 +164,13 @@ def test_one_plan_without_planning():
     assert gov.plan is None and gov.cfg is CAPPED
 
 
+def test_a_cap_that_binds_nowhere_plans_once():
+    # cap 10: 2.2 m/s per axis, above the hold cap (0.28 m/s): the same route limits, the
+    # same run, so nothing is planned
+    gov = Governor(PLANT, GovernorConfig(plan_cruise_cap_factor=10.0), grid(2, 1))
+    assert gov.plan is None and gov.cfg == GovernorConfig(plan_cruise_cap_factor=10.0)
+
+
 def test_a_refusal_comes_from_the_planned_governor_as_from_one_plan():
     far = Pattern.from_points([(0.0, 0.0), (5.0, 0.0)])
     for cfg in (GovernorConfig(), UNPLANNED):
@@ -201,6 +208,8 @@ def test_without_the_cap_never_slower_than_with_it(points, scale, cap):
     t_planned, t_capped = done_s(planned), done_s(capped)
     assume(t_capped is not None)           # a capped run that stalls has no time to beat
     assert t_planned is not None and t_planned <= t_capped
-    event(f'plan run: {planned.plan.outcomes[planned.plan.chosen].label}')
+    plan = planned.plan
+    event('one plan (the cap binds nowhere)' if plan is None else
+          f'plan run: {plan.outcomes[plan.chosen].label}')
     t_greedy = done_s(Governor(plant, replace(no_cap, plan_cruise_cap_factor=0.0), pattern))
     assert t_greedy is None or t_planned <= t_greedy

@@ -48,10 +48,10 @@ from dualstage_governor.config import GovernorConfig
 from dualstage_governor.feasibility import (AxisFeasibilityModel, ChainChecker,
                                             chord_deviation_m, ROW_WIDTH, Violation)
 from dualstage_governor.fir import fir_taps
+from dualstage_governor.pattern_plan import candidate_configs, PatternPlan, plan_pattern
 from dualstage_governor.profile import (continued_stopping_plan, PiecewiseReference,
                                         plan_reference, ref_limits, RefCursor, Route,
                                         stopping_plan)
-from dualstage_governor.pattern_plan import candidate_configs, PatternPlan, plan_pattern
 from dualstage_governor.speed_plan import lookahead_search, SpeedSearchConfig
 from dualstage_governor.visit_order import apply_visit_order
 
@@ -76,6 +76,51 @@ def pattern_reach_m(plant: PlantConfig, cfg: GovernorConfig) -> tuple[float, flo
     field: the paper's ys_bar never parks the coarse stage short of a target).
     """
     return tuple(c.stroke_m - cfg.delta_pos_m for c in plant.coarse)
+
+
+def _cruise_cap_mps(models: tuple[AxisFeasibilityModel, ...], cfg: GovernorConfig,
+                    ts_s: float, factor: float) -> np.ndarray:
+    """Return factor (d - delta_pos) / Ts per axis [m/s] (Governor.cruise_cap_mps)."""
+    return np.array([factor * (m.stroke_bound_m - cfg.delta_pos_m) / ts_s for m in models])
+
+
+def _hold_cap_mps(plant: PlantConfig, cfg: GovernorConfig) -> np.ndarray:
+    """Return 2 (1 - share) a_max,f / (w_f^2 Tf) per axis [m/s] (Governor.hold_cap_mps)."""
+    share = cfg.ref_accel_share
+    return np.array([2.0 * (1.0 - share) * f.a_max_mps2 / (f.omega_radps ** 2
+                                                          * plant.timing.tf_s)
+                     if share < 1.0 else np.inf for f in plant.fine])
+
+
+def route_limits(plant: PlantConfig, cfg: GovernorConfig,
+                 models: tuple[AxisFeasibilityModel, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the ref limits (v [m/s], a [m/s^2]) per axis that the governor's route is planned at.
+
+    profile.ref_limits, with (not in 'paper') the cruise cap and the hold cap when
+    cruise_cap_factor > 0, else (lookahead) the hold cap alone. The cruise cap enters the
+    governor only here: two configurations with the same limits plan the same run.
+    """
+    v_ref, a_ref = ref_limits(plant, cfg.ref_accel_share)
+    if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
+        # the speed shaping of bisect: eq. 19's steady cruise and the fine stage's hold
+        v_ref = np.minimum(v_ref, _cruise_cap_mps(models, cfg, plant.timing.ts_s,
+                                                  cfg.cruise_cap_factor))
+        v_ref = np.minimum(v_ref, _hold_cap_mps(plant, cfg))
+    elif cfg.speed_search == 'lookahead':
+        # lookahead needs no cruise cap; the hold cap protects the fine stage's a_max,f
+        v_ref = np.minimum(v_ref, _hold_cap_mps(plant, cfg))
+    return v_ref, a_ref
+
+
+def _same_route_limits(plant: PlantConfig, configs: list[GovernorConfig]) -> bool:
+    """Return True if every config plans its route at the same limits (route_limits)."""
+    cfg = configs[0]
+    models = tuple(AxisFeasibilityModel.from_plant(plant, a, cfg.delta_pos_m, cfg.delta_vel_mps)
+                   for a in AXES)
+    first = route_limits(plant, cfg, models)
+    return all(all(np.array_equal(x, y) for x, y in zip(first, route_limits(plant, c, models)))
+               for c in configs[1:])
 
 
 class _Store:
@@ -165,6 +210,8 @@ class Governor:
         self.requested_cfg = cfg
         self.plan: Optional[PatternPlan] = None
         candidates = candidate_configs(cfg)
+        if len(candidates) > 1 and _same_route_limits(plant, [c for _, c in candidates]):
+            candidates = candidates[:1]     # a cap that binds nowhere: the plans are the same
         if len(candidates) > 1:
             # pattern_plan: every candidate on the order fixed above, the fastest plan kept;
             # this governor then commits exactly that plan's steps (same inputs, same run)
@@ -216,14 +263,7 @@ class Governor:
                         f'{pattern.source}: target {pattern.file_index[i]}: {AXES[ax]}={p[ax]} m '
                         f'is outside the governor reach +-{reach[ax]:.6g} m '
                         '(coarse stroke - delta_pos)')
-        v_ref, a_ref = ref_limits(plant, cfg.ref_accel_share)
-        if cfg.cruise_cap_factor > 0.0 and cfg.speed_search != 'paper':
-            # the speed shaping of bisect: eq. 19's steady cruise and the fine stage's hold
-            v_ref = np.minimum(v_ref, self.cruise_cap_mps(cfg.cruise_cap_factor))
-            v_ref = np.minimum(v_ref, self.hold_cap_mps())
-        elif cfg.speed_search == 'lookahead':
-            # lookahead needs no cruise cap; the hold cap protects the fine stage's a_max,f
-            v_ref = np.minimum(v_ref, self.hold_cap_mps())
+        v_ref, a_ref = route_limits(plant, cfg, self.models)
         self.route = Route.build(pattern.targets_m, pattern.dwell_s, v_ref, a_ref)
         self.taps = fir_taps(self.n_fir)
         self._soft_stop_s = cfg.soft_stop_factor * self.n_fir * self.tf_s
@@ -245,8 +285,7 @@ class Governor:
         cruise can pass only while ys_bar leads ref; planned as a speed limit it only lets
         the greedy speed search commit speeds that the stopping tails must then shed.
         """
-        return np.array([factor * (m.stroke_bound_m - self.cfg.delta_pos_m) / self.ts_s
-                         for m in self.models])
+        return _cruise_cap_mps(self.models, self.cfg, self.ts_s, factor)
 
     def hold_cap_mps(self) -> np.ndarray:
         """
@@ -261,9 +300,7 @@ class Governor:
         turns both off); with the defaults it is 0.28 m/s, above the cruise cap, so it changes
         nothing there.
         """
-        share = self.cfg.ref_accel_share
-        return np.array([2.0 * (1.0 - share) * f.a_max_mps2 / (f.omega_radps ** 2 * self.tf_s)
-                         if share < 1.0 else np.inf for f in self.plant.fine])
+        return _hold_cap_mps(self.plant, self.cfg)
 
     # ----------------------------------------------------------------------------- setup
 
