@@ -28,7 +28,7 @@ wall time before step 0 is measured alone on each pattern (the default governor)
 bench_section(quick) (bench/run_all.py): every pattern and every case, 2 workers; quick: grid
 only, 1 case per family of each kind.
 Usage: python3 bench/speed_search.py [--quick] [--workers 2] [--default-cases 3]
-       [--scaled-cases 6]
+       [--scaled-cases 11]
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ SWEEP_POINTS = (5, 40)              # [-] points per sweep pattern
 DEFAULT_CASES_PER_FAMILY = 3
 DEFAULT_SEED0 = 1300                # case seeds DEFAULT_SEED0 + 10 family + case
 # Sweep cases on randomly scaled machines (bench/sweep.py's scaled_params), not used to tune.
-SCALED_CASES_PER_FAMILY = 6
+SCALED_CASES_PER_FAMILY = 11
 SCALED_SEED0 = 26130                # case seeds SCALED_SEED0 + 100 family + case
 
 
