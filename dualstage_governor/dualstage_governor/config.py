@@ -60,10 +60,10 @@ class GovernorConfig(ParamGroup):
     grid / dense_grid / random / sparse_jumps of config/patterns/ (with align_arrivals,
     scale_growth 2, scale_rel_tol 0.3; per-period rows, before issue 13): factor 1.0: 12.68 /
     10.44 / 26.15 / 13.06 s, 0.95: 12.37 / 10.14 / 25.37 / 12.14 s, 0.9: 12.39 / 9.88 /
-    23.82 / 11.86 s, off: 12.99 / 12.65 / 25.83 / 12.06 s; the previous defaults (no cap, no alignment,
-    scale_growth 1.4, scale_rel_tol 0.1): 14.67 / 16.01 / 28.12 / 12.78 s. Below 1 the cap
-    does eq. 19's work and most slowdowns fail Prop. 1 instead (the default scenario keeps
-    the paper's regime, eq. 19 first, at 1.0).
+    23.82 / 11.86 s, off: 12.99 / 12.65 / 25.83 / 12.06 s; the previous defaults (no cap, no
+    alignment, scale_growth 1.4, scale_rel_tol 0.1): 14.67 / 16.01 / 28.12 / 12.78 s. Below 1
+    the cap does eq. 19's work and most slowdowns fail Prop. 1 instead (the default scenario
+    keeps the paper's regime, eq. 19 first, at 1.0).
 
     plan_cruise_cap_factor (1.0; dualstage_governor.pattern_plan): the governor's decisions
     depend only on the pattern and the parameters (ref and ys_bar, never a measurement), so
