@@ -39,7 +39,7 @@ def test_planning_is_off_for_one_plan():
 
 def test_the_candidates_are_the_own_plan_and_the_capped_one_each_without_planning():
     cfg = GovernorConfig(cruise_cap_factor=0.0, plan_cruise_cap_factor=0.9)
-    (own_label, own), (cap_label, cap) = candidate_configs(cfg)
+    (cap_label, cap), (own_label, own) = candidate_configs(cfg)    # the capped plan first
     assert own == replace(cfg, plan_cruise_cap_factor=0.0)
     assert cap == replace(cfg, cruise_cap_factor=0.9, plan_cruise_cap_factor=0.0)
     assert own_label == 'cruise cap off' and cap_label == 'cruise cap 0.9'
@@ -95,13 +95,13 @@ def test_the_earliest_plan_is_chosen_and_the_slower_one_pruned():
     assert slow.committed_until_s >= 1.6 and slow.k < slow.arrive_step
 
 
-def test_a_tie_keeps_the_own_plan():
+def test_a_tie_keeps_the_first_candidate():
     plan = plan_of(FakeRun(20, 1.6), FakeRun(20, 1.6))
     assert plan.chosen == 0
     assert [o.done_s for o in plan.outcomes] == [1.6, 1.6]
 
 
-def test_a_stalled_plan_loses_and_all_stalled_keeps_the_own():
+def test_a_stalled_plan_loses_and_all_stalled_keeps_the_first():
     plan = plan_of(FakeRun(stall_step=5), FakeRun(40, 2.0))
     assert plan.chosen == 1 and plan.outcomes[0].end == 'stalled'
     plan = plan_of(FakeRun(stall_step=5), FakeRun(stall_step=9))
@@ -137,9 +137,9 @@ def test_the_capped_plan_is_run_where_it_is_faster_and_reproduced_step_by_step()
     t_own = done_s(Governor(PLANT, UNPLANNED, SERPENTINE_8))
     t_cap = done_s(Governor(PLANT, CAPPED, SERPENTINE_8))
     assert t_cap < t_own                                  # the case: the cap is faster here
-    assert gov.plan.chosen == 1 and gov.cfg.cruise_cap_factor == 1.0
+    assert gov.plan.chosen == 0 and gov.cfg.cruise_cap_factor == 1.0
     assert gov.requested_cfg == GovernorConfig()
-    assert [o.done_s for o in gov.plan.outcomes] == [t_own, t_cap]
+    assert [o.done_s for o in gov.plan.outcomes] == [t_cap, t_own]
     # the run commits the chosen plan exactly: the same steps as the capped governor's
     ref = Governor(PLANT, CAPPED, SERPENTINE_8)
     while not gov.finished:
@@ -155,8 +155,10 @@ def test_the_own_plan_is_run_where_it_is_faster():
     pattern = grid(3, 2)
     gov = Governor(PLANT, GovernorConfig(), pattern, progress=lambda line: None)
     t_own = done_s(Governor(PLANT, UNPLANNED, pattern))
-    assert gov.plan.chosen == 0 and gov.cfg == UNPLANNED
-    assert gov.plan.outcomes[0].done_s == t_own == done_s(gov)
+    assert gov.plan.chosen == 1 and gov.cfg == UNPLANNED
+    assert gov.plan.outcomes[1].done_s == t_own == done_s(gov)
+    cap = gov.plan.outcomes[0]                    # slower: arrived later, or pruned
+    assert cap.done_s > t_own if cap.end == 'arrived' else cap.end == 'pruned'
 
 
 def test_one_plan_without_planning():

@@ -70,9 +70,10 @@ class GovernorConfig(ParamGroup):
     the whole run can be planned before it starts. With a factor f > 0 other than
     cruise_cap_factor (and speed_search not 'paper') the governor first plans the pattern
     twice, with cruise_cap_factor and with f (the capped plan), each to the time its ref
-    rests on the last target plus its dwell, and then runs the faster plan (ties: its own).
-    So the default (no cap) is never slower than the capped governor (cruise_cap_factor f,
-    one plan), by construction. Planning costs about two governor-only runs before step 0.
+    rests on the last target plus its dwell, and then runs the faster plan (ties: the capped
+    one: the cap is removed only where that makes the plan faster). So the default (no cap)
+    is never slower than the capped governor (cruise_cap_factor f, one plan), by
+    construction. Planning costs about two governor-only runs before step 0.
 
     align_arrivals ('bisect' only): every move's final deceleration and its arrival fall on
     fine ticks (profile._tick_aligned_phases), dwells are held to the next tick. The fine
@@ -137,7 +138,8 @@ class GovernorConfig(ParamGroup):
         1.0, 'whole-pattern planning (issue 13.3, dualstage_governor.pattern_plan): before '
         'the run the governor plans the pattern with its own cruise_cap_factor and with this '
         'one, and runs the plan whose ref is on the last target (plus its dwell) first; ties '
-        'keep its own; 0, or equal to cruise_cap_factor, or speed_search paper: one plan [-]',
+        'run the capped plan; 0, or equal to cruise_cap_factor, or speed_search paper: one '
+        'plan [-]',
         lb=0.0, ub=10.0)
     align_arrivals: bool = param_field(
         True, 'final deceleration and arrival of every move on fine ticks (bisect only)')

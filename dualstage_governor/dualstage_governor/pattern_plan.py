@@ -12,18 +12,22 @@ since it then commits other speeds and every later move starts from another stat
 
 plan_pattern runs candidate governors (configs that differ only in such shaping limits) in
 turn, one step each, up to the time their ref rests on the last target plus its dwell (eq. 9's
-arrival of the last target: the inspection time of the plan), and keeps the earliest
-(ties: the first candidate, the governor's own configuration). A candidate whose committed
+arrival of the last target: the inspection time of the plan), and keeps the earliest; ties
+keep the candidate listed first, the capped plan (candidate_configs): the cap is removed only
+where that makes the plan faster, and a tie then runs the capped governor's own run, beam
+and all (the plan's time is ref's; the closed loop's inspection time adds the beam's settling
+at the last target, which two tied plans need not share). A candidate whose committed
 ref has reached the best time found so far without arriving can only be slower: it is stopped
 there (pruned). A stalled candidate loses. The governor then runs the chosen configuration
 (dualstage_governor.governor.Governor), which commits exactly the planned steps.
 
 Guarantee: the chosen plan's time is the minimum over the candidates that arrive; with the
 capped plan as a candidate, the governor without the cap is never slower than the capped one
-(one plan), by construction. Each candidate's run is a normal governor run (every commit
-checked, the fallback, liveness), so the planned run keeps every guarantee of
-docs/internals.md: planning only chooses among such runs. Planning terminates: each candidate
-arrives, stalls (liveness: STALLED after stall_steps steps without progress) or is pruned.
+(one plan), by construction, and on a tie it is the capped run itself. Each candidate's run
+is a normal governor run (every commit checked, the fallback, liveness), so the planned run
+keeps every guarantee of docs/internals.md: planning only chooses among such runs.
+Planning terminates: each candidate arrives, stalls (liveness: STALLED after stall_steps steps
+without progress) or is pruned.
 """
 
 from __future__ import annotations
@@ -74,7 +78,7 @@ class PlanOutcome:
 class PatternPlan:
     """The result of planning: the chosen candidate and every candidate's outcome."""
 
-    chosen: int                     # index of the chosen candidate (0: the governor's own)
+    chosen: int                     # index of the chosen candidate
     config: GovernorConfig          # the chosen candidate's configuration
     outcomes: tuple[PlanOutcome, ...]
     wall_s: float                   # [s] wall time of the whole planning
@@ -92,17 +96,18 @@ class PatternPlan:
 
 def candidate_configs(cfg: GovernorConfig) -> tuple[tuple[str, GovernorConfig], ...]:
     """
-    Return the (label, config) candidates of cfg, its own first, each with planning off.
+    Return the (label, config) candidates of cfg, each with planning off, in tie order.
 
     One candidate (cfg itself) if planning is off: plan_cruise_cap_factor 0, equal to
     cruise_cap_factor, or speed_search 'paper' (Algorithm 1 ignores the cap). Else two: cfg
-    with planning off, and the same with cruise_cap_factor = plan_cruise_cap_factor.
+    with cruise_cap_factor = plan_cruise_cap_factor (the capped plan, first: it wins ties),
+    then cfg itself.
     """
     alt = cfg.plan_cruise_cap_factor
     if alt <= 0.0 or alt == cfg.cruise_cap_factor or cfg.speed_search == 'paper':
         return (('own plan', cfg),)
-    return ((_cap_label(cfg.cruise_cap_factor), replace(cfg, plan_cruise_cap_factor=0.0)),
-            (_cap_label(alt), replace(cfg, cruise_cap_factor=alt, plan_cruise_cap_factor=0.0)))
+    return ((_cap_label(alt), replace(cfg, cruise_cap_factor=alt, plan_cruise_cap_factor=0.0)),
+            (_cap_label(cfg.cruise_cap_factor), replace(cfg, plan_cruise_cap_factor=0.0)))
 
 
 def _cap_label(factor: float) -> str:
@@ -114,6 +119,8 @@ def plan_pattern(candidates: Sequence[tuple[str, GovernorConfig]],
                  progress: Optional[Callable[[str], None]] = None) -> PatternPlan:
     """
     Plan every candidate (see the module docstring); return the plan with the earliest time.
+
+    Ties, and a plan in which no candidate arrives (all stalled), choose the first candidate.
 
     make(config) builds a candidate's governor (its constructor commits steps 1..N). progress
     receives a line every PROGRESS_EVERY_S once planning has lasted PROGRESS_AFTER_S of wall
