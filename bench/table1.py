@@ -27,6 +27,7 @@ from typing import Callable, Iterable
 
 import bench_paths  # noqa: F401 - puts the sources on sys.path
 
+from dualstage_common.horizon import EventKind  # noqa: E402
 from dualstage_sim.baselines import coarse_only_bound, fine_only_bound  # noqa: E402
 from dualstage_sim.baselines import UngovernedReference  # noqa: E402
 from dualstage_sim.closed_loop import run  # noqa: E402
@@ -52,12 +53,31 @@ PAPER_TABLE1_S = {        # Table 1 of the paper, inspection time [s] (its own p
 }
 
 
+# The governor's checks, as its SLOWDOWN / FALLBACK events name the first one that failed
+# (dualstage_governor.governor._VIOLATION_TEXT): which limit binds in a cell.
+BINDING_CHECKS = (('Prop. 1', 'reachability (Prop. 1)'), ('eq. 19', 'eq. 19'),
+                  ('5a', '(5a)'))
+
+
+def binding_checks(events) -> dict[str, int]:
+    """Return {check: slowdown and fallback events whose first failed check it is}."""
+    counts = {name: 0 for name, _ in BINDING_CHECKS}
+    for e in events:
+        if e.kind in (EventKind.SLOWDOWN, EventKind.FALLBACK):
+            for name, text in BINDING_CHECKS:
+                if text in e.cause:
+                    counts[name] += 1
+                    break
+    return counts
+
+
 def limits_met(metrics: dict) -> bool:
     """Return True if the run passed the project's verdict (dualstage_sim.verdict)."""
     return not run_problems(metrics)
 
 
-def _cell(args: tuple[str, str, float, float]) -> tuple[float, float, dict, bool, float, str]:
+def _cell(args: tuple[str, str, float, float]
+          ) -> tuple[float, float, dict, bool, float, str, dict]:
     params, pattern_path, dp, dv = args
     base = Scenario.from_yaml(params)
     scenario = dataclasses.replace(base, governor=dataclasses.replace(
@@ -71,7 +91,7 @@ def _cell(args: tuple[str, str, float, float]) -> tuple[float, float, dict, bool
           flush=True)
     end = 'finished' if result.finished else ('STALLED' if result.stalled else 'time cap')
     return (dp, dv, result.metrics, result.finished and limits_met(result.metrics), wall,
-            end)
+            end, binding_checks(result.events))
 
 
 def _r3(value: float | None) -> float | None:
@@ -161,13 +181,20 @@ def make_section(by_key: dict, sweep_wall_s: float, workers: int, base_rows: lis
     for dv in dvs:
         for dp in dps:
             m, end = by_key[(dp, dv)][2], by_key[(dp, dv)][5]
+            binding = by_key[(dp, dv)][6]
             detail.append([dv, dp, end, round(m['max_fine_stroke_ratio'], 3),
                            round(m['max_beam_error_m'] * 1e6, 1),
                            f'{m["points_reached"]}/{m["points_total"]}', m['slowdown_steps'],
-                           m['fallback_steps'], m['mpc_infeasible_steps']])
+                           m['fallback_steps'], m['mpc_infeasible_steps']]
+                          + [binding[name] for name, _ in BINDING_CHECKS])
     t2 = table('Table 1 per cell', ['delta_vel', 'delta_pos', 'end', 'max fine stroke ratio',
                                     'max beam error um', 'points', 'slowdown steps',
-                                    'fallback steps', 'MPC infeasible steps'], detail)
+                                    'fallback steps', 'MPC infeasible steps']
+               + [f'first failed: {name}' for name, _ in BINDING_CHECKS], detail,
+               ['first failed: the governor\'s slowdown and fallback events by the first '
+                'check that failed (its cause): the limit that binds in the cell (Prop. 1: '
+                'reachability of the terminal boxes, eq. 19: the fine stroke, 5a: the boxes '
+                'inside the coarse stroke and speed)'])
     c = base_data['no_governor']
     t3 = table('Baselines (default scenario)',
                ['', 'inspection [s]', 'max fine stroke ratio'], base_rows,
@@ -193,7 +220,7 @@ def make_section(by_key: dict, sweep_wall_s: float, workers: int, base_rows: lis
                           '' if not falls else 'falls (delta_vel, from, to delta_pos): '
                           + ', '.join(map(str, falls))))
     data = {'cells': [{'delta_pos_m': dp, 'delta_vel_mps': dv, 'end': c[5], 'ok': c[3],
-                       'wall_s': c[4], 'metrics': c[2]}
+                       'wall_s': c[4], 'metrics': c[2], 'binding': c[6]}
                       for (dp, dv), c in sorted(by_key.items())],
             'sweep_wall_s': sweep_wall_s, 'workers': workers, 'baselines': base_data}
     return section('table1', 'Table 1: inspection time against the terminal set size',
