@@ -54,9 +54,11 @@ SECTIONS = ('throughput', 'speed_search', 'realtime', 'lockstep_speed', 'mpc', '
 # Wall-time bound per section [s]: about 3x its full run measured here on 2 cores (make bench,
 # 256 s in all); a section not listed gets DEFAULT_TIMEOUT_S. A loaded machine can pass a
 # larger --timeout-scale.
-SECTION_TIMEOUT_S = {'throughput': 300.0, 'speed_search': 600.0, 'realtime': 900.0,
+SECTION_TIMEOUT_S = {'throughput': 300.0, 'speed_search': 1500.0, 'realtime': 900.0,
                      'lockstep_speed': 300.0, 'mpc': 300.0, 'governor': 180.0, 'table1': 300.0,
                      'recorder': 180.0, 'sweep': 2400.0}   # sweep: 668 s for its 200 cases
+# speed_search: 522 s at a load of 4-6 (361 runs: 5 patterns x 5 governors, 88 + 24 sweep
+# cases x 3 governors, half of the scaled cases refused at once)
 DEFAULT_TIMEOUT_S = 600.0
 STOP_GRACE_S = 10.0     # SIGTERM -> SIGKILL of a section's process group
 EXIT_INTERRUPTED = 130
