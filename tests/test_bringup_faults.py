@@ -22,9 +22,12 @@ PARAMS = ROOT / 'config' / 'default.yaml'
 PATTERN = ROOT / 'config' / 'patterns' / 'irregular.csv'
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.process]
 
-# Kill at the state of this tick: 1.5 s into the irregular pattern (3.85 s long), both stages
-# moving; by progress, not by wall time (the graph's speed depends on the machine's load).
-KILL_TICK = 1500
+# Kill at the state of this tick: 0.3 s into the irregular pattern (2,325 ticks), both stages
+# moving on both axes (simulate: coarse 0.17 and -0.07 m/s, fine 0.10 and -0.06 m/s, the fine
+# stage 3 and 2 mm off its centre) and the run far from its end; by progress, not by wall time
+# (the graph's speed depends on the machine's load). Tick 1500 did the same with 1,200 more
+# lockstep ticks of five processes before the fault (issue 17.4: suite time).
+KILL_TICK = 300
 # The faults whose tests read only the recording, the logs and the exit status skip the
 # report (plots and metrics of a run cut short: ~3 s of CPU each that nothing here reads;
 # --no-report changes neither the exit status of a failed run nor anything before it). The
@@ -217,13 +220,16 @@ def test_recorder_sigkilled_in_the_graph_keeps_everything_it_had_flushed(tmp_pat
     # messages) reads back as a gap-free prefix. How much a kill loses in wall time (at most
     # FLUSH_PERIOD_S + TIMER_PERIOD_S of traffic) is the machine's speed: bench/recorder.py.
     from dualstage_common import topics
-    from paced_publisher import durable_count
+    from paced_publisher import durable_count, wait_durable
     # the probe joins once the run is on: the sim starts when the graph's own subscribers
     # (recorder included) listen, and must not count the probe as one of them
     run = Bringup.running(tmp_path / 'out', NO_REPORT)
     probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)
+        # and until the recorder has flushed once (it does every 0.5 s of wall time): by
+        # progress, so that what is checked below is never an empty prefix
+        wait_durable(run.folder / 'bag', 1, run.proc)
         durable = durable_count(run.folder / 'bag')
         os.kill(run.pids['recorder'], signal.SIGKILL)
         code = run.finish()
@@ -315,6 +321,14 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     run. The graph here gets the lockstep timeouts of a loaded machine
     (graph_harness.LOADED_MACHINE_LOCKSTEP): what it tests is the refusal and the foreign
     messages, not the timeouts (tests/test_graph_faults.py tests those).
+
+    The irregular pattern (2,325 ticks; the grid's 9,000 cost ~70 s of CPU more, issue 17.4)
+    with the work that does not need the sim done while the graph starts: the second bringup
+    is started as soon as the first holds the domain (it holds it until it exits, after the
+    run), and the rogue node joins the domain then, so that the flood begins as soon as the
+    sim's subscriptions are matched, near tick 0. Its fine_cmd publisher is created only once
+    the sim is started: bringup starts the sim when the recorder sees a publisher on every
+    controller topic, fine_cmd included, and a rogue one must not stand in for the fine node.
     """
     import rclpy
     from dualstage_common import topics
@@ -322,24 +336,25 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     from dualstage_msgs.msg import FineCommand, StageState
     from graph_harness import LOADED_MACHINE_LOCKSTEP, params_file
     params = params_file(tmp_path / 'params.yaml', base=PARAMS, **LOADED_MACHINE_LOCKSTEP)
-    run = Bringup.running(tmp_path / 'a', pattern=ROOT / 'config' / 'patterns' / 'grid.csv',
-                          params=params)
-    second = subprocess.run(
+    run = Bringup(tmp_path / 'a', params=params)
+    deadline = time.monotonic() + 180
+    while run.domain_id is None:   # printed once the run holds the domain
+        assert time.monotonic() < deadline and run.proc.poll() is None, run.text
+        time.sleep(0.05)
+    domain = run.domain_id
+    second = subprocess.Popen(
         [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
          '--pattern', str(PATTERN), '--out', str(tmp_path / 'b'), '--domain-id',
-         str(run.domain_id)], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    domain = run.domain_id
-    assert second.returncode == 4, second.stderr
-    assert f'ROS_DOMAIN_ID {domain} is taken by another bringup' in second.stderr or \
-        f'ROS_DOMAIN_ID {domain} already has a dualstage graph' in second.stderr, second.stderr
-    assert '--domain-id auto' in second.stderr and not (tmp_path / 'b').exists()
+         str(domain)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=run.domain_id)
+    rclpy.init(context=context, domain_id=domain)
+    rogue = None
     try:
         rogue = rclpy.create_node('rogue', context=context)
         states = rogue.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
+        run.wait_started('sim')
         cmds = rogue.create_publisher(FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         # matched by governor, mpc, fine and the recorder; the sim and the recorder
         while (states.get_subscription_count() < 4 or cmds.get_subscription_count() < 2) \
                 and time.monotonic() < deadline:
@@ -349,10 +364,19 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
                                       fault=StageState.FAULT_COARSE_CMD))
             cmds.publish(FineCommand(run_id='another-run', step=i, u_x_m=0.01))
             time.sleep(0.002)
+        _, second_err = second.communicate(timeout=120)
         code = run.finish(timeout_s=300)
     finally:
-        rogue.destroy_node()
+        if second.poll() is None:
+            second.kill()
+            second.wait()
+        if rogue is not None:
+            rogue.destroy_node()
         rclpy.try_shutdown(context=context)
+    assert second.returncode == 4, second_err
+    assert f'ROS_DOMAIN_ID {domain} is taken by another bringup' in second_err or \
+        f'ROS_DOMAIN_ID {domain} already has a dualstage graph' in second_err, second_err
+    assert '--domain-id auto' in second_err and not (tmp_path / 'b').exists()
     assert code == 0, run.text
     counts = json.loads((run.folder / 'bag.counts.json').read_text())
     assert counts['topics'][topics.STATE]['foreign'] == 300

@@ -72,15 +72,27 @@ def test_lockstep_bringup_completes_within_every_limit_and_records_everything(tm
     assert counts['run_id'] == run['run_id'] and run['run_id'].startswith('run-')
 
 
-def test_realtime_bringup_completes_and_reports_deadline_misses(tmp_path):
-    """Realtime on a busy machine may miss deadlines and break limits: the exit says which."""
-    # Misses are counted, not bounded (they measure the machine); the watchdogs are set so that
-    # a loaded machine cannot end the run in a safe stop (graph_harness).
-    from dualstage_sim.verdict import run_problems, verdict_line
+@pytest.fixture(scope='module')
+def realtime_run(tmp_path_factory):
+    """
+    One realtime bringup of the irregular pattern (processes, report), read by two tests.
+
+    Misses are counted, not bounded (they measure the machine); the watchdogs are set so that
+    a loaded machine cannot end the run in a safe stop (graph_harness). The same run serves
+    the verdict test and the tick and CPU reports' test (test_realtime_timing checks those of
+    the split composition): a realtime run of five processes costs ~30 s of CPU under load.
+    """
     from graph_harness import LOADED_MACHINE_WATCHDOGS, params_file
+    tmp_path = tmp_path_factory.mktemp('realtime')
     params = params_file(tmp_path / 'params.yaml', **LOADED_MACHINE_WATCHDOGS)
-    proc, out = bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv',
-                        params)
+    return bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv',
+                   params)
+
+
+def test_realtime_bringup_completes_and_reports_deadline_misses(realtime_run):
+    """Realtime on a busy machine may miss deadlines and break limits: the exit says which."""
+    from dualstage_sim.verdict import run_problems, verdict_line
+    proc, out = realtime_run
     assert proc.returncode in (0, 1), proc.stderr[-2000:]
     metrics = json.loads((out / 'metrics.json').read_text())
     assert isinstance(metrics['deadline_misses'], int) and metrics['deadline_misses'] >= 0
@@ -98,3 +110,10 @@ def test_realtime_bringup_completes_and_reports_deadline_misses(tmp_path):
     assert [(a.target_index, a.visit_index) for a in arrivals] == [
         (j, j) for j in range(metrics['points_total'])]
     assert metrics['points_reached'] == sum(a.reached for a in arrivals)
+
+
+def test_realtime_bringup_writes_sane_tick_and_cpu_reports(realtime_run):
+    """A process per node (composed none): the structure of the reports, not the speed."""
+    from test_realtime_timing import assert_sane_tick_and_cpu_reports
+    proc, out = realtime_run
+    assert_sane_tick_and_cpu_reports(proc, out, 'none')

@@ -15,7 +15,9 @@ from graph_harness import DEFAULT_PARAMS, IRREGULAR, run_graph_in_process
 
 pytestmark = pytest.mark.ros
 
-KILL_TICK = 1510            # 1.51 s into the irregular pattern: both stages are moving
+KILL_TICK = 310             # 0.31 s into the irregular pattern (2,325 ticks): both stages are
+                            # moving on both axes, 10 ticks into a period (as 1510 was, with
+                            # 1,200 more ticks before the fault: issue 17.4, suite time)
 # Wall-clock timeouts, chosen so that the order of detection holds on a loaded machine (the
 # graph runs in one executor; a busy machine delays any callback): a live node is never
 # declared silent unless this process stalls for WATCHDOG_S (4 s; 0.4 s was seen to pass

@@ -163,25 +163,16 @@ def test_graph_node_list_is_checked():
             graph_cli.parse_nodes(bad)
 
 
-@pytest.mark.ros
-@pytest.mark.slow
-@pytest.mark.parametrize('composed', ['none', 'split'])
-def test_short_realtime_run_writes_sane_tick_and_cpu_reports(tmp_path, composed):
-    # The structure of the reports, not the machine's speed: no bound on misses or periods,
-    # and watchdogs a loaded machine cannot trip (graph_harness.LOADED_MACHINE_WATCHDOGS).
-    from graph_harness import LOADED_MACHINE_WATCHDOGS, params_file
-    params = params_file(tmp_path / 'params.yaml', **LOADED_MACHINE_WATCHDOGS)
-    out = tmp_path / 'out'
-    cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
-           str(params), '--pattern',
-           str(ROOT / 'config' / 'patterns' / 'irregular.csv'), '--out', str(out), '--name',
-           'run', '--mode', 'realtime', '--timeout', '300', '--no-report',
-           '--composed', composed]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
-    # 1: a realtime run on a busy machine may break a limit (late commands): bringup says so
-    # truthfully; the reports must be sane either way
+def assert_sane_tick_and_cpu_reports(proc, out: Path, composed: str) -> None:
+    """
+    Check the tick report and the CPU report of the realtime bringup run in out/run.
+
+    The structure of the reports, not the machine's speed: no bound on misses or periods.
+    A realtime run on a busy machine may break a limit (late commands, exit 1): bringup says so
+    truthfully; the reports must be sane either way.
+    """
     assert proc.returncode in (0, 1), proc.stderr[-2000:]
-    ticks = json.loads((out / 'run' / 'bag.ticks.json').read_text())
+    ticks = json.loads((out / 'bag.ticks.json').read_text())
     assert ticks['status'] == 'finished'
     assert ticks['ticks'] > 1000 and ticks['fine_deadlines'] == ticks['ticks']
     period = ticks['tick_period']
@@ -190,7 +181,7 @@ def test_short_realtime_run_writes_sane_tick_and_cpu_reports(tmp_path, composed)
     assert 0 <= ticks['deadline_misses_fine'] <= ticks['fine_deadlines']
     assert 0 <= ticks['deadline_misses_coarse'] <= ticks['coarse_deadlines']
     assert ticks['fine_round_trip']['count'] > 0 and ticks['cpu_run_s'] > 0
-    cpu = json.loads((out / 'run' / 'bag.cpu.json').read_text())
+    cpu = json.loads((out / 'bag.cpu.json').read_text())
     expected = {'none': {'recorder', 'governor', 'mpc', 'fine', 'sim'},
                 'split': {'recorder', 'governor_mpc', 'fine_sim'}}[composed]
     assert set(cpu['processes']) == expected
@@ -199,3 +190,21 @@ def test_short_realtime_run_writes_sane_tick_and_cpu_reports(tmp_path, composed)
         if row['cpu_run_s'] is not None:
             assert 0 <= row['cpu_run_s'] <= row['cpu_s'], name
     assert 'CPU s per process' in proc.stdout
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_short_realtime_split_run_writes_sane_tick_and_cpu_reports(tmp_path):
+    # Watchdogs a loaded machine cannot trip (graph_harness.LOADED_MACHINE_WATCHDOGS). The
+    # same reports of a process per node (composed none) are checked on the realtime run of
+    # tests/test_bringup_graph.py, which also checks its verdict: one realtime run fewer.
+    from graph_harness import LOADED_MACHINE_WATCHDOGS, params_file
+    params = params_file(tmp_path / 'params.yaml', **LOADED_MACHINE_WATCHDOGS)
+    out = tmp_path / 'out'
+    cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
+           str(params), '--pattern',
+           str(ROOT / 'config' / 'patterns' / 'irregular.csv'), '--out', str(out), '--name',
+           'run', '--mode', 'realtime', '--timeout', '300', '--no-report',
+           '--composed', 'split']
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
+    assert_sane_tick_and_cpu_reports(proc, out / 'run', 'split')
