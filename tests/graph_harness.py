@@ -56,13 +56,18 @@ def overrides(params: Path, pattern: Path, **extra: Any) -> list:
 
 
 def run_graph_in_process(params: Path, pattern: Path, timeout_s: float = 300.0,
-                         executor_kind: str = 'single', recorder_out: Path | None = None,
+                         executor_kind: str = 'events', recorder_out: Path | None = None,
                          node_args: dict[str, list[str]] | None = None,
                          make_extra_nodes: Callable[[], list] | None = None,
                          hook: Callable[..., None] | None = None,
                          nodes_out: dict | None = None, **extra: Any):
     """
     Run governor, mpc, fine and sim nodes plus a probe in one executor until the sim is done.
+
+    The executor is rclpy's EventsExecutor unless executor_kind is 'single': the one bringup
+    and the composed graph use by default (--executor events), and about 2x (irregular) to
+    4x (grid) faster than the SingleThreadedExecutor in lockstep, which
+    test_graph_lockstep.py runs too (issue 17.4: suite time).
 
     With recorder_out, a RecorderNode records the run there too. Fault tests: node_args gives
     a node ('governor', 'mpc', 'fine') extra ROS arguments (e.g. topic remaps onto a test

@@ -92,10 +92,12 @@ def events_of(received, kind):
 
 
 def run_with_kill(name, nodes_out, **extra):
+    # The SingleThreadedExecutor: a node removed from rclpy's EventsExecutor (the harness's
+    # default) still has its queued events run, on its destroyed handles (InvalidHandle)
     log: dict = {}
     sim, received, _ = run_graph_in_process(
         DEFAULT_PARAMS, IRREGULAR, timeout_s=300, hook=killer(name, KILL_TICK, log),
-        nodes_out=nodes_out, **{'sim.lockstep_timeout_s': WATCHDOG_S,
+        executor_kind='single', nodes_out=nodes_out, **{'sim.lockstep_timeout_s': WATCHDOG_S,
                                 'mpc.ref_timeout_s': REF_TIMEOUT_S,
                                 'fine_pid.ref_timeout_s': REF_TIMEOUT_S}, **extra)
     return sim, received, log

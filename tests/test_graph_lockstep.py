@@ -19,7 +19,7 @@ def rclpy_context():
     rclpy.try_shutdown()
 
 
-def offline_and_graph(pattern_path, rclpy_context, executor_kind='single',
+def offline_and_graph(pattern_path, rclpy_context, executor_kind='events',
                       params=DEFAULT_PARAMS, **graph_kwargs):
     from dualstage_sim.closed_loop import run
     from dualstage_sim.scenario import Scenario
@@ -109,8 +109,11 @@ def test_lockstep_arrivals_name_file_rows_in_optimized_order_and_report_counts_t
     from dualstage_sim.report_cli import report_main
     params = params_file(tmp_path / 'optimized.yaml', **{'governor.visit_order': 'optimized'})
     bag = tmp_path / 'run'
-    scenario, pattern, offline, sim, received, wall = offline_and_graph(
-        IRREGULAR, rclpy_context, params=params, recorder_out=bag)
+    # capsys's sys.stderr has no file descriptor, which the EventsExecutor's faulthandler
+    # needs: the graph runs outside it (the report's output below is what capsys is for)
+    with capsys.disabled():
+        scenario, pattern, offline, sim, received, wall = offline_and_graph(
+            IRREGULAR, rclpy_context, params=params, recorder_out=bag)
     compare(scenario, pattern, offline, sim, received)
     msgs = assert_arrivals_as_offline(offline, received)
     order = [int(i) for i in pattern.file_index]
