@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 
 def zoh_discretize(ac: np.ndarray, bc: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -14,6 +13,9 @@ def zoh_discretize(ac: np.ndarray, bc: np.ndarray, dt_s: float) -> tuple[np.ndar
     """
     if not dt_s > 0.0:
         raise ValueError(f'dt_s must be > 0, got {dt_s}')
+    # imported here, not with the module: scipy.linalg is ~40 % of a node's import time, which a
+    # node that only answers --help or refuses its parameters never needs (issue 17.4)
+    from scipy.linalg import expm
     n = ac.shape[0]
     m = np.zeros((n + 1, n + 1))
     m[:n, :n] = ac

@@ -38,13 +38,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from dualstage_common.horizon import AxisHorizon
 from dualstage_common.plant_config import CoarseAxisConfig
 from dualstage_mpc.config import MpcConfig
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 
 @dataclass(frozen=True)
@@ -370,6 +373,9 @@ class CoarseQp:
         x~(i+1) - A~ x~(i) - B~ u~(i) = 0 (x~(0) moves to the bounds), then the 3N interval
         rows in the order u, then (y, v) per instant.
         """
+        # imported here: an mpc process that only answers --help or refuses its parameters
+        # never needs scipy (issue 17.4)
+        import scipy.sparse as sp
         n = self.n
         p_diag = np.empty(3 * n)
         p_diag[:n] = 2.0 * self.r * self.u_scale_nm ** 2
