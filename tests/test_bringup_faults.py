@@ -322,13 +322,17 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     (graph_harness.LOADED_MACHINE_LOCKSTEP): what it tests is the refusal and the foreign
     messages, not the timeouts (tests/test_graph_faults.py tests those).
 
-    The irregular pattern (2,325 ticks; the grid's 9,000 cost ~70 s of CPU more, issue 17.4)
-    with the work that does not need the sim done while the graph starts: the second bringup
-    is started as soon as the first holds the domain (it holds it until it exits, after the
-    run), and the rogue node joins the domain then, so that the flood begins as soon as the
-    sim's subscriptions are matched, near tick 0. Its fine_cmd publisher is created only once
-    the sim is started: bringup starts the sim when the recorder sees a publisher on every
-    controller topic, fine_cmd included, and a rogue one must not stand in for the fine node.
+    The irregular pattern (2,325 ticks; the grid's 9,000 cost ~70 s of CPU more, issue 17.4),
+    with the work that does not need the sim done while the graph starts, so that the run
+    outlasts it on any machine: the second bringup is started as soon as the first holds the
+    domain (it holds it until it exits, after the run); the rogue node joins the domain then
+    and sends its states as soon as the four state subscribers (governor, mpc, fine,
+    recorder) are matched, whether or not the sim has published tick 0 (each node filters by
+    run id whatever the phase of the run); its fine commands go once the sim's subscription is
+    matched (about tick 0; 0.6 s of sending against the run's 2,325 lockstep ticks). Its
+    fine_cmd publisher is created only after the sim is started: bringup starts the sim when
+    the recorder sees a publisher on every controller topic, fine_cmd included, and a rogue
+    one must not stand in for the fine node.
     """
     import rclpy
     from dualstage_common import topics
@@ -352,16 +356,22 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     try:
         rogue = rclpy.create_node('rogue', context=context)
         states = rogue.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
-        run.wait_started('sim')
-        cmds = rogue.create_publisher(FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
-        deadline = time.monotonic() + 60
-        # matched by governor, mpc, fine and the recorder; the sim and the recorder
-        while (states.get_subscription_count() < 4 or cmds.get_subscription_count() < 2) \
-                and time.monotonic() < deadline:
+        deadline = time.monotonic() + 120
+        # matched by governor, mpc, fine and the recorder
+        while states.get_subscription_count() < 4 and time.monotonic() < deadline:
+            assert run.proc.poll() is None, run.text
             time.sleep(0.05)
         for i in range(300):
             states.publish(StageState(run_id='another-run', step=i, coarse_pos_x_m=0.3,
                                       fault=StageState.FAULT_COARSE_CMD))
+            time.sleep(0.002)
+        run.wait_started('sim')
+        cmds = rogue.create_publisher(FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
+        deadline = time.monotonic() + 60
+        # matched by the sim and the recorder
+        while cmds.get_subscription_count() < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for i in range(300):
             cmds.publish(FineCommand(run_id='another-run', step=i, u_x_m=0.01))
             time.sleep(0.002)
         _, second_err = second.communicate(timeout=120)
