@@ -31,8 +31,11 @@ KILL_TICK = 300
 # The faults whose tests read only the recording, the logs and the exit status skip the
 # report (plots and metrics of a run cut short: ~3 s of CPU each that nothing here reads;
 # --no-report changes neither the exit status of a failed run nor anything before it). The
-# mpc kill and the foreign-messages run keep it: they check its metrics or its verdict.
+# mpc kill and the foreign-messages run keep it without its plots (another ~3 s of CPU; the
+# verdict reads only metrics.json): they check its metrics or its verdict. The plots of a
+# bringup run are checked in tests/test_bringup_graph.py (lockstep).
 NO_REPORT = '--no-report'
+NO_PLOTS = '--no-plots'
 STARTED_RE = re.compile(r'^bringup: started (\w+) \(pid (\d+)\)')
 DOMAIN_RE = re.compile(r' on ROS_DOMAIN_ID (\d+), run id ')
 
@@ -176,7 +179,7 @@ def test_mpc_process_killed_ends_in_a_recorded_safe_stop(tmp_path):
     from dualstage_common import topics
     from dualstage_sim.recording import state_limit_ratios
     from dualstage_sim.scenario import Scenario
-    run = Bringup.running(tmp_path / 'out')
+    run = Bringup.running(tmp_path / 'out', NO_PLOTS)
     probe = StateProbe(run)
     try:
         probe.wait_tick(KILL_TICK, run)    # both stages moving, the run far from its end
@@ -340,7 +343,7 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     from dualstage_msgs.msg import FineCommand, StageState
     from graph_harness import LOADED_MACHINE_LOCKSTEP, params_file
     params = params_file(tmp_path / 'params.yaml', base=PARAMS, **LOADED_MACHINE_LOCKSTEP)
-    run = Bringup(tmp_path / 'a', params=params)
+    run = Bringup(tmp_path / 'a', NO_PLOTS, params=params)
     deadline = time.monotonic() + 180
     while run.domain_id is None:   # printed once the run holds the domain
         assert time.monotonic() < deadline and run.proc.poll() is None, run.text

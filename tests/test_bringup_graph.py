@@ -11,12 +11,12 @@ ROOT = Path(__file__).resolve().parent.parent
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.process]
 
 
-def bringup(tmp_path, mode, pattern, params=ROOT / 'config' / 'default.yaml'):
+def bringup(tmp_path, mode, pattern, params=ROOT / 'config' / 'default.yaml', *extra):
     """Run bringup; return the process and its run folder (OUT/run, OUT/latest -> it)."""
     out = tmp_path / mode
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params',
            str(params), '--pattern', str(pattern), '--out', str(out),
-           '--name', 'run', '--mode', mode, '--timeout', '300']
+           '--name', 'run', '--mode', mode, '--timeout', '300', *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
     assert (out / 'latest').resolve() == (out / 'run').resolve()
     return proc, out / 'run'
@@ -81,12 +81,14 @@ def realtime_run(tmp_path_factory):
     a loaded machine cannot end the run in a safe stop (graph_harness). The same run serves
     the verdict test and the tick and CPU reports' test (test_realtime_timing checks those of
     the split composition): a realtime run of five processes costs ~30 s of CPU under load.
+    The report without its plots (the verdict reads metrics.json; the lockstep test above
+    checks a bringup's plots).
     """
     from graph_harness import LOADED_MACHINE_WATCHDOGS, params_file
     tmp_path = tmp_path_factory.mktemp('realtime')
     params = params_file(tmp_path / 'params.yaml', **LOADED_MACHINE_WATCHDOGS)
     return bringup(tmp_path, 'realtime', ROOT / 'config' / 'patterns' / 'irregular.csv',
-                   params)
+                   params, '--no-plots')
 
 
 def test_realtime_bringup_completes_and_reports_deadline_misses(realtime_run):

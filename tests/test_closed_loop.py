@@ -192,6 +192,12 @@ def test_simulate_and_report_clis(tmp_path, capsys):
     assert pngs == ['coarse_limits_x.png', 'coarse_limits_y.png', 'fine_stroke.png',
                     'tracking_x.png', 'tracking_y.png', 'xy_path.png']
     assert all((tmp_path / 'rep' / p).stat().st_size > 10000 for p in pngs)
+    # --no-plots: the same metrics.json, nothing else (the graph tests that read only the
+    # metrics or the verdict pass it to bringup: ~3 s of CPU less per run)
+    assert report_main([str(out), '--out', str(tmp_path / 'metrics_only'), '--no-plots']) == 0
+    assert sorted(p.name for p in (tmp_path / 'metrics_only').iterdir()) == ['metrics.json']
+    assert (tmp_path / 'metrics_only' / 'metrics.json').read_text() == \
+        (tmp_path / 'rep' / 'metrics.json').read_text()
 
 
 def test_simulate_refuses_bad_inputs(tmp_path, capsys):

@@ -309,6 +309,7 @@ def test_report_and_replay_read_a_version_8_bag(graph_recording, tmp_path, capsy
     reports = []
     for path in (out, old):
         assert report_main([str(path), '--params', str(params), '--pattern', str(pattern),
-                            '--out', str(tmp_path / f'report_{path.name}')]) == 0
+                            '--out', str(tmp_path / f'report_{path.name}'),
+                            '--no-plots']) == 0   # the metrics are compared
         reports.append(json.loads(capsys.readouterr().out))
     assert reports[0] == reports[1] and reports[0]['points_reached'] == 2

@@ -135,7 +135,8 @@ def test_lockstep_arrivals_name_file_rows_in_optimized_order_and_report_counts_t
     reports = []
     for path in (bag, old):
         assert report_main([str(path), '--params', str(params), '--pattern', str(IRREGULAR),
-                            '--out', str(tmp_path / f'report_{path.name}')]) == 0
+                            '--out', str(tmp_path / f'report_{path.name}'),
+                            '--no-plots']) == 0   # the counts are compared
         captured = capsys.readouterr()
         assert 'warning' not in captured.err and 'target missed' not in captured.err
         reports.append(json.loads(captured.out))

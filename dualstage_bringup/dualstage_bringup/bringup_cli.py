@@ -183,6 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
                         '(default: %(default)s)')
     parser.add_argument('--no-report', action='store_true',
                         help='record only; do not run the report')
+    parser.add_argument('--no-plots', action='store_true',
+                        help='report metrics.json only, no PNG (the verdict is the same)')
     parser.add_argument('--executor', choices=EXECUTORS, default='events',
                         help='rclpy executor of the nodes: events (rclpy.experimental '
                         'EventsExecutor, about 3x less CPU per message) or single '
@@ -240,7 +242,7 @@ def timeouts_for(scenario, run_s: float, mode: str) -> Timeouts:
     return Timeouts(run_s=run_s, brake_s=watchdog_s + 10.0 * sim.safe_stop_time_s + 5.0)
 
 
-def run_report(bag: Path, out: Path, params: Path, pattern: Path) -> int:
+def run_report(bag: Path, out: Path, params: Path, pattern: Path, plots: bool = True) -> int:
     """
     Run the report (metrics JSON, plots) on the recording in this process; return its status.
 
@@ -249,6 +251,8 @@ def run_report(bag: Path, out: Path, params: Path, pattern: Path) -> int:
     """
     from dualstage_sim import report_cli
     argv = [str(bag), '--params', str(params), '--pattern', str(pattern), '--out', str(out)]
+    if not plots:
+        argv.append('--no-plots')
     try:
         status = report_cli.main(argv)
     except SystemExit as exc:
@@ -441,13 +445,14 @@ def _finish(outcome: RunOutcome, bag: Path, folder: Path, options: argparse.Name
         return failed, outcome.message
     if options.no_report:
         return (EXIT_OK, outcome.message) if outcome.ok else (failed, outcome.message)
-    status = run_report(bag, folder, params, pattern)
+    status = run_report(bag, folder, params, pattern, plots=not options.no_plots)
     if status != 0:
         print(f'bringup: the report failed (exit {status}); the recording is {mcap}',
               file=sys.stderr)
         return (failed if not outcome.ok else EXIT_REPORT_FAILED,
                 f'{outcome.message}; the report failed (exit {status})')
-    print(f'bringup: metrics {folder / "metrics.json"}; plots {folder}/*.png')
+    print(f'bringup: metrics {folder / "metrics.json"}'
+          + ('' if options.no_plots else f'; plots {folder}/*.png'))
     from dualstage_sim.verdict import run_problems, verdict_line
     try:
         metrics = json.loads((folder / 'metrics.json').read_text(encoding='utf-8'))

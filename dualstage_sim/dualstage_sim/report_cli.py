@@ -34,6 +34,8 @@ def _parser() -> argparse.ArgumentParser:
                    help='pattern CSV of a recording (default: the attachment pattern.csv)')
     p.add_argument('--out', default=None,
                    help='folder for metrics.json and the PNGs (default: the run folder)')
+    p.add_argument('--no-plots', action='store_true',
+                   help='write metrics.json only (no PNG; matplotlib is not imported)')
     return p
 
 
@@ -108,7 +110,6 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     run_path = Path(args.run)
     from dualstage_sim.closed_loop import load_trajectory, METRICS_FILE, metrics_json
     from dualstage_sim.metrics import compute_metrics, fine_plant_peak_ratios, visit_lines
-    from dualstage_sim.report_plots import plot_writers
     if not run_path.exists():
         print(f'report: cannot read a trajectory from {run_path}: no such file or folder',
               file=sys.stderr)
@@ -137,8 +138,10 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     try:
         with OutputFiles(out) as files:
             files.write_text(METRICS_FILE, metrics_json(metrics) + '\n')
-            for name, draw in plot_writers(traj):
-                files.write(name, draw)
+            if not args.no_plots:
+                from dualstage_sim.report_plots import plot_writers
+                for name, draw in plot_writers(traj):
+                    files.write(name, draw)
         for f in files.written:
             print(f'report: wrote {f}', file=sys.stderr)
         for line in visit_lines(traj):
