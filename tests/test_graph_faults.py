@@ -15,7 +15,9 @@ from graph_harness import DEFAULT_PARAMS, IRREGULAR, run_graph_in_process
 
 pytestmark = pytest.mark.ros
 
-KILL_TICK = 1510            # 1.51 s into the irregular pattern: both stages are moving
+KILL_TICK = 310             # 0.31 s into the irregular pattern (2,325 ticks): both stages are
+                            # moving on both axes, 10 ticks into a period (as 1510 was, with
+                            # 1,200 more ticks before the fault: issue 17.4, suite time)
 # Wall-clock timeouts, chosen so that the order of detection holds on a loaded machine (the
 # graph runs in one executor; a busy machine delays any callback): a live node is never
 # declared silent unless this process stalls for WATCHDOG_S (4 s; 0.4 s was seen to pass
@@ -90,10 +92,12 @@ def events_of(received, kind):
 
 
 def run_with_kill(name, nodes_out, **extra):
+    # The SingleThreadedExecutor: a node removed from rclpy's EventsExecutor (the harness's
+    # default) still has its queued events run, on its destroyed handles (InvalidHandle)
     log: dict = {}
     sim, received, _ = run_graph_in_process(
         DEFAULT_PARAMS, IRREGULAR, timeout_s=300, hook=killer(name, KILL_TICK, log),
-        nodes_out=nodes_out, **{'sim.lockstep_timeout_s': WATCHDOG_S,
+        executor_kind='single', nodes_out=nodes_out, **{'sim.lockstep_timeout_s': WATCHDOG_S,
                                 'mpc.ref_timeout_s': REF_TIMEOUT_S,
                                 'fine_pid.ref_timeout_s': REF_TIMEOUT_S}, **extra)
     return sim, received, log
