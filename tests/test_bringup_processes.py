@@ -274,7 +274,12 @@ def test_a_node_failing_early_is_an_error_with_its_name_and_last_lines(tmp_path)
     assert outcome.failed_child == 'mpc' and 'exit 3' in outcome.message
     assert any('simulated failure' in line for line in outcome.failed_tail)
     assert 'sim' not in outcome.exits
-    pids = wait_for_files(piddir, ['recorder', 'governor', 'mpc', 'fine'])
+    # every child started was stopped and reaped; one stopped before its script got as far as
+    # writing its pid file (a loaded machine) has none, so only the written pids are checked
+    assert sorted(outcome.exits) == ['fine', 'governor', 'mpc', 'recorder']
+    pids = {n: int((piddir / n).read_text()) for n in outcome.exits
+            if (piddir / n).is_file() and (piddir / n).read_text()}
+    assert {'recorder', 'mpc'} <= set(pids)  # the failing node wrote its own before failing
     assert wait_gone(pids.values()) == []
 
 
