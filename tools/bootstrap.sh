@@ -22,7 +22,12 @@ BUILD_STAMPS="$WS/install/.dualstage-stamps"
 FORCE=0
 [[ "${1:-}" == "--force" ]] && FORCE=1
 
-die() { echo "bootstrap: error: $*" >&2; npm_join 2>/dev/null || true; exit 1; }
+die() {
+    echo "bootstrap: error: $*" >&2
+    npm_join 2>/dev/null || true
+    [[ -z "${COMPILE_PID:-}" ]] || kill "$COMPILE_PID" 2>/dev/null || true
+    exit 1
+}
 say() { echo "bootstrap: $*"; }
 sha() { sha256sum | cut -c1-64; }
 
@@ -61,12 +66,6 @@ pip_status() {
         echo "pip: ${collected:-0} of $PIN_COUNT pins fetched$(grep -o 'Downloading [^ ]*' "$1" \
             2>/dev/null | tail -n1 | sed 's/^Downloading /, now /')"
     fi
-}
-colcon_status() {
-    local last built
-    last="$(grep -E '^(Starting|Finished) +[<>]{3}' "$1" 2>/dev/null | tail -n1 || true)"
-    built="$(grep -c '^Finished' "$1" 2>/dev/null || true)"
-    echo "colcon: ${last:-starting} (${built:-0} of ${#CHANGED[@]} built)"
 }
 uv_status() {
     local last
@@ -178,16 +177,58 @@ npm_step &
 NPM_PID=$!
 
 # --- venv ---------------------------------------------------------------------------------
+# --without-pip: the venv module's own pip install (ensurepip: pip, and on 3.11 setuptools,
+# installed by pip with their byte code compiled) was 9 s of a fresh clone's first 13 s.
+# pip goes in below, with uv, from the very wheel ensurepip would have installed (ensure_pip).
 WANT_VENV="$MODE python$PYVER"
 if [[ ! -x "$VENV/bin/python" ]]; then
     say "creating .venv with $PY (Python $PYVER, mode $MODE)"
-    venv_args=()
+    venv_args=(--without-pip)
     [[ -n "$ROS_PREFIX" ]] && venv_args+=(--system-site-packages)
     "$PY" -m venv "${venv_args[@]}" "$VENV" || die "could not create .venv with $PY"
     mkdir -p "$STAMPS"
     echo "$WANT_VENV" > "$STAMPS/venv"
 fi
 VPY="$VENV/bin/python"
+SITE="$VENV/lib/python$PYVER/site-packages"
+
+# pip_wheel: the pip wheel of the interpreter's ensurepip (what `python -m venv` installs)
+pip_wheel() {
+    "$VPY" -c 'import ensurepip, os
+p = ensurepip._get_packages()["pip"]
+print(p.wheel_path or os.path.join(os.path.dirname(ensurepip.__file__), "_bundled", p.wheel_name))' \
+        2>/dev/null || true
+}
+has_pip() { [[ -f "$SITE/pip/__init__.py" ]]; }
+# ensure_pip: pip in the venv, as `python -m venv` would have put it there (the pip fallback,
+# pip check and the user's own `pip install` need it): uv installs the ensurepip wheel (0.5 s),
+# else ensurepip itself
+ensure_pip() {
+    has_pip && return 0
+    local whl
+    whl="$(pip_wheel)"
+    if [[ -f "$whl" && -x "$VENV/bin/uv" ]] && "$VENV/bin/uv" pip install --python "$VPY" \
+            --no-deps "$whl" >> "$STAMPS/ensurepip.log" 2>&1; then
+        return 0
+    fi
+    "$VPY" -m ensurepip --default-pip >> "$STAMPS/ensurepip.log" 2>&1 \
+        || die "could not install pip into .venv: $(tail -n1 "$STAMPS/ensurepip.log"); see" \
+            "$STAMPS/ensurepip.log"
+}
+# run_pip ARGS...: the venv's pip; before ensure_pip, pip run from its wheel (a wheel runs as
+# `python pip.whl/pip`), which installs uv without first installing pip
+run_pip() {
+    local whl
+    if ! has_pip; then
+        whl="$(pip_wheel)"
+        if [[ -f "$whl" ]]; then
+            "$VPY" "$whl/pip" "$@"
+            return
+        fi
+        ensure_pip
+    fi
+    "$VPY" -m pip "$@"
+}
 
 # install_with_pip: the pins of $REQ with pip (the fallback of uv); dies with the reason
 install_with_pip() {
@@ -233,21 +274,23 @@ EOF
     PIN_COUNT="$(grep -c '==' "$REQ" || true)"
     # uv (its own pin in requirements.lock) installs the same pins about ten times faster
     # than pip; pip is the fallback when uv cannot be had or fails, and with
-    # DUALSTAGE_INSTALLER=pip. --link-mode copy: repair_cmake_paths.py rewrites files of
-    # the venv in place, which must not reach uv's cache through hard links.
+    # DUALSTAGE_INSTALLER=pip. --link-mode hardlink (uv's default on Linux; copy where the
+    # cache is on another file system): no copy of the ~660 MB of files (4-20 s). The venv's
+    # files are then the cache's: nothing here may write into one in place
+    # (repair_cmake_paths.py writes a new file and renames it over the old).
     UV_PIN="$(grep -m1 -oE '^uv==[^ ;]+' "$REQ" || true)"
     installed=""
     if [[ -n "$UV_PIN" && "${DUALSTAGE_INSTALLER:-uv}" != "pip" ]]; then
         say "installing pinned packages from requirements.lock with $UV_PIN ($PIN_COUNT pins;" \
             "log .venv/.dualstage/uv.log)"
-        uv_args=(pip install --python "$VPY" --no-deps --link-mode copy)
+        uv_args=(pip install --python "$VPY" --no-deps --link-mode hardlink)
         [[ $FORCE == 1 ]] && uv_args+=(--reinstall)
         if [[ "$("$VENV/bin/uv" --version 2>/dev/null | cut -d' ' -f2)" != "${UV_PIN#uv==}" ]] \
-                && ! "$VPY" -m pip install --disable-pip-version-check --no-deps \
+                && ! run_pip install --disable-pip-version-check --no-deps \
                     --progress-bar off "$UV_PIN" > "$STAMPS/uv.log" 2>&1; then
             say "  $UV_PIN could not be installed ($(grep -m1 '^ERROR' "$STAMPS/uv.log" \
                 | cut -c1-120)): installing with pip instead"
-        elif run_with_progress "$STAMPS/uv.log" uv_status \
+        elif ensure_pip && run_with_progress "$STAMPS/uv.log" uv_status \
                 "$VENV/bin/uv" "${uv_args[@]}" -r "$REQ"; then
             installed=uv
         else
@@ -255,10 +298,21 @@ EOF
                 | cut -c1-120)): installing with pip instead"
         fi
     fi
-    [[ -n "$installed" ]] || install_with_pip
+    if [[ -z "$installed" ]]; then
+        ensure_pip
+        install_with_pip
+    fi
     if [[ -z "$ROS_PREFIX" ]]; then
-        "$VPY" -m pip check > "$STAMPS/pip-check.log" 2>&1 \
-            || die "inconsistent pins in requirements.lock: $(head -n1 "$STAMPS/pip-check.log"); run make lock"
+        # every pin's requirements met by the pins (uv's check: 0.1 s; pip's 1.7 s, most of
+        # it compiling pip's own modules where PYTHONDONTWRITEBYTECODE is set)
+        if [[ "$installed" == uv ]]; then
+            check=("$VENV/bin/uv" pip check --python "$VPY")
+        else
+            check=("$VPY" -m pip check)
+        fi
+        "${check[@]}" > "$STAMPS/pip-check.log" 2>&1 \
+            || die "inconsistent pins in requirements.lock:" \
+                "$(grep -v -m1 -E '^(Using|Checked)' "$STAMPS/pip-check.log"); run make lock"
         "$VPY" "$ROOT/tools/repair_cmake_paths.py" "$VENV" || die "repairing CMake paths failed"
     fi
     echo "$DEPS_KEY" > "$STAMPS/deps"
@@ -267,6 +321,45 @@ else
 fi
 
 npm_join
+
+# --- byte code ----------------------------------------------------------------------------
+# pip compiles every installed module to byte code; uv does not by default. Where
+# PYTHONDONTWRITEBYTECODE is set (as on the machines here) Python never caches a compiled
+# module, so every process compiled its imports again: `import numpy, scipy.linalg, rclpy,
+# ...` took 4.4 s of CPU instead of 1.5 s, in each test and node process, and the colcon
+# build below (setuptools four times per ament_python package, empy and lark in each of ten
+# rosidl generators) 21 s of CPU more. So, as pip would: the build tools' modules first
+# (5 s of CPU), everything else in the background (nice, ~30 s of CPU, filling the core that
+# the colcon build's serial parts leave idle), joined before bootstrap ends. Writes are
+# atomic (py_compile): a process importing a module meanwhile reads the source or a whole
+# .pyc. DUALSTAGE_COMPILE=0: none of it.
+COMPILE_PID=""
+COMPILE_KEY="$DEPS_KEY"
+compile_join() {
+    if [[ -n "${COMPILE_PID:-}" ]]; then
+        wait "$COMPILE_PID" && echo "$COMPILE_KEY" > "$STAMPS/compiled"
+        COMPILE_PID=""
+    fi
+}
+if [[ "${DUALSTAGE_COMPILE:-1}" != 0 && -d "$SITE" \
+      && ( $FORCE == 1 || "$(cat "$STAMPS/compiled" 2>/dev/null)" != "$COMPILE_KEY" ) ]]; then
+    build_tools=()
+    for _m in setuptools pkg_resources _distutils_hack 'colcon*' catkin_pkg em.py lark \
+            'rosidl_*' 'ament_*' packaging yaml docutils pyparsing dateutil; do
+        for _p in "$SITE"/$_m; do [[ -e "$_p" ]] && build_tools+=("$_p"); done
+    done
+    say "compiling .venv's modules to byte code (build tools now, the rest beside the build;" \
+        "log .venv/.dualstage/compile.log)"
+    # A file that does not compile (a wheel's Python 2 test data) is listed in the log and
+    # skipped, as pip does; the module itself then works as before, from source.
+    compile_all() {
+        "$VPY" -m compileall -q -j "$(nproc)" "$@" >> "$STAMPS/compile.log" 2>&1 || true
+    }
+    : > "$STAMPS/compile.log"
+    (( ${#build_tools[@]} == 0 )) || compile_all "${build_tools[@]}"
+    ( renice -n 10 -p "$BASHPID" > /dev/null 2>&1 || true; compile_all "$SITE" ) &
+    COMPILE_PID=$!
+fi
 
 # --- workspace ----------------------------------------------------------------------------
 mkdir -p "$WS/src"
@@ -311,63 +404,142 @@ done
 
 if [[ ${#CHANGED[@]} -eq 0 ]]; then
     say "ros2_ws up to date (${#PACKAGES[@]} packages)"
+    compile_join
     exit 0
 fi
 
-say "colcon build: ${CHANGED[*]}"
-(
-    export VIRTUAL_ENV="$VENV"
-    export PATH="$VENV/bin:$PATH"
-    # drop this repo's own entries (a sourced env.sh: stale overlay), keep the rest
-    filter() { tr ':' '\n' <<< "${1:-}" | grep -v -e "^$ROOT/" -e "^$ROOT\$" -e '^$' | paste -sd: -; }
-    for _var in AMENT_PREFIX_PATH CMAKE_PREFIX_PATH PYTHONPATH LD_LIBRARY_PATH; do
-        _val="$(filter "${!_var:-}")"
-        if [[ -n "$_val" ]]; then export "$_var=$_val"; else unset "$_var"; fi
-    done
-    unset COLCON_PREFIX_PATH
-    # colcon's default make flags are -jN -lN: the load limit makes the message package's ~70
-    # compiles run one at a time whenever other work loads the machine (2.5 min instead of
-    # under one). -jN alone; this also drops the flags of an outer `make` (its variables).
-    export MAKEFLAGS="-j$(nproc)"
-    if [[ -z "$ROS_PREFIX" ]]; then
-        # ROS 2 from wheels: the venv is the only underlay
-        export LD_LIBRARY_PATH="$VENV/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
-        export AMENT_PREFIX_PATH="$VENV"
-        export CMAKE_PREFIX_PATH="$VENV"
+# Two colcon runs side by side when both kinds changed. The ament_python packages need no
+# interface package to build (a symlinked setup.py develop; dualstage_msgs is only their
+# exec_depend), but colcon orders them after it and leaves one core idle through its serial
+# parts (CMake configure, the rosidl generators' chain, install): so the ament_python ones
+# build in a second colcon beside it, which ignores the CMake packages being built (the
+# installed files are the same, share/colcon-core/packages/* still lists every dependency).
+# A package with a build dependency on a CMake package being built waits for it (one run).
+CMAKE_CHANGED=()
+PYTHON_CHANGED=()
+for _pkg in "${CHANGED[@]}"; do
+    if grep -q '<build_type>ament_python</build_type>' "$ROOT/$_pkg/package.xml"; then
+        PYTHON_CHANGED+=("$_pkg")
+    else
+        CMAKE_CHANGED+=("$_pkg")
     fi
-    cd "$WS"
-    mkdir -p log
-    set +e
-    # `python -m colcon` so that setup.py runs on the venv's interpreter and the installed
-    # executables get its shebang (a system colcon would give them /usr/bin/python3)
-    # Workers: at least 4. The message package builds alone (everything depends on it) and
-    # its compiles are MAKEFLAGS' -jN; after it, the ament_python packages are a chain
-    # common -> {bag, fine, governor, mpc} -> sim -> bringup of mostly waiting (setup.py
-    # start-up, colcon's environment scripts), whose 4-wide level would take two rounds
-    # with one worker per core (issue 17.4)
-    workers=$(( $(nproc) > 4 ? $(nproc) : 4 ))
-    run_with_progress log/bootstrap-colcon.log colcon_status \
-        "$VENV/bin/python" -m colcon build --symlink-install --packages-select "${CHANGED[@]}" \
+done
+if (( ${#CMAKE_CHANGED[@]} && ${#PYTHON_CHANGED[@]} )); then
+    for _pkg in "${PYTHON_CHANGED[@]}"; do
+        for _dep in "${CMAKE_CHANGED[@]}"; do
+            if grep -qE "<(build_depend|depend|build_export_depend)>$_dep<" \
+                    "$ROOT/$_pkg/package.xml"; then
+                PYTHON_CHANGED=()  # one run: colcon orders them
+                break 2
+            fi
+        done
+    done
+fi
+
+say "colcon build: ${CHANGED[*]}"
+export VIRTUAL_ENV="$VENV"
+export PATH="$VENV/bin:$PATH"
+# drop this repo's own entries (a sourced env.sh: stale overlay), keep the rest
+filter() {
+    tr ':' '\n' <<< "${1:-}" | { grep -v -e "^$ROOT/" -e "^$ROOT\$" -e '^$' || true; } \
+        | paste -sd: -
+}
+for _var in AMENT_PREFIX_PATH CMAKE_PREFIX_PATH PYTHONPATH LD_LIBRARY_PATH; do
+    _val="$(filter "${!_var:-}")"
+    if [[ -n "$_val" ]]; then export "$_var=$_val"; else unset "$_var"; fi
+done
+unset COLCON_PREFIX_PATH
+# colcon's default make flags are -jN -lN: the load limit makes the message package's ~70
+# compiles run one at a time whenever other work loads the machine (2.5 min instead of
+# under one). -jN alone; this also drops the flags of an outer `make` (its variables).
+export MAKEFLAGS="-j$(nproc)"
+if [[ -z "$ROS_PREFIX" ]]; then
+    # ROS 2 from wheels: the venv is the only underlay
+    export LD_LIBRARY_PATH="$VENV/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+    export AMENT_PREFIX_PATH="$VENV"
+    export CMAKE_PREFIX_PATH="$VENV"
+fi
+cd "$WS"
+mkdir -p log
+
+# colcon_run LOG_BASE PACKAGE_ARGS...: one colcon build. `python -m colcon` so that setup.py
+# runs on the venv's interpreter and the installed executables get its shebang (a system
+# colcon would give them /usr/bin/python3). Workers: at least 4: the ament_python packages
+# are a chain common -> {bag, fine, governor, mpc} -> sim -> bringup of mostly waiting
+# (setup.py start-up, colcon's environment scripts), whose 4-wide level would take two
+# rounds with one worker per core (issue 17.4)
+colcon_run() {
+    local log_base="$1" workers=$(( $(nproc) > 4 ? $(nproc) : 4 ))
+    shift
+    "$VENV/bin/python" -m colcon --log-base "$log_base" build --symlink-install "$@" \
         --executor parallel --parallel-workers "$workers" \
         --event-handlers console_cohesion- console_start_end+ summary+ \
         --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$VENV/bin/python"
-    rc=$?
-    grep -E '^(Starting|Finished|Failed|Aborted) +[<>]{3}|^Summary:|^  [0-9]+ packages? (failed|aborted)' \
-        log/bootstrap-colcon.log | sed 's/^/  /'
-    exit $rc
-) || {
-    rc=$?
-    for _pkg in "${CHANGED[@]}"; do rm -f "$BUILD_STAMPS/$_pkg"; done  # partial installs
-    log="$WS/log/bootstrap-colcon.log"
-    if grep -q 'No module named colcon' "$log" 2>/dev/null; then
-        die "colcon not found by $VENV/bin/python; is colcon-common-extensions installed?"
-    fi
-    failed="$( (grep -o 'Failed *<<< [A-Za-z0-9_]*' "$log" || true) | awk '{print $3}' | sort -u | paste -sd' ' -)"
-    [[ -n "$failed" ]] || die "colcon build failed: $(tail -n1 "$log" 2>/dev/null); see ros2_ws/log/bootstrap-colcon.log"
-    die "colcon build failed in package: $failed; see ros2_ws/log/latest_build/${failed%% *}/stdout_stderr.log"
+}
+# colcon_status: the packages being built in every run, and how many are done
+colcon_status() {
+    local started finished busy
+    started="$(cat "${COLCON_LOGS[@]}" 2>/dev/null | grep -oE '^Starting +>>> [A-Za-z0-9_]+' \
+        | awk '{print $3}' | sort -u || true)"
+    finished="$(cat "${COLCON_LOGS[@]}" 2>/dev/null | grep -oE '^Finished +<<< [A-Za-z0-9_]+' \
+        | awk '{print $3}' | sort -u || true)"
+    busy="$(comm -23 <(echo "$started") <(echo "$finished") | paste -sd' ' - | sed 's/ /, /g')"
+    echo "colcon: ${busy:+building $busy }($(grep -c . <<< "$finished" || true) of" \
+        "${#CHANGED[@]} built)"
 }
 
+set +e
+PY_PID=""
+COLCON_LOGS=(log/bootstrap-colcon.log)
+if (( ${#CMAKE_CHANGED[@]} && ${#PYTHON_CHANGED[@]} )); then
+    COLCON_LOGS+=(log/bootstrap-colcon-python.log)
+    colcon_run log/python --packages-select "${PYTHON_CHANGED[@]}" \
+        --packages-ignore "${CMAKE_CHANGED[@]}" > log/bootstrap-colcon-python.log 2>&1 &
+    PY_PID=$!
+    run_with_progress log/bootstrap-colcon.log colcon_status \
+        colcon_run log --packages-select "${CMAKE_CHANGED[@]}"
+    rc=$?
+    wait "$PY_PID"
+    py_rc=$?
+    RUNS=("$rc log/bootstrap-colcon.log log ${CMAKE_CHANGED[*]}"
+          "$py_rc log/bootstrap-colcon-python.log log/python ${PYTHON_CHANGED[*]}")
+else
+    run_with_progress log/bootstrap-colcon.log colcon_status \
+        colcon_run log --packages-select "${CHANGED[@]}"
+    rc=$?
+    RUNS=("$rc log/bootstrap-colcon.log log ${CHANGED[*]}")
+fi
+set -e
+grep -hE '^(Starting|Finished|Failed|Aborted) +[<>]{3}|^Summary:|^  [0-9]+ packages? (failed|aborted)' \
+    "${COLCON_LOGS[@]}" | sed 's/^/  /'
+
+# stamps of the runs that succeeded; a failed run's packages are built again next time
 mkdir -p "$BUILD_STAMPS"
 echo "$FLAVOR" > "$BUILD_STAMPS/flavor"
-for _pkg in "${CHANGED[@]}"; do echo "${KEYS[$_pkg]}" > "$BUILD_STAMPS/$_pkg"; done
+errors=()
+for _run in "${RUNS[@]}"; do
+    read -r _rc _log _base _pkgs <<< "$_run"
+    read -ra _pkgs <<< "$_pkgs"
+    if [[ $_rc == 0 ]]; then
+        for _pkg in "${_pkgs[@]}"; do echo "${KEYS[$_pkg]}" > "$BUILD_STAMPS/$_pkg"; done
+        continue
+    fi
+    for _pkg in "${_pkgs[@]}"; do rm -f "$BUILD_STAMPS/$_pkg"; done  # partial installs
+    if grep -q 'No module named colcon' "$_log" 2>/dev/null; then
+        die "colcon not found by $VENV/bin/python; is colcon-common-extensions installed?"
+    fi
+    failed="$( (grep -o 'Failed *<<< [A-Za-z0-9_]*' "$_log" || true) | awk '{print $3}' \
+        | sort -u | paste -sd' ' -)"
+    if [[ -n "$failed" ]]; then
+        _see="ros2_ws/$_base/latest_build/${failed%% *}/stdout_stderr.log"
+        errors+=("colcon build failed in package: $failed; see $_see")
+    else
+        errors+=("colcon build failed: $(tail -n1 "$_log" 2>/dev/null); see ros2_ws/$_log")
+    fi
+done
+if (( ${#errors[@]} )); then
+    (( ${#errors[@]} == 1 )) || die "${errors[0]}; also ${errors[1]}"
+    die "${errors[0]}"
+fi
 say "ros2_ws built (${#CHANGED[@]} of ${#PACKAGES[@]} packages)"
+compile_join
