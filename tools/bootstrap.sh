@@ -323,16 +323,19 @@ fi
 npm_join
 
 # --- byte code ----------------------------------------------------------------------------
-# pip compiles every installed module to byte code; uv does not by default. Where
+# pip compiles the installed modules to byte code; uv does not by default. Where
 # PYTHONDONTWRITEBYTECODE is set (as on the machines here) Python never caches a compiled
 # module, so every process compiled its imports again: `import numpy, scipy.linalg, rclpy,
-# ...` took 4.4 s of CPU instead of 1.5 s, in each test and node process, and the colcon
-# build below (setuptools four times per ament_python package, empy and lark in each of ten
-# rosidl generators) 21 s of CPU more. So, as pip would: the build tools' modules first
-# (5 s of CPU), everything else in the background (nice, ~30 s of CPU, filling the core that
-# the colcon build's serial parts leave idle), joined before bootstrap ends. Writes are
-# atomic (py_compile): a process importing a module meanwhile reads the source or a whole
-# .pyc. DUALSTAGE_COMPILE=0: none of it.
+# ...` took 4.4 s of CPU instead of 1.5 s, in each test and node process (tests/
+# test_nodes_bad_input.py + test_core_imports.py: 24 s -> 11 s), and the colcon build below
+# (setuptools four times per ament_python package, empy and lark in each of ten rosidl
+# generators) 21 s of CPU more. So: the build tools' modules first (5 s of CPU), everything
+# else in the background (nice; 19 s of CPU, partly in the cores the colcon build's serial
+# parts leave idle), joined before bootstrap ends. Unlike pip, the wheels' own test suites
+# (*/test/*, */tests/*: 2,050 of 6,567 files, 18 s of CPU) are left as source: no process
+# here imports them. Writes are atomic (py_compile: a new file renamed into place), so a
+# process importing a module meanwhile reads either the source or a whole .pyc, and a file
+# shared with uv's cache by a hard link is never written. DUALSTAGE_COMPILE=0: none of it.
 COMPILE_PID=""
 COMPILE_KEY="$DEPS_KEY"
 compile_join() {
@@ -352,8 +355,11 @@ if [[ "${DUALSTAGE_COMPILE:-1}" != 0 && -d "$SITE" \
         "log .venv/.dualstage/compile.log)"
     # A file that does not compile (a wheel's Python 2 test data) is listed in the log and
     # skipped, as pip does; the module itself then works as before, from source.
+    # (-x: a regex over the whole path, so anchored at the venv's site-packages)
+    no_tests="^$(sed 's/[][\.*^$+?(){}|]/\\&/g' <<< "$SITE")/(.*/)?tests?/"
     compile_all() {
-        "$VPY" -m compileall -q -j "$(nproc)" "$@" >> "$STAMPS/compile.log" 2>&1 || true
+        "$VPY" -m compileall -q -j "$(nproc)" -x "$no_tests" "$@" >> "$STAMPS/compile.log" \
+            2>&1 || true
     }
     : > "$STAMPS/compile.log"
     (( ${#build_tools[@]} == 0 )) || compile_all "${build_tools[@]}"
