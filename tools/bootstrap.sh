@@ -335,9 +335,10 @@ npm_join
 # (*/test/*, */tests/*: 2,050 of 6,567 files, 18 s of CPU) are left as source: no process
 # here imports them. Writes are atomic (py_compile: a new file renamed into place), so a
 # process importing a module meanwhile reads either the source or a whole .pyc, and a file
-# shared with uv's cache by a hard link is never written. DUALSTAGE_COMPILE=0: none of it.
+# shared with uv's cache by a hard link is never written. DUALSTAGE_COMPILE=tools: only the
+# build tools' modules; DUALSTAGE_COMPILE=0: none.
 COMPILE_PID=""
-COMPILE_KEY="$DEPS_KEY"
+COMPILE_KEY="$DEPS_KEY ${DUALSTAGE_COMPILE:-all}"
 compile_join() {
     if [[ -n "${COMPILE_PID:-}" ]]; then
         wait "$COMPILE_PID" && echo "$COMPILE_KEY" > "$STAMPS/compiled"
@@ -351,8 +352,10 @@ if [[ "${DUALSTAGE_COMPILE:-1}" != 0 && -d "$SITE" \
             'rosidl_*' 'ament_*' packaging yaml docutils pyparsing dateutil; do
         for _p in "$SITE"/$_m; do [[ -e "$_p" ]] && build_tools+=("$_p"); done
     done
-    say "compiling .venv's modules to byte code (build tools now, the rest beside the build;" \
-        "log .venv/.dualstage/compile.log)"
+    if [[ "${DUALSTAGE_COMPILE:-all}" == tools ]]; then _rest=''; else
+        _rest=' now, the rest beside the build'; fi
+    say "compiling .venv's modules to byte code (build tools$_rest; log" \
+        ".venv/.dualstage/compile.log)"
     # A file that does not compile (a wheel's Python 2 test data) is listed in the log and
     # skipped, as pip does; the module itself then works as before, from source.
     # (-x: a regex over the whole path, so anchored at the venv's site-packages)
@@ -363,8 +366,12 @@ if [[ "${DUALSTAGE_COMPILE:-1}" != 0 && -d "$SITE" \
     }
     : > "$STAMPS/compile.log"
     (( ${#build_tools[@]} == 0 )) || compile_all "${build_tools[@]}"
-    ( renice -n 10 -p "$BASHPID" > /dev/null 2>&1 || true; compile_all "$SITE" ) &
-    COMPILE_PID=$!
+    if [[ "${DUALSTAGE_COMPILE:-all}" == tools ]]; then
+        echo "$COMPILE_KEY" > "$STAMPS/compiled"
+    else
+        ( renice -n 10 -p "$BASHPID" > /dev/null 2>&1 || true; compile_all "$SITE" ) &
+        COMPILE_PID=$!
+    fi
 fi
 
 # --- workspace ----------------------------------------------------------------------------
