@@ -196,8 +196,8 @@ SITE="$VENV/lib/python$PYVER/site-packages"
 pip_wheel() {
     "$VPY" -c 'import ensurepip, os
 p = ensurepip._get_packages()["pip"]
-print(p.wheel_path or os.path.join(os.path.dirname(ensurepip.__file__), "_bundled", p.wheel_name))' \
-        2>/dev/null || true
+bundled = os.path.join(os.path.dirname(ensurepip.__file__), "_bundled")
+print(p.wheel_path or os.path.join(bundled, p.wheel_name))' 2>/dev/null || true
 }
 has_pip() { [[ -f "$SITE/pip/__init__.py" ]]; }
 # ensure_pip: pip in the venv, as `python -m venv` would have put it there (the pip fallback,
@@ -523,8 +523,8 @@ else
     RUNS=("$rc log/bootstrap-colcon.log log ${CHANGED[*]}")
 fi
 set -e
-grep -hE '^(Starting|Finished|Failed|Aborted) +[<>]{3}|^Summary:|^  [0-9]+ packages? (failed|aborted)' \
-    "${COLCON_LOGS[@]}" | sed 's/^/  /'
+grep -hE -e '^(Starting|Finished|Failed|Aborted) +[<>]{3}|^Summary:' \
+    -e '^  [0-9]+ packages? (failed|aborted)' "${COLCON_LOGS[@]}" | sed 's/^/  /' || true
 
 # stamps of the runs that succeeded; a failed run's packages are built again next time
 mkdir -p "$BUILD_STAMPS"
