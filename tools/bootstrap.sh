@@ -393,17 +393,24 @@ fi
 # What a package's build depends on. ament_cmake (dualstage_msgs): every file. ament_python
 # with --symlink-install: the install links to the source tree, so edits and new modules are
 # live without a rebuild; only the metadata (entry points, data files) needs one.
+# The CMake generator: Ninja where `ninja` is on PATH (the message package's build: 70 instead
+# of 80 s of CPU, 80 instead of 92 s of wall at load 6.5; the same compile commands and
+# installed files), else CMake's default (Makefiles). A CMake build folder made with the
+# other generator is removed (CMake refuses to switch in place).
+if command -v ninja > /dev/null 2>&1; then CMAKE_GENERATOR_NAME=Ninja; else
+    CMAKE_GENERATOR_NAME=default; fi
 pkg_key() {
-    local files
+    local files gen=""
     if grep -q '<build_type>ament_python</build_type>' "$ROOT/$1/package.xml"; then
         files=(-path "$1/setup.py" -o -path "$1/setup.cfg" -o -path "$1/package.xml" \
                -o -path "$1/resource/*")
     else
         files=(-true)
+        gen=" $CMAKE_GENERATOR_NAME"
     fi
     (cd "$ROOT" && find "$1" -type f \( "${files[@]}" \) ! -path '*/__pycache__/*' \
         ! -name '*.pyc' ! -path '*.egg-info/*' -print0 \
-        | LC_ALL=C sort -z | xargs -0 sha256sum; echo "$DEPS_KEY $FLAVOR") | sha
+        | LC_ALL=C sort -z | xargs -0 sha256sum; echo "$DEPS_KEY $FLAVOR$gen") | sha
 }
 CHANGED=()
 declare -A KEYS
@@ -449,6 +456,16 @@ if (( ${#CMAKE_CHANGED[@]} && ${#PYTHON_CHANGED[@]} )); then
     done
 fi
 
+for _pkg in "${CMAKE_CHANGED[@]}"; do
+    _cache="$WS/build/$_pkg/CMakeCache.txt"
+    [[ -f "$_cache" ]] || continue
+    _was="$(grep -m1 '^CMAKE_GENERATOR:INTERNAL=' "$_cache" | cut -d= -f2)"
+    if [[ ( "$CMAKE_GENERATOR_NAME" == Ninja && "$_was" != Ninja ) \
+          || ( "$CMAKE_GENERATOR_NAME" != Ninja && "$_was" == Ninja ) ]]; then
+        rm -rf "${WS:?}/build/$_pkg"
+    fi
+done
+
 say "colcon build: ${CHANGED[*]}"
 export VIRTUAL_ENV="$VENV"
 export PATH="$VENV/bin:$PATH"
@@ -466,6 +483,7 @@ unset COLCON_PREFIX_PATH
 # compiles run one at a time whenever other work loads the machine (2.5 min instead of
 # under one). -jN alone; this also drops the flags of an outer `make` (its variables).
 export MAKEFLAGS="-j$(nproc)"
+export CMAKE_BUILD_PARALLEL_LEVEL="$(nproc)"  # the same for Ninja (its default: cores + 2)
 if [[ -z "$ROS_PREFIX" ]]; then
     # ROS 2 from wheels: the venv is the only underlay
     export LD_LIBRARY_PATH="$VENV/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
@@ -487,8 +505,11 @@ colcon_run() {
     "$VENV/bin/python" -m colcon --log-base "$log_base" build --symlink-install "$@" \
         --executor parallel --parallel-workers "$workers" \
         --event-handlers console_cohesion- console_start_end+ summary+ \
-        --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$VENV/bin/python"
+        --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$VENV/bin/python" \
+        "${GENERATOR_ARGS[@]}"
 }
+GENERATOR_ARGS=()
+[[ "$CMAKE_GENERATOR_NAME" != Ninja ]] || GENERATOR_ARGS=(-G Ninja)
 # colcon_status: the packages being built in every run, and how many are done
 colcon_status() {
     local started finished busy
