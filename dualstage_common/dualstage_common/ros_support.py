@@ -7,12 +7,14 @@ import os
 from pathlib import Path
 import signal
 import sys
+import time
 from typing import Any, Callable, Dict, Optional, Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -148,6 +150,30 @@ def run_until_done(make_node: Callable[[], Node], ros_argv: Sequence[str]) -> in
         executor, lambda: stop.requested or not rclpy.ok()))
 
 
+# A node's last words (on_stop_signal's event) must reach its subscribers before the node is
+# destroyed: destroying a reliable writer drops what no reader has acknowledged yet. A
+# fresh-clone run with both cores busy lost the governor's HALTED event after the 50 ms spin
+# that used to be all the wait. Bounded, so that a reader gone for good cannot hold the exit;
+# well inside bringup's SIGINT -> SIGTERM time (supervisor.Timeouts.int_s, 5 s).
+LAST_WORDS_TIMEOUT_S = 1.0  # [s] wall
+
+
+def wait_for_delivery(node: Any, timeout_s: float) -> bool:
+    """
+    Wait until every publisher of `node` has had its messages acknowledged, or `timeout_s`.
+
+    One deadline for all the publishers (best-effort ones return at once). Return True if
+    every one was acknowledged in time.
+    """
+    deadline = time.monotonic() + timeout_s
+    acked = True
+    for publisher in list(node.publishers):
+        left_s = max(0.0, deadline - time.monotonic())
+        acked = bool(publisher.wait_for_all_acked(Duration(nanoseconds=int(left_s * 1e9)))) \
+            and acked
+    return acked
+
+
 def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
               body: Callable[[Node, SingleThreadedExecutor, StopRequest], None]) -> int:
     """
@@ -191,6 +217,7 @@ def _run_node(make_node: Callable[[], Node], ros_argv: Sequence[str],
         if stop.requested and hasattr(node, 'on_stop_signal'):
             node.on_stop_signal(signal.Signals(stop.signal).name)
             executor.spin_once(timeout_sec=0.05)
+            wait_for_delivery(node, LAST_WORDS_TIMEOUT_S)
         return int(getattr(node, 'exit_code', 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
