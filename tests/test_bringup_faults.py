@@ -336,12 +336,23 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     fine_cmd publisher is created only after the sim is started: bringup starts the sim when
     the recorder sees a publisher on every controller topic, fine_cmd included, and a rogue
     one must not stand in for the fine node.
+
+    The rogue publishers keep all 300 messages until every reader acknowledged them (history
+    depth 300, then wait_for_all_acked): with the topics' own depth (100) a recorder slowed by
+    two busy cores lost 11 of the 300 states at the writer, and the counts are exact.
     """
     import rclpy
+    from rclpy.duration import Duration
     from dualstage_common import topics
     from dualstage_common.ros_support import qos_for
     from dualstage_msgs.msg import FineCommand, StageState
     from graph_harness import LOADED_MACHINE_LOCKSTEP, params_file
+
+    def all_kept(topic):
+        qos = qos_for(topic)
+        qos.depth = 300
+        return qos
+
     params = params_file(tmp_path / 'params.yaml', base=PARAMS, **LOADED_MACHINE_LOCKSTEP)
     run = Bringup(tmp_path / 'a', NO_PLOTS, params=params)
     deadline = time.monotonic() + 180
@@ -358,7 +369,7 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
     rogue = None
     try:
         rogue = rclpy.create_node('rogue', context=context)
-        states = rogue.create_publisher(StageState, topics.STATE, qos_for(topics.STATE))
+        states = rogue.create_publisher(StageState, topics.STATE, all_kept(topics.STATE))
         deadline = time.monotonic() + 120
         # matched by governor, mpc, fine and the recorder
         while states.get_subscription_count() < 4 and time.monotonic() < deadline:
@@ -368,8 +379,9 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
             states.publish(StageState(run_id='another-run', step=i, coarse_pos_x_m=0.3,
                                       fault=StageState.FAULT_COARSE_CMD))
             time.sleep(0.002)
+        assert states.wait_for_all_acked(Duration(seconds=60)), 'states not acknowledged'
         run.wait_started('sim')
-        cmds = rogue.create_publisher(FineCommand, topics.FINE_CMD, qos_for(topics.FINE_CMD))
+        cmds = rogue.create_publisher(FineCommand, topics.FINE_CMD, all_kept(topics.FINE_CMD))
         deadline = time.monotonic() + 60
         # matched by the sim and the recorder
         while cmds.get_subscription_count() < 2 and time.monotonic() < deadline:
@@ -377,6 +389,7 @@ def test_one_graph_per_domain_and_foreign_messages_ignored(tmp_path):
         for i in range(300):
             cmds.publish(FineCommand(run_id='another-run', step=i, u_x_m=0.01))
             time.sleep(0.002)
+        assert cmds.wait_for_all_acked(Duration(seconds=60)), 'fine commands not acknowledged'
         _, second_err = second.communicate(timeout=120)
         code = run.finish(timeout_s=300)
     finally:
