@@ -11,8 +11,9 @@ Lockstep speed: simulated seconds per wall second of one run, three ways.
   bringup wall time (start of the processes, matching, stopping them) is reported apart.
 
 Goals (issue 8): simulate >= 5x real time, the graphs >= 1x. Simulated time = ticks x Tf.
-The DDS runs use ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID in
-1..101 (the test range of tests/conftest.py: domain ports stay below the ephemeral ports).
+The DDS runs use ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a free ROS_DOMAIN_ID taken as
+`bringup --domain-id auto` takes one (dualstage_bringup.domain: no bringup holds it, no test
+run reserved it, no node is on it).
 
 Usage: python3 bench/lockstep_speed.py [--params config/default.yaml]
        [--pattern config/patterns/grid.csv] [--quick] [--skip-multi-process]
@@ -26,7 +27,6 @@ import argparse
 import contextlib
 import os
 from pathlib import Path
-import random
 import re
 import shutil
 import subprocess
@@ -57,20 +57,19 @@ def say(text: str) -> None:
     print(f'lockstep_speed: {text}', file=sys.stderr, flush=True)
 
 
-def random_domain_id() -> str:
-    """Return a ROS domain id in 1..101 (tests/conftest.py's range), drawn at random."""
-    return str(random.SystemRandom().randint(1, 101))
-
-
 @contextlib.contextmanager
-def dds_environment(domain_id: str) -> Iterator[None]:
-    """Set a localhost-only ROS domain in os.environ for the duration (rclpy reads it)."""
+def dds_environment() -> Iterator[int]:
+    """Take a free localhost-only ROS domain and set it in os.environ for the duration."""
+    from dualstage_bringup.domain import take_domain
     keys = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
     saved = {k: os.environ.get(k) for k in keys}
-    os.environ.update({'ROS_DOMAIN_ID': domain_id, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
+    lease = take_domain(None, dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'))
+    os.environ.update({'ROS_DOMAIN_ID': str(lease.domain_id),
+                       'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
     try:
-        yield
+        yield lease.domain_id
     finally:
+        lease.release()
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)
@@ -144,7 +143,7 @@ def measure_in_process(params: Path, pattern: Path, executor_kind: str) -> dict:
     tf_s = PlantConfig.from_params(load_params_yaml(params)).timing.tf_s
     clock = _SimClock()
     t_call = time.perf_counter()
-    with dds_environment(random_domain_id()):
+    with dds_environment():
         rclpy.init()
         try:
             with clock.installed():
@@ -181,11 +180,11 @@ def measure_multi_process(params: Path, pattern: Path) -> dict:
     tf_s = PlantConfig.from_params(load_params_yaml(params)).timing.tf_s
     say(f'multi-process graph (bringup), {pattern.name}')
     with tempfile.TemporaryDirectory(prefix='dualstage-bench-') as out:
-        env = {**os.environ, 'ROS_DOMAIN_ID': random_domain_id(),
-               'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                'RCUTILS_CONSOLE_OUTPUT_FORMAT': LOG_FORMAT}
         argv = [ros2run, 'dualstage_bringup', 'bringup', '--params', str(params), '--pattern',
-                str(pattern), '--out', out, '--no-report', '--timeout', str(BRINGUP_TIMEOUT_S)]
+                str(pattern), '--out', out, '--no-report', '--timeout', str(BRINGUP_TIMEOUT_S),
+                '--domain-id', 'auto']
         t0 = time.perf_counter()
         proc = subprocess.run(argv, env=env, cwd=ROOT, stdin=subprocess.DEVNULL,
                               capture_output=True, text=True, timeout=BRINGUP_TIMEOUT_S + 120)

@@ -3,7 +3,7 @@ Realtime mode at 1/Tf = 1 kHz: deadline misses, tick period, CPU per process, tr
 
 Each configuration is one `bringup --mode realtime` run of the default scenario (params
 config/default.yaml, pattern grid.csv; quick: irregular.csv, one configuration) in a fresh
-output folder, with its own ROS_DOMAIN_ID on localhost. From the run's files:
+output folder, on a free ROS_DOMAIN_ID (--domain-id auto) on localhost. From the run's files:
 - <run>/bag.ticks.json (the sim, dualstage_sim.tick_stats): wall period between ticks p50/p99/
   max, fine-command round trip (start of the tick that produced the state -> command at the
   sim; due within one Tf), fine and coarse deadline misses, sim overruns, load average;
@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 from pathlib import Path
-import random
 import subprocess
 import sys
 import tempfile
@@ -63,11 +62,10 @@ RATIO_KEYS = ('max_fine_stroke_ratio', 'max_coarse_torque_ratio', 'max_coarse_sp
 def run_config(name: str, pattern: Path, out: Path, timeout_s: float = 300.0) -> dict[str, Any]:
     """Run one realtime bringup; return its timing, CPU and metrics (error text on failure)."""
     options, _ = CONFIGS[name]
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_DOMAIN_ID=str(random.randint(30, 99)))
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     cmd = [sys.executable, '-m', 'dualstage_bringup.bringup_cli', '--params', str(PARAMS),
            '--pattern', str(pattern), '--out', str(out), '--name', 'run', '--mode', 'realtime',
-           '--timeout', str(timeout_s), *options]
+           '--timeout', str(timeout_s), '--domain-id', 'auto', *options]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s + 60)
     row: dict[str, Any] = {'config': name, 'options': options, 'exit': proc.returncode,

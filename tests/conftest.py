@@ -4,11 +4,12 @@ Shared test setup.
 - The ament_python packages' source trees go first on sys.path, so a test sees an edited core
   without a rebuild; the installed ros2_ws copy serves the `ros2 run`-style lookups.
 - A per-run ROS domain id and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST keep the graph of one test
-  run away from any other run or machine. The id is one no other test run on this host holds
-  (a lock file per id in the temp directory, held for the session): two runs at once (CI jobs,
-  several checkouts) never share a graph, where a pid-derived id collided 1 time in 101.
+  run away from any other run or machine. The id is one no other process on this host holds
+  reserved (dualstage_bringup.domain's reservation lock, held for the session): two runs at
+  once (CI jobs, several checkouts) never share a graph, where a pid-derived id collided 1
+  time in 101, and `--domain-id auto` (bringup, the bench) passes the run's domains by.
 - `make test` runs the tests in pytest-xdist workers: each worker is its own process, so each
-  holds its own domain id (the lock above) and no two workers share a graph. Tests of a module
+  holds its own domain id (the reservation above) and no two workers share a graph. Tests of a module
   with an expensive module- or class-scoped fixture (one run read by several tests) are kept
   on one worker (`--dist loadgroup`, the module as group), so the fixture still runs once.
 - The work units (a group, or a test on its own) run longest first (`order_by_cost`): costs
@@ -21,13 +22,11 @@ Shared test setup.
   (DUALSTAGE_REQUIRE_ROS=1) a missing rclpy fails them instead.
 """
 
-import fcntl
 import importlib.util
 import json
 import os
 from pathlib import Path
 import sys
-import tempfile
 
 import pytest
 
@@ -44,28 +43,24 @@ for pkg in reversed(PYTHON_PACKAGES):
 for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS'):
     os.environ.setdefault(_var, '1')
 
-DOMAIN_IDS = 101          # ids 1..101 (Fast DDS allows 0..232 on one host)
-_DOMAIN_LOCKS = []       # the open lock file of this run's id (released at exit)
+_DOMAIN_RESERVATIONS = []   # this run's reserved ids (released at exit)
 
 
 def _unshared_domain_id() -> str:
-    """Return a ROS domain id no other test run on this host holds, and hold it."""
-    start = os.getpid() % DOMAIN_IDS
-    for n in range(DOMAIN_IDS):
-        domain_id = 1 + (start + n) % DOMAIN_IDS
-        path = Path(tempfile.gettempdir()) / f'dualstage-test-ros-domain-{domain_id}.lock'
-        try:
-            lock = open(path, 'a')
-        except OSError:
-            continue
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            continue
-        _DOMAIN_LOCKS.append(lock)
-        return str(domain_id)
-    return str(1 + start)   # every id held: share one, as before
+    """
+    Return a ROS domain id no other process on this host holds reserved, and reserve it.
+
+    The reservation (dualstage_bringup.domain) also keeps `bringup --domain-id auto` and the
+    bench's graphs off this run's domains: a bench graph on a random id once landed on this
+    run's spare domain, and the graph probe test saw its seven topics.
+    """
+    from dualstage_bringup.domain import DOMAIN_MAX, reserve_unused_domain
+    first = 1 + os.getpid() % DOMAIN_MAX
+    reservation = reserve_unused_domain(first)
+    if reservation is None:
+        return str(first)   # every id reserved: share one, as before
+    _DOMAIN_RESERVATIONS.append(reservation)
+    return str(reservation.domain_id)
 
 
 TEST_DOMAIN_ID = _unshared_domain_id()

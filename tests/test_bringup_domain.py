@@ -77,6 +77,48 @@ def test_auto_skips_held_and_used_domains():
         take_domain(None, {}, probe=lambda d, e: {'nodes': ['/x']}, rng=random.Random(1))
 
 
+def test_auto_passes_reserved_domains_by_without_probing_them():
+    """A reserved domain (a test run's, idle at the moment) is never auto's, probe or not."""
+    free = 57
+    reservations = [domain.reserve_domain(d) for d in range(1, domain.DOMAIN_MAX + 1)
+                    if d != free]
+    probed = []
+
+    def probe(domain_id, env):
+        probed.append(domain_id)
+        return empty(domain_id, env)
+
+    try:
+        assert all(r is not None for r in reservations)
+        assert domain.is_reserved(3) and not domain.is_reserved(free)
+        lease = take_domain(None, {}, probe=probe, rng=random.Random(5))
+        assert lease.domain_id == free and probed == [free]
+        lease.release()
+        # a requested domain is the reserver's own to take (a test run's bringup asks for it)
+        take_domain(3, {}, probe=empty).release()
+        with pytest.raises(DomainBusy, match='no free ROS domain'):
+            take_domain(None, {}, probe=lambda d, e: {'nodes': ['/x']}, rng=random.Random(1))
+    finally:
+        for reservation in reservations:
+            reservation.release()
+    assert not domain.is_reserved(3)
+
+
+def test_reserve_unused_domain_skips_held_ones_and_wraps_around():
+    held = [domain.reserve_domain(d) for d in (domain.DOMAIN_MAX, 1, 2)]
+    try:
+        first = domain.reserve_unused_domain(domain.DOMAIN_MAX)
+        assert first.domain_id == 3   # DOMAIN_MAX, 1, 2 held; wraps past DOMAIN_MAX
+        assert domain.reserve_domain(3) is None   # held by `first`
+        first.release()
+        other = domain.reserve_unused_domain(40)
+        assert other.domain_id == 40
+        other.release()
+    finally:
+        for reservation in held:
+            reservation.release()
+
+
 @pytest.mark.ros
 def test_the_probe_sees_a_live_dualstage_node_and_not_a_dead_one(spare_ros_domain):
     """A real graph probe (own process, as bringup runs it) against a node on a test domain."""

@@ -5,6 +5,11 @@ ROS-free (the graph is probed in a child process, dualstage_bringup.ros_graph_pr
 guards: a lock file per domain on this machine (held for the whole run, so two bringups
 started at the same moment cannot both take a domain), and the ROS graph itself (a dualstage
 graph started by hand, or on another host when discovery reaches it).
+
+A reservation (`reserve_domain`, a second lock file per domain) is how a process that starts
+graphs of its own on a domain keeps `--domain-id auto` off it: a test run holds one for its
+session, and its bringups then request that domain by number. Auto passes reserved domains by
+without probing them, since a reserved domain may be idle at the moment auto looks.
 """
 
 from __future__ import annotations
@@ -82,6 +87,69 @@ def try_lock(domain_id: int) -> Optional[DomainLease]:
     return DomainLease(domain_id, path, fd)
 
 
+@dataclass
+class DomainReservation:
+    """A domain reserved by this process (auto skips it); the lock is held until release()."""
+
+    domain_id: int
+    _fd: Optional[int] = None
+
+    def release(self) -> None:
+        """End the reservation (also done by the kernel when the process exits)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def reservation_path(domain_id: int) -> Path:
+    """Return the machine-wide reservation lock file of a domain."""
+    return Path(tempfile.gettempdir()) / f'dualstage-ros-domain-{domain_id}.reserved'
+
+
+def reserve_domain(domain_id: int) -> Optional[DomainReservation]:
+    """Reserve the domain for this process; None if another process holds it reserved."""
+    try:
+        fd = os.open(reservation_path(domain_id), os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    os.ftruncate(fd, 0)
+    os.write(fd, f'{os.getpid()}\n'.encode())
+    return DomainReservation(domain_id, fd)
+
+
+def is_reserved(domain_id: int) -> bool:
+    """Return True if some process (this one included) holds the domain reserved."""
+    try:
+        fd = os.open(reservation_path(domain_id), os.O_RDONLY)
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True   # unreadable: someone else's, keep off it
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+def reserve_unused_domain(first: int) -> Optional[DomainReservation]:
+    """Reserve the first domain from `first` on (cyclic over 1..DOMAIN_MAX) nobody reserved."""
+    count = DOMAIN_MAX   # ids 1..DOMAIN_MAX; 0 is everyone's default and never reserved
+    for n in range(count):
+        domain_id = 1 + (first - 1 + n) % count
+        reservation = reserve_domain(domain_id)
+        if reservation is not None:
+            return reservation
+    return None
+
+
 def lock_holder(domain_id: int) -> str:
     """Return the pid written in a domain's lock file ('?' if unreadable)."""
     try:
@@ -118,7 +186,8 @@ def take_domain(requested: Optional[int], env: Dict[str, str], *,
 
     Raises DomainBusy naming the domain and the remedy. A requested domain is refused if
     another bringup on this machine holds it or its graph has /dualstage topics; auto takes
-    the first domain that no bringup holds and on which no ROS node at all is seen.
+    the first domain that no process reserved, no bringup holds, and on which no ROS node at
+    all is seen.
     """
     if requested is not None:
         lease = try_lock(requested)
@@ -136,12 +205,19 @@ def take_domain(requested: Optional[int], env: Dict[str, str], *,
     rng = rng or random.Random()
     candidates: List[int] = list(range(max(DOMAIN_MIN, 1), DOMAIN_MAX + 1))
     rng.shuffle(candidates)
-    for domain_id in candidates[:AUTO_TRIES]:
+    probed = 0
+    for domain_id in candidates:
+        if probed == AUTO_TRIES:
+            break
+        if is_reserved(domain_id):
+            continue
         lease = try_lock(domain_id)
         if lease is None:
             continue
+        probed += 1
         seen = probe(domain_id, env)
-        if 'error' not in seen and not seen.get('nodes') and not seen.get('dualstage_topics'):
+        if 'error' not in seen and not seen.get('nodes') and \
+                not seen.get('dualstage_topics') and not is_reserved(domain_id):
             return lease
         lease.release()
     raise DomainBusy(f'--domain-id auto: no free ROS domain among {AUTO_TRIES} tried; pass '
