@@ -219,6 +219,10 @@ def run_case(family: str, seed: int, base: dict[str, Any], work: Path,
     rec['metrics'] = {k: m[k] for k in RATIO_KEYS + (
         'inspection_time_s', 'points_reached', 'points_total', 'mpc_infeasible_steps',
         'max_beam_error_m')}
+    from dualstage_sim.arrivals import arrivals_of_trajectory
+    rec['metrics']['max_arrival_error_m'] = max(
+        (float(np.hypot(*a.beam_error_m)) for a in arrivals_of_trajectory(result.trajectory)),
+        default=0.0)
     worst = max((m[k] if m[k] is not None else math.inf) for k in RATIO_KEYS)
     rec['worst_ratio'] = worst
     if worst > 1.0:
@@ -236,18 +240,29 @@ def run_case(family: str, seed: int, base: dict[str, Any], work: Path,
     return rec
 
 
+EXACT_ARRIVAL_M = 1e-9     # [m] an arrival this close is exact (plant vs model: ~1e-11 m)
+
+
+def _worst_arrival_error_m(records: list[dict[str, Any]]) -> float:
+    """Return the largest beam error at an arrival over the records that ran [m]."""
+    return max((r['metrics'].get('max_arrival_error_m', 0.0) for r in records
+                if 'metrics' in r), default=0.0)
+
+
 def table(records: list[dict[str, Any]]) -> str:
     """Return the per-family outcome counts as a markdown table."""
     fams = sorted({r['family'] for r in records})
     cols = [o for o in OUTCOMES if any(r['outcome'] == o for r in records)] or ['ok']
-    lines = ['| family | cases | ' + ' | '.join(cols) + ' | worst plant ratio |',
-             '|---|---:|' + '---:|' * len(cols) + '---:|']
+    lines = ['| family | cases | ' + ' | '.join(cols) + ' | worst plant ratio | '
+             'worst beam error at an arrival [m] |',
+             '|---|---:|' + '---:|' * len(cols) + '---:|---:|']
     for fam in fams + ['all']:
         rs = [r for r in records if fam in ('all', r['family'])]
         worst = max((r.get('worst_ratio', 0.0) for r in rs), default=0.0)
+        arrival = _worst_arrival_error_m(rs)
         lines.append(f'| {fam} | {len(rs)} | '
                      + ' | '.join(str(sum(r['outcome'] == o for r in rs)) for o in cols)
-                     + f' | {worst:.3f} |')
+                     + f' | {worst:.3f} | {arrival:.2g} |')
     return '\n'.join(lines)
 
 
@@ -286,16 +301,23 @@ def bench_section(quick: bool = False) -> dict:
     for fam in fams + ['all']:
         rs = [r for r in records if fam in ('all', r['family'])]
         rows.append([fam, len(rs)] + [sum(r['outcome'] == o for r in rs) for o in OUTCOMES]
-                    + [round(max((r.get('worst_ratio', 0.0) for r in rs), default=0.0), 3)])
+                    + [round(max((r.get('worst_ratio', 0.0) for r in rs), default=0.0), 3),
+                       float(f"{_worst_arrival_error_m(rs):.2g}")])
     accepted = [r for r in records if r['outcome'] != 'refused']
     goals = []
     for outcome in FAILURES:
         n = sum(r['outcome'] == outcome for r in records)
         goals.append(goal(f'sweep: 0 {outcome} among {len(accepted)} accepted cases',
                           str(n), n == 0))
+    ok = [r for r in records if r['outcome'] == 'ok']
+    inexact = sum(_worst_arrival_error_m([r]) > EXACT_ARRIVAL_M for r in ok)
+    goals.append(goal(f'sweep: every arrival of the {len(ok)} ok cases exact (beam error <= '
+                      f'{EXACT_ARRIVAL_M:g} m; dualstage_fine.arrival_plan)',
+                      f'{inexact} case(s) not', inexact == 0))
     n = len(records)
     tab = {'title': f'Guarantee sweep: {n} cases (seeds 1..{n}), {wall:.0f} s wall',
-           'columns': ['family', 'cases'] + list(OUTCOMES) + ['worst plant ratio'],
+           'columns': ['family', 'cases'] + list(OUTCOMES) + [
+               'worst plant ratio', 'worst beam error at an arrival [m]'],
            'rows': rows,
            'notes': ['machines: every coarse/fine limit, inertia and damping x log-uniform '
                      '[0.3, 3]; delta_pos, delta_vel drawn; refused = exit 2 naming the key '

@@ -112,7 +112,8 @@ class CoarseStep:
     (shape (Nf, 2), columns x, y) that the fine stage tracks; ref_max_m / ref_min_m (2,): the
     bounds of that period (eq. 18); horizon: what the MPC needs at step k.
     next_ref_pos_m (2,): ref of tick (k+1) Nf, the next period's first sample (already
-    committed): the target of the period's last fine tick one tick ahead (None: unknown).
+    committed): the target of the period's last fine tick one tick ahead (None: unknown);
+    next_ref_vel_mps (2,) its velocity (the fine stage plans an arrival there).
     """
 
     k: int
@@ -126,6 +127,7 @@ class CoarseStep:
     speed_scale: float = 1.0
     events: tuple[GovernorEvent, ...] = field(default_factory=tuple)
     next_ref_pos_m: np.ndarray | None = None   # (2,)
+    next_ref_vel_mps: np.ndarray | None = None  # (2,)
 
     @property
     def finished(self) -> bool:

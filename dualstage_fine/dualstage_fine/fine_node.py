@@ -176,7 +176,8 @@ class FineNode(Node):
                 np.array([r.velocity_mps for r in period]),
                 np.array([r.acceleration_mps2 for r in period]), torque,
                 np.array([r.position_m for r in period]),
-                None if nxt is None else np.array(nxt.position_m))
+                None if nxt is None else np.array(nxt.position_m),
+                None if nxt is None else np.array(nxt.velocity_mps))
         self.period_k = k
         self.last_torque = torque
         self.refs_awaited_since = None

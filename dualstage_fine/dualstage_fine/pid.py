@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from dualstage_common.plant_config import FineAxisConfig, PlantConfig
 from dualstage_fine.config import FinePidConfig
 from dualstage_common.fine_model import admissible_command_bound_m, inverse_command_m
+from dualstage_fine.arrival_plan import ArrivalPlanner
 from dualstage_fine.stroke_brake import StrokeBrake
 from dualstage_fine.zoh_inverse import ZohInverse
 
@@ -53,6 +54,7 @@ class FineController:
         self.inverse = ZohInverse(axis, self.tf_s)
         self.target_bound_m = axis.stroke_m * (1.0 - STROKE_ROUNDING_MARGIN)  # [m] target clamp
         self.brake = StrokeBrake(self.inverse, self.target_bound_m)
+        self.planner = ArrivalPlanner(self.inverse, axis.a_max_mps2, self.target_bound_m)
         self.reset()
 
     def reset(self) -> None:
@@ -65,6 +67,8 @@ class FineController:
         self.acc_infeasible = 0    # ticks from which no command could hold a_max,f
         self.brake_limited = 0     # ticks whose command the braking envelope moved
         self.brake_outside = 0     # ticks that started outside the braking envelope
+        self.planner.planned = 0
+        self.planner.unplannable = 0
         self._prev_error_m: float | None = None
         self._pred_m: float | None = None      # step_exact: the model's y_f(i+1)
 
@@ -96,7 +100,8 @@ class FineController:
         return command
 
     def step_exact(self, next_target_m: float, measured_m: float,
-                   measured_vel_mps: float) -> float:
+                   measured_vel_mps: float,
+                   arrival_targets_m: Optional[Sequence[float]] = None) -> float:
         """
         Return the command u_f [m] for the coming tick from the target of tick i+1.
 
@@ -112,6 +117,12 @@ class FineController:
         plant's own acceleration within a_max,f over the whole tick
         (ZohInverse.safe_command); after such a move the inverse recovers the target from the
         next measured state.
+
+        arrival_targets_m: the targets of the coming ticks up to an arrival (ref at rest) a few
+        ticks ahead, the first one next_target_m. The feedforward is then the first command
+        of arrival_plan's plan: the exact tracking when every tick of it holds a_max,f, else
+        commands chosen so that the arrival's own one-step inverse does (the beam exactly on
+        the target at the arrival); with no such plan, the one-step inverse as without them.
         """
         ax = self.axis
         nxt = _clip(float(next_target_m), self.target_bound_m)
@@ -121,8 +132,15 @@ class FineController:
             self.derivative_m = (self._d_pole * self.derivative_m
                                  + self._d_gain * (error - self._prev_error_m))
         self._prev_error_m = error
-        feedforward = self.inverse.command_to(nxt, meas, meas_v) if self.cfg.feedforward \
-            else 0.0
+        feedforward = 0.0
+        if self.cfg.feedforward:
+            plan = None
+            if arrival_targets_m is not None and len(arrival_targets_m) > 1:
+                bound = self.target_bound_m
+                plan = self.planner.plan(meas, meas_v, [nxt] + [
+                    _clip(float(r), bound) for r in arrival_targets_m[1:]])
+            feedforward = plan.commands_m[0] if plan is not None else \
+                self.inverse.command_to(nxt, meas, meas_v)
         unclamped = feedforward + self.cfg.kp * error + self.derivative_m
         limited = _clip(unclamped, self.command_limit_m)
         safe = self.inverse.safe_command(limited, meas, meas_v, ax.a_max_mps2)
@@ -183,7 +201,14 @@ class DualFineController:
                                 measured_m[i]) for i, c in enumerate(self.axes)])
 
     def step_exact(self, next_target_m: Sequence[float], measured_m: Sequence[float],
-                   measured_vel_mps: Sequence[float]) -> np.ndarray:
-        """Return the commands (x, y) [m] of FineController.step_exact for both axes."""
-        return np.array([c.step_exact(next_target_m[i], measured_m[i], measured_vel_mps[i])
-                         for i, c in enumerate(self.axes)])
+                   measured_vel_mps: Sequence[float],
+                   arrival_targets_m: Optional[Sequence[Sequence[float]]] = None
+                   ) -> np.ndarray:
+        """
+        Return the commands (x, y) [m] of FineController.step_exact for both axes.
+
+        arrival_targets_m: per axis, the targets up to an arrival (FineController.step_exact).
+        """
+        ahead = arrival_targets_m if arrival_targets_m is not None else (None, None)
+        return np.array([c.step_exact(next_target_m[i], measured_m[i], measured_vel_mps[i],
+                                      ahead[i]) for i, c in enumerate(self.axes)])

@@ -13,6 +13,9 @@ from dualstage_common import coarse_model
 from dualstage_common.coarse_model import coarse_acceleration_mps2
 from dualstage_fine.target import tick_mean_acceleration
 
+REST_SPEED_MPS = 1e-9      # [m/s] a ref velocity sample this small is ref at rest
+ARRIVAL_WINDOW = 3         # [ticks] how far ahead an arrival is planned (arrival_plan depth 2)
+
 
 class FineTracker:
     """
@@ -30,6 +33,12 @@ class FineTracker:
     acceleration limit. ref(i+1) of the period's last tick is the next period's first sample;
     without it (a realtime node that has not got it yet) the tick extrapolates ref by its
     sampled velocity and acceleration.
+
+    Arrivals: a tick at which ref rests (both velocity samples within REST_SPEED_MPS of 0:
+    every arrival, ref decelerating onto its target at a fine tick) up to ARRIVAL_WINDOW ticks
+    ahead inside the period (its end included, when the next sample is known) gets a plan
+    (arrival_plan): the targets of the ticks up to it, y_s stepped exactly under the held
+    torque, go to step_exact, which keeps the arrival's last command clip-free when it can.
     """
 
     def __init__(self, plant: PlantConfig, cfg: FinePidConfig) -> None:
@@ -39,10 +48,13 @@ class FineTracker:
         self.acc_ff_mps2 = np.zeros((plant.timing.nf, 2))
         self.torque_nm = (0.0, 0.0)
         # first row of the coarse ZOH step over Tf, per axis, as plain floats (per tick)
-        self._coarse_row = tuple(
-            (float(a[0, 0]), float(a[0, 1]), float(b[0]))
-            for a, b in (coarse_model.discretize(c, self.tf_s) for c in plant.coarse))
+        steps = [coarse_model.discretize(c, self.tf_s) for c in plant.coarse]
+        self._coarse_row = tuple((float(a[0, 0]), float(a[0, 1]), float(b[0]))
+                                 for a, b in steps)
+        self._coarse_vel_row = tuple((float(a[1, 0]), float(a[1, 1]), float(b[1]))
+                                     for a, b in steps)
         self.ref_pos_m: Optional[list] = None    # Nf + 1 rows (x, y): the period + the next
+        self.rest_ticks: list = []               # ticks 1..Nf of the period where ref rests
 
     def reset(self) -> None:
         """Reset the PID states."""
@@ -50,12 +62,14 @@ class FineTracker:
 
     def begin_period(self, ref_vel_mps: np.ndarray, ref_acc_mps2: np.ndarray,
                      torque_nm: Sequence[float], ref_pos_m: Optional[np.ndarray] = None,
-                     next_ref_pos_m: Optional[Sequence[float]] = None) -> None:
+                     next_ref_pos_m: Optional[Sequence[float]] = None,
+                     next_ref_vel_mps: Optional[Sequence[float]] = None) -> None:
         """
         Take the period's ref samples (Nf, 2), the held torque (x, y) and ref(i+1) of its end.
 
         ref_pos_m (the period's positions) selects the exact one-step inverse; next_ref_pos_m
-        is the first sample of the next period (None: extrapolated at the last tick).
+        is the first sample of the next period (None: extrapolated at the last tick), and
+        next_ref_vel_mps its velocity (None: an arrival there is not planned).
         """
         vel = np.asarray(ref_vel_mps, dtype=float)
         acc = np.asarray(ref_acc_mps2, dtype=float)
@@ -70,6 +84,11 @@ class FineTracker:
         else:
             nxt = np.asarray(next_ref_pos_m, dtype=float)
         self.ref_pos_m = np.vstack([pos, nxt[None, :]]).tolist()   # plain floats per tick
+        rest = np.all(np.abs(vel) <= REST_SPEED_MPS, axis=1).tolist()
+        rest.append(next_ref_pos_m is not None and next_ref_vel_mps is not None and
+                    bool(np.all(np.abs(np.asarray(next_ref_vel_mps, dtype=float))
+                                <= REST_SPEED_MPS)))
+        self.rest_ticks = [n for n in range(1, len(rest)) if rest[n]]
 
     def next_coarse_pos_m(self, coarse_pos_m: Sequence[float],
                           coarse_vel_mps: Sequence[float]) -> tuple[float, float]:
@@ -77,6 +96,31 @@ class FineTracker:
         (ax0, ax1, bx), (ay0, ay1, by) = self._coarse_row
         return (ax0 * coarse_pos_m[0] + ax1 * coarse_vel_mps[0] + bx * self.torque_nm[0],
                 ay0 * coarse_pos_m[1] + ay1 * coarse_vel_mps[1] + by * self.torque_nm[1])
+
+    def arrival_targets_m(self, j: int, coarse_pos_m: Sequence[float],
+                          coarse_vel_mps: Sequence[float]) -> Optional[tuple[list, list]]:
+        """
+        Return per axis the targets r(j+1) .. r(m) up to the next rest tick m, or None.
+
+        m is the first tick of the period after j, within ARRIVAL_WINDOW, at which ref rests;
+        y_s is stepped exactly (eq. 3's ZOH) under the held torque from the measured state.
+        """
+        m = next((n for n in self.rest_ticks if j < n <= j + ARRIVAL_WINDOW), None)
+        if m is None or m == j + 1:
+            return None          # none ahead, or the next tick itself: the one-step inverse
+        (ax0, ax1, bx), (ay0, ay1, by) = self._coarse_row
+        (vx0, vx1, cx), (vy0, vy1, cy) = self._coarse_vel_row
+        ux, uy = self.torque_nm
+        px, py = coarse_pos_m
+        wx, wy = coarse_vel_mps
+        out_x, out_y = [], []
+        for n in range(j + 1, m + 1):
+            px, wx = ax0 * px + ax1 * wx + bx * ux, vx0 * px + vx1 * wx + cx * ux
+            py, wy = ay0 * py + ay1 * wy + by * uy, vy0 * py + vy1 * wy + cy * uy
+            r = self.ref_pos_m[n]
+            out_x.append(r[0] - px)
+            out_y.append(r[1] - py)
+        return out_x, out_y
 
     def tick(self, j: int, ref_pos_m: Sequence[float], ref_vel_mps: Sequence[float],
              coarse_pos_m: Sequence[float], coarse_vel_mps: Sequence[float],
@@ -97,8 +141,9 @@ class FineTracker:
         if self.ref_pos_m is not None and fine_vel_mps is not None:
             nxt_c = self.next_coarse_pos_m(coarse_pos_m, coarse_vel_mps)
             nxt_r = self.ref_pos_m[j + 1]
+            ahead = self.arrival_targets_m(j, coarse_pos_m, coarse_vel_mps)
             cmd = self.controller.step_exact((nxt_r[0] - nxt_c[0], nxt_r[1] - nxt_c[1]),
-                                             fine_pos_m, fine_vel_mps)
+                                             fine_pos_m, fine_vel_mps, ahead)
             return cmd, acc_c
         a_ff = self.acc_ff_mps2[j]
         cmd = self.controller.step(

@@ -725,6 +725,8 @@ class Governor:
                          horizon=CoarseHorizon(k, axes[0], axes[1]), status=status,
                          speed_scale=scale, events=tuple(events),
                          next_ref_pos_m=self._ref.view((k + 1) * nf, (k + 1) * nf + 1)[0, 0:2]
+                         .copy(),
+                         next_ref_vel_mps=self._ref.view((k + 1) * nf, (k + 1) * nf + 1)[0, 2:4]
                          .copy())
         if not self.pattern.in_file_order:
             out = replace(out, events=tuple(self._in_file_terms(e) for e in out.events))

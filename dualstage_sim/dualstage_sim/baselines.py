@@ -117,4 +117,5 @@ class UngovernedReference:
         self.k += 1
         return CoarseStep(k, self._pos[sl].copy(), self._vel[sl].copy(), self._acc[sl].copy(),
                           period[0], period[1], CoarseHorizon(k, *axes), status,
-                          next_ref_pos_m=self._pos[i0 + nf].copy())
+                          next_ref_pos_m=self._pos[i0 + nf].copy(),
+                          next_ref_vel_mps=self._vel[i0 + nf].copy())

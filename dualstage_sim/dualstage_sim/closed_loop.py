@@ -182,7 +182,7 @@ def run(scenario: Scenario, pattern: Pattern,
         events.extend(cs.events)
         u0, u1 = applied_torques_nm(results, coarse_axes)
         fine.begin_period(cs.ref_vel_mps, cs.ref_acc_mps2, (u0, u1), cs.ref_pos_m,
-                          cs.next_ref_pos_m)
+                          cs.next_ref_pos_m, cs.next_ref_vel_mps)
         for j in range(nf):
             pos_c = (cp[0].pos_m, cp[1].pos_m)
             vel_c = (cp[0].vel_mps, cp[1].vel_mps)
