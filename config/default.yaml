@@ -55,11 +55,16 @@
                            #     windows jerk ys_bar beyond Prop. 1's slack, long ones lag).
       delta_pos_m: 0.003   # [m] delta_pos of the terminal box (14): the paper's value.
       delta_vel_mps: 0.05  # [m/s] delta_vel of the terminal box (14): the paper's value.
-      delta_vel_max_factor: 2.0  # [-] per-step box sizing (issue 13.2): a box's delta_vel
-                                 #     may grow x1.5 per step up to 2 delta_vel when Prop. 1
-                                 #     fails, and shrinks back. grid.csv: fixed 0.05 11.04 s
-                                 #     (36 slowdowns), per-step 10.73 s (0); a fixed 0.1
-                                 #     binds the torque instead (11.25 s). 1: fixed box.
+      delta_vel_max_factor: 3.0  # [-] per-step box sizing (issue 13.2): a box's delta_vel
+                                 #     may grow x1.5 per step up to 3 delta_vel when Prop. 1
+                                 #     fails, and shrinks back (every size checked exactly).
+                                 #     Table 1's delta_vel 0.025 row, grid: 2: 11.02 / 9.85 /
+                                 #     11.02 / 10.75 / 11.43 s (Prop. 1 binds below 4 mm), 3:
+                                 #     8.81 / 8.81 / 9.03 / 10.88 / 10.98 s (rises with
+                                 #     delta_pos); the default cell and the 0.05 and 0.075 rows
+                                 #     unchanged; 40 drawn sweep machines: 8.7 % less time in
+                                 #     all, 1 of 18 slower (+2.4 %); 4: the same within 1 %.
+                                 #     1: fixed box.
       slowdown_factor: 0.9 # [-] sigma_sd of Algorithm 1: the paper's value.
       max_slowdown_iters: 60      # [-] bound on slowdown evaluations per step: 0.9^60 = 0.2 %
                                   #     of full speed is the slowest scale tried.

@@ -40,11 +40,11 @@ def run_plan(axis, pos, vel, commands):
     return out, peaks
 
 
-def arrival_case(axis, rng):
+def arrival_case(axis, rng, ticks=(2, 3), change_mps2=30.0):
     """A fine state and targets up to an arrival like the grid's: coarse moving, torque step."""
     speed = rng.uniform(-0.5, 0.5)                  # [m/s] -y_s' through the arrival
-    n = int(rng.integers(2, 4))
-    change = rng.uniform(-30.0, 30.0)               # [m/s^2] y_s'' step before the arrival
+    n = int(rng.integers(ticks[0], ticks[1] + 1))
+    change = rng.uniform(-change_mps2, change_mps2)  # [m/s^2] y_s'' step before the arrival
     s = speed + change * TF_S * np.arange(n)        # the targets' speed per tick
     targets = list(np.cumsum(s * TF_S) + rng.uniform(-1e-3, 1e-3))
     pos = targets[0] - s[0] * TF_S + rng.normal(0.0, 2e-7)
@@ -103,6 +103,19 @@ def test_arrivals_whose_tracking_clips_are_planned_and_land():
     assert planner.planned == planned and planner.unplannable == clipping - planned
 
 
+def test_the_linear_program_plans_what_the_short_plans_cannot():
+    """Up to 8 ticks ahead and harder targets: the LP lands where depths 1-2 find nothing."""
+    axis = FineAxisConfig()
+    planner = ArrivalPlanner(ZohInverse(axis, TF_S), axis.a_max_mps2, BOUND_M)
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        pos, vel, targets = arrival_case(axis, rng, ticks=(5, 8), change_mps2=80.0)
+        plan = planner.plan(pos, vel, targets)
+        if plan is not None:
+            check_plan(axis, planner, pos, vel, targets, plan)
+    assert planner.lp_solved >= 5
+
+
 def test_a_single_tick_is_never_planned_and_bad_limits_are_refused():
     axis = FineAxisConfig()
     planner = ArrivalPlanner(ZohInverse(axis, TF_S), axis.a_max_mps2, BOUND_M)
@@ -123,6 +136,24 @@ def test_every_arrival_of_the_default_grid_is_exact():
     pattern = scenario.load_pattern(ROOT / 'config' / 'patterns' / 'grid.csv')
     result = run(scenario, pattern, progress=False)
     assert result.metrics['points_reached'] == result.metrics['points_total'] == 80
+    errors = [float(np.hypot(*a.beam_error_m))
+              for a in arrivals_of_trajectory(result.trajectory)]
+    assert len(errors) == 80 and max(errors) <= LANDING_TOL_M
+    assert result.metrics['max_fine_accel_ratio'] <= 1.0
+
+
+@pytest.mark.slow
+def test_every_arrival_of_the_grid_is_exact_with_bisect_and_no_cruise_cap():
+    """bisect without the cruise cap: 77/80 before the LP plans (up to 19 um), now 80 exact."""
+    import dataclasses
+    from dualstage_sim.arrivals import arrivals_of_trajectory
+    from dualstage_sim.closed_loop import run
+    from dualstage_sim.scenario import Scenario
+    scenario = Scenario.from_yaml(ROOT / 'config' / 'default.yaml')
+    scenario = dataclasses.replace(scenario, governor=dataclasses.replace(
+        scenario.governor, speed_search='bisect', cruise_cap_factor=0.0))
+    pattern = scenario.load_pattern(ROOT / 'config' / 'patterns' / 'grid.csv')
+    result = run(scenario, pattern, progress=False)
     errors = [float(np.hypot(*a.beam_error_m))
               for a in arrivals_of_trajectory(result.trajectory)]
     assert len(errors) == 80 and max(errors) <= LANDING_TOL_M

@@ -22,6 +22,13 @@ ZohInverse.safe_command) and the last tick's one-step inverse lands on r(m) exac
   interval (CANDIDATES points plus the tracking command), each with the depth-1 interval of
   the state it leaves; the candidate with the least squared beam error at the two
   intermediate ticks is taken.
+- Deeper (every tick up to the arrival free, when steps 1-2 find nothing): a linear program
+  over the commands of all n ticks ahead (scipy's HiGHS): the acceleration rows of every tick
+  (the states affine in the commands), the stroke at every tick, the arrival as an
+  equality, and the least sum of |beam error| at the ticks before it. It costs milliseconds,
+  so it runs only where the cheap depths fail (none of the config patterns with the defaults;
+  the default grid with speed_search bisect and no cruise cap: 4 arrivals), and its plan is
+  kept and followed while the measured state is the one it predicted.
 - Every plan is checked tick by tick with safe_command's own test (amplitude or peak bound
   within a_max,f) before it is used, its rows' limit shrunk by the chord excursion as in
   safe_command, and its positions at the ticks within the target clamp of the stroke; a plan
@@ -46,6 +53,14 @@ from dualstage_fine.zoh_inverse import ZohInverse
 
 CANDIDATES = 24            # [-] depth 2: commands of tick m - 3 tried across its interval
 LIMIT_SHRINK = 1.01        # [-] rows' limit: a_max,f - 1.01 x the chord excursion
+LP_MARGIN = 1e-3           # [-] the LP's rows at a_max,f (1 - LP_MARGIN), then the exact check
+STATE_MATCH_M = 1e-12      # [m] (and [m/s] x Tf) a kept LP plan is followed from its state
+
+
+def warm_up_linear_program() -> None:
+    """Load and run scipy's LP once (0.2 s the first time), so no tick pays for it."""
+    from scipy.optimize import linprog
+    linprog([1.0], A_ub=[[-1.0]], b_ub=[0.0], bounds=[(None, None)], method='highs')
 
 
 @dataclass(frozen=True)
@@ -70,8 +85,11 @@ class ArrivalPlanner:
         self.a_max_mps2 = float(a_max_mps2)
         self.stroke_bound_m = float(stroke_bound_m)   # [m] every planned tick's |y_f| bound
         self.depth = depth
-        self.planned = 0           # arrivals whose tracking commands were replaced by a plan
-        self.unplannable = 0       # arrivals whose tracking clips and no plan was found
+        self.planned = 0           # ticks whose tracking commands were replaced by a plan
+        self.unplannable = 0       # ticks whose tracking clips and no plan was found
+        self.lp_solved = 0         # linear programs that gave a plan
+        self._kept: Optional[ArrivalPlan] = None   # the last LP plan (followed while exact)
+        self._kept_targets: tuple[float, ...] = ()
 
     def clip_free(self, pos_m: float, vel_mps: float, u_m: float) -> bool:
         """Return True if u holds a_max,f over the tick (safe_command's own test)."""
@@ -120,7 +138,102 @@ class ArrivalPlanner:
             if tail is not None:
                 self.planned += 1
                 return ArrivalPlan(lead.commands_m + tail.commands_m, lead.states + tail.states)
+        plan = self._kept_plan(pos_m, vel_mps, targets_m)
+        if plan is None and n > self.depth + 1:
+            plan = self._linear_program(pos_m, vel_mps, targets_m)
+            if plan is not None:
+                self.lp_solved += 1
+        if plan is not None:
+            self.planned += 1
+            self._kept = ArrivalPlan(plan.commands_m[1:], plan.states[1:])
+            self._kept_targets = tuple(targets_m[1:])
+            return plan
         self.unplannable += 1
+        return None
+
+    def _kept_plan(self, pos_m: float, vel_mps: float,
+                   targets_m: Sequence[float]) -> Optional[ArrivalPlan]:
+        """Return the rest of the last LP plan if this tick is the state it predicted."""
+        kept = self._kept
+        self._kept = None
+        if kept is None or not kept.commands_m:
+            return None
+        p, v = kept.states[0]
+        tol_v = STATE_MATCH_M / self.inverse.tf_s
+        same = len(targets_m) == len(self._kept_targets) and all(
+            abs(a - b) <= STATE_MATCH_M for a, b in zip(targets_m, self._kept_targets))
+        if same and abs(p - pos_m) <= STATE_MATCH_M and abs(v - vel_mps) <= tol_v:
+            return kept
+        return None
+
+    def _linear_program(self, pos_m: float, vel_mps: float,
+                        targets_m: Sequence[float]) -> Optional[ArrivalPlan]:
+        """Return the LP plan over every tick up to the arrival (module docstring), or None."""
+        from scipy.optimize import linprog
+        inv = self.inverse
+        n = len(targets_m)
+        a, b = inv.a_matrix, inv.b_vector
+        c_rows, d_rows = inv.acceleration_rows
+        # x_l = free_l + gain_l @ u (l = 0..n): the states affine in the n commands
+        free = np.zeros((n + 1, 2))
+        gain = np.zeros((n + 1, 2, n))
+        free[0] = (pos_m, vel_mps)
+        for k in range(n):
+            free[k + 1] = a @ free[k]
+            gain[k + 1] = a @ gain[k]
+            gain[k + 1][:, k] += b
+        r = np.asarray(targets_m, dtype=float)
+        nv = n + (n - 1)                 # the commands, then |beam error| bounds e_1..e_{n-1}
+        cost = np.concatenate([np.zeros(n), np.ones(n - 1)])
+        a_lim = self.a_max_mps2 * (1.0 - LP_MARGIN)
+        for _ in range(3):
+            rows, rhs = [], []
+            for k in range(n):
+                acc_free = c_rows @ free[k]                  # (M+1,)
+                acc_gain = c_rows @ gain[k]                  # (M+1, n)
+                acc_gain[:, k] += d_rows
+                block = np.zeros((len(acc_free), nv))
+                block[:, :n] = acc_gain
+                rows += [block, -block]
+                rhs += [a_lim - acc_free, a_lim + acc_free]
+            for k in range(1, n):
+                pos_row = np.zeros((1, nv))
+                pos_row[0, :n] = gain[k][0]
+                stroke = self.stroke_bound_m
+                rows += [pos_row, -pos_row]
+                rhs += [[stroke - free[k][0]], [stroke + free[k][0]]]
+                err = pos_row.copy()
+                err[0, n + k - 1] = -1.0               # y_k - r_k <= e_k
+                neg = -pos_row.copy()
+                neg[0, n + k - 1] = -1.0               # r_k - y_k <= e_k
+                rows += [err, neg]
+                rhs += [[r[k - 1] - free[k][0]], [free[k][0] - r[k - 1]]]
+            eq = np.zeros((1, nv))
+            eq[0, :n] = gain[n][0]
+            try:
+                res = linprog(cost, A_ub=np.vstack(rows), b_ub=np.concatenate(rhs), A_eq=eq,
+                              b_eq=[r[-1] - free[n][0]],
+                              bounds=[(None, None)] * n + [(0.0, None)] * (n - 1),
+                              method='highs')
+            except ValueError:
+                return None
+            if res.status != 0:
+                return None
+            u = res.x[:n]
+            # the last command is the one-step inverse from the state the others leave
+            states, commands = [], []
+            p, v = pos_m, vel_mps
+            for k in range(n):
+                uk = inv.command_to(r[-1], p, v) if k == n - 1 else float(u[k])
+                states.append((p, v))
+                commands.append(uk)
+                p, v = inv.next_state(p, v, uk)
+            amp = max(inv.amplitude_mps2(*x, uk) for x, uk in zip(states, commands))
+            if all(self.clip_free(*x, uk) for x, uk in zip(states, commands)) and \
+                    all(abs(x[0]) <= self.stroke_bound_m for x in states[1:]):
+                return ArrivalPlan(tuple(commands), tuple(states))
+            a_lim = self.a_max_mps2 - LIMIT_SHRINK * inv.excursion_per_amplitude * amp - \
+                self.a_max_mps2 * LP_MARGIN
         return None
 
     # -- the free ticks --------------------------------------------------------------------

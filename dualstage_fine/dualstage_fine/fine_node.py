@@ -13,6 +13,7 @@ from dualstage_common import topics
 from dualstage_common.cli import make_parser, parse_args
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
 from dualstage_common.ros_support import no_qos_events, qos_for, spin_node
+from dualstage_fine.arrival_plan import warm_up_linear_program
 from dualstage_fine.config import FinePidConfig
 from dualstage_fine.reference_hold import ReferenceHold
 from dualstage_fine.tracker import FineTracker
@@ -48,6 +49,7 @@ class FineNode(Node):
         cfg = FinePidConfig.from_params(declare_config(self, FinePidConfig, 'fine_pid.'),
                                         'fine node')
         self.tracker = FineTracker(plant, cfg)
+        warm_up_linear_program()   # scipy's LP loaded before tick 0, not at an arrival
         self.ref_a_max_mps2 = (plant.ref_a_max_mps2('x'), plant.ref_a_max_mps2('y'))
         self.tf_s = plant.timing.tf_s
         self.hold: ReferenceHold | None = None

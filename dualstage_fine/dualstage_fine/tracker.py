@@ -14,7 +14,7 @@ from dualstage_common.coarse_model import coarse_acceleration_mps2
 from dualstage_fine.target import tick_mean_acceleration
 
 REST_SPEED_MPS = 1e-9      # [m/s] a ref velocity sample this small is ref at rest
-ARRIVAL_WINDOW = 3         # [ticks] how far ahead an arrival is planned (arrival_plan depth 2)
+ARRIVAL_WINDOW = 8         # [ticks] how far ahead an arrival is planned (arrival_plan)
 
 
 class FineTracker:

@@ -105,7 +105,7 @@ class GovernorConfig(ParamGroup):
                                        '(eq. 14) [m/s] (paper: 0.05)', lb=0.0, lb_open=True,
                                        ub=10.0)
     delta_vel_max_factor: float = param_field(
-        2.0, 'per-step sizing of the terminal box (issue 13.2): delta_vel of each committed '
+        3.0, 'per-step sizing of the terminal box (issue 13.2): delta_vel of each committed '
         'box may grow (x1.5 per step) up to this factor x delta_vel [-] when a candidate '
         'fails Prop. 1 with the previous size, and shrinks back toward delta_vel; every size '
         'is checked exactly; 1: the fixed box of delta_vel', lb=1.0, ub=100.0)
