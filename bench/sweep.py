@@ -220,8 +220,15 @@ def run_case(family: str, seed: int, base: dict[str, Any], work: Path,
         'inspection_time_s', 'points_reached', 'points_total', 'mpc_infeasible_steps',
         'max_beam_error_m')}
     from dualstage_sim.arrivals import arrivals_of_trajectory
+    traj = result.trajectory
+    arrivals = arrivals_of_trajectory(traj)
     rec['metrics']['max_arrival_error_m'] = max(
-        (float(np.hypot(*a.beam_error_m)) for a in arrivals_of_trajectory(result.trajectory)),
+        (float(np.hypot(*a.beam_error_m)) for a in arrivals), default=0.0)
+    # the fine loop's part: the beam against ref at the arrival tick (ref itself is on the
+    # target there when the governor could put the arrival on a tick, else within a band)
+    beam = traj.coarse_pos_m + traj.fine_pos_m
+    rec['metrics']['max_arrival_tracking_error_m'] = max(
+        (float(np.hypot(*(traj.ref_pos_m[a.tick] - beam[a.tick]))) for a in arrivals),
         default=0.0)
     worst = max((m[k] if m[k] is not None else math.inf) for k in RATIO_KEYS)
     rec['worst_ratio'] = worst
@@ -243,10 +250,10 @@ def run_case(family: str, seed: int, base: dict[str, Any], work: Path,
 EXACT_ARRIVAL_M = 1e-9     # [m] an arrival this close is exact (plant vs model: ~1e-11 m)
 
 
-def _worst_arrival_error_m(records: list[dict[str, Any]]) -> float:
+def _worst_arrival_error_m(records: list[dict[str, Any]],
+                           key: str = 'max_arrival_error_m') -> float:
     """Return the largest beam error at an arrival over the records that ran [m]."""
-    return max((r['metrics'].get('max_arrival_error_m', 0.0) for r in records
-                if 'metrics' in r), default=0.0)
+    return max((r['metrics'].get(key, 0.0) for r in records if 'metrics' in r), default=0.0)
 
 
 def table(records: list[dict[str, Any]]) -> str:
@@ -254,15 +261,16 @@ def table(records: list[dict[str, Any]]) -> str:
     fams = sorted({r['family'] for r in records})
     cols = [o for o in OUTCOMES if any(r['outcome'] == o for r in records)] or ['ok']
     lines = ['| family | cases | ' + ' | '.join(cols) + ' | worst plant ratio | '
-             'worst beam error at an arrival [m] |',
-             '|---|---:|' + '---:|' * len(cols) + '---:|---:|']
+             'worst beam error at an arrival [m] | worst beam - ref there [m] |',
+             '|---|---:|' + '---:|' * len(cols) + '---:|---:|---:|']
     for fam in fams + ['all']:
         rs = [r for r in records if fam in ('all', r['family'])]
         worst = max((r.get('worst_ratio', 0.0) for r in rs), default=0.0)
         arrival = _worst_arrival_error_m(rs)
+        tracking = _worst_arrival_error_m(rs, 'max_arrival_tracking_error_m')
         lines.append(f'| {fam} | {len(rs)} | '
                      + ' | '.join(str(sum(r['outcome'] == o for r in rs)) for o in cols)
-                     + f' | {worst:.3f} | {arrival:.2g} |')
+                     + f' | {worst:.3f} | {arrival:.2g} | {tracking:.2g} |')
     return '\n'.join(lines)
 
 
@@ -302,7 +310,8 @@ def bench_section(quick: bool = False) -> dict:
         rs = [r for r in records if fam in ('all', r['family'])]
         rows.append([fam, len(rs)] + [sum(r['outcome'] == o for r in rs) for o in OUTCOMES]
                     + [round(max((r.get('worst_ratio', 0.0) for r in rs), default=0.0), 3),
-                       float(f"{_worst_arrival_error_m(rs):.2g}")])
+                       float(f"{_worst_arrival_error_m(rs):.2g}"),
+                       float(f"{_worst_arrival_error_m(rs, 'max_arrival_tracking_error_m'):.2g}")])
     accepted = [r for r in records if r['outcome'] != 'refused']
     goals = []
     for outcome in FAILURES:
@@ -310,18 +319,24 @@ def bench_section(quick: bool = False) -> dict:
         goals.append(goal(f'sweep: 0 {outcome} among {len(accepted)} accepted cases',
                           str(n), n == 0))
     ok = [r for r in records if r['outcome'] == 'ok']
-    inexact = sum(_worst_arrival_error_m([r]) > EXACT_ARRIVAL_M for r in ok)
-    goals.append(goal(f'sweep: every arrival of the {len(ok)} ok cases exact (beam error <= '
-                      f'{EXACT_ARRIVAL_M:g} m; dualstage_fine.arrival_plan)',
+    key = 'max_arrival_tracking_error_m'
+    inexact = sum(_worst_arrival_error_m([r], key) > EXACT_ARRIVAL_M for r in ok)
+    goals.append(goal(f'sweep: the beam exactly on ref at every arrival of the {len(ok)} ok '
+                      f'cases (<= {EXACT_ARRIVAL_M:g} m; dualstage_fine.arrival_plan)',
                       f'{inexact} case(s) not', inexact == 0))
     n = len(records)
     tab = {'title': f'Guarantee sweep: {n} cases (seeds 1..{n}), {wall:.0f} s wall',
            'columns': ['family', 'cases'] + list(OUTCOMES) + [
-               'worst plant ratio', 'worst beam error at an arrival [m]'],
+               'worst plant ratio', 'worst beam error at an arrival [m]',
+               'worst beam - ref at an arrival [m]'],
            'rows': rows,
            'notes': ['machines: every coarse/fine limit, inertia and damping x log-uniform '
                      '[0.3, 3]; delta_pos, delta_vel drawn; refused = exit 2 naming the key '
-                     'and axis (or file and row)']}
+                     'and axis (or file and row)',
+                     'beam error at an arrival: target - beam at the arrival tick (10 um '
+                     'tolerance); beam - ref: the fine loop\'s part (ref rests on the target '
+                     'there, or within a_ref Tf^2 / 2 of it where the governor could not put '
+                     'the arrival on a tick)']}
     return section('sweep', 'Guarantee sweep (issue 16)', [tab], goals,
                    {'records': records, 'wall_s': wall})
 

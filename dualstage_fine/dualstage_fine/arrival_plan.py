@@ -85,6 +85,10 @@ class ArrivalPlanner:
         self.a_max_mps2 = float(a_max_mps2)
         self.stroke_bound_m = float(stroke_bound_m)   # [m] every planned tick's |y_f| bound
         self.depth = depth
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the kept plan and zero the counters."""
         self.planned = 0           # ticks whose tracking commands were replaced by a plan
         self.unplannable = 0       # ticks whose tracking clips and no plan was found
         self.lp_solved = 0         # linear programs that gave a plan
@@ -119,7 +123,8 @@ class ArrivalPlanner:
 
         targets_m: r(j+1) .. r(m), the targets of the coming ticks up to the arrival m. The
         exact tracking plan when it is clip-free; else a plan whose last `depth` ticks before
-        the final one are free; None if neither exists (then nothing is planned).
+        the final one are free; else (more than depth + 1 ticks) the kept LP plan or a new
+        one; None if none exists (then nothing is planned).
         """
         n = len(targets_m)
         plan = self.tracking(pos_m, vel_mps, targets_m)

@@ -67,8 +67,7 @@ class FineController:
         self.acc_infeasible = 0    # ticks from which no command could hold a_max,f
         self.brake_limited = 0     # ticks whose command the braking envelope moved
         self.brake_outside = 0     # ticks that started outside the braking envelope
-        self.planner.planned = 0
-        self.planner.unplannable = 0
+        self.planner.reset()
         self._prev_error_m: float | None = None
         self._pred_m: float | None = None      # step_exact: the model's y_f(i+1)
 
