@@ -36,7 +36,7 @@ class DomainBusy(RuntimeError):
 
 @dataclass
 class DomainLease:
-    """A domain taken for a run: its id and the lock file held open until release()."""
+    """A domain taken (a run's lock) or reserved: its id and the lock file held until release()."""
 
     domain_id: int
     lock_path: Path
@@ -73,9 +73,8 @@ def lock_path(domain_id: int) -> Path:
     return Path(tempfile.gettempdir()) / f'dualstage-ros-domain-{domain_id}.lock'
 
 
-def try_lock(domain_id: int) -> Optional[DomainLease]:
-    """Return a lease if no other bringup on this machine holds the domain, else None."""
-    path = lock_path(domain_id)
+def _hold_lock(path: Path) -> Optional[int]:
+    """Return the fd of path locked exclusively (this pid written in it), or None if held."""
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -84,21 +83,14 @@ def try_lock(domain_id: int) -> Optional[DomainLease]:
         return None
     os.ftruncate(fd, 0)
     os.write(fd, f'{os.getpid()}\n'.encode())
-    return DomainLease(domain_id, path, fd)
+    return fd
 
 
-@dataclass
-class DomainReservation:
-    """A domain reserved by this process (auto skips it); the lock is held until release()."""
-
-    domain_id: int
-    _fd: Optional[int] = None
-
-    def release(self) -> None:
-        """End the reservation (also done by the kernel when the process exits)."""
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+def try_lock(domain_id: int) -> Optional[DomainLease]:
+    """Return a lease if no other bringup on this machine holds the domain, else None."""
+    path = lock_path(domain_id)
+    fd = _hold_lock(path)
+    return None if fd is None else DomainLease(domain_id, path, fd)
 
 
 def reservation_path(domain_id: int) -> Path:
@@ -106,20 +98,14 @@ def reservation_path(domain_id: int) -> Path:
     return Path(tempfile.gettempdir()) / f'dualstage-ros-domain-{domain_id}.reserved'
 
 
-def reserve_domain(domain_id: int) -> Optional[DomainReservation]:
-    """Reserve the domain for this process; None if another process holds it reserved."""
+def reserve_domain(domain_id: int) -> Optional[DomainLease]:
+    """Reserve the domain for this process (a lease on its reservation lock); None if held."""
+    path = reservation_path(domain_id)
     try:
-        fd = os.open(reservation_path(domain_id), os.O_RDWR | os.O_CREAT, 0o666)
+        fd = _hold_lock(path)
     except OSError:
         return None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        return None
-    os.ftruncate(fd, 0)
-    os.write(fd, f'{os.getpid()}\n'.encode())
-    return DomainReservation(domain_id, fd)
+    return None if fd is None else DomainLease(domain_id, path, fd)
 
 
 def is_reserved(domain_id: int) -> bool:
@@ -139,7 +125,7 @@ def is_reserved(domain_id: int) -> bool:
     return False
 
 
-def reserve_unused_domain(first: int) -> Optional[DomainReservation]:
+def reserve_unused_domain(first: int) -> Optional[DomainLease]:
     """Reserve the first domain from `first` on (cyclic over 1..DOMAIN_MAX) nobody reserved."""
     count = DOMAIN_MAX   # ids 1..DOMAIN_MAX; 0 is everyone's default and never reserved
     for n in range(count):
