@@ -49,7 +49,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from dualstage_fine.zoh_inverse import ZohInverse
+from dualstage_fine.zoh_inverse import rows_interval, ZohInverse
 
 CANDIDATES = 24            # [-] depth 2: commands of tick m - 3 tried across its interval
 LIMIT_SHRINK = 1.01        # [-] rows' limit: a_max,f - 1.01 x the chord excursion
@@ -85,6 +85,10 @@ class ArrivalPlanner:
         self.a_max_mps2 = float(a_max_mps2)
         self.stroke_bound_m = float(stroke_bound_m)   # [m] every planned tick's |y_f| bound
         self.depth = depth
+        # tick B's rows per unit of tick A's command: x' moves by B, u' by -(A[0] . B) / B0
+        c, d = inverse.acceleration_rows
+        b = inverse.b_vector
+        self._tick_b_gain = c @ b + d * (-(inverse.a_matrix[0] @ b) / b[0])
         self.reset()
 
     def reset(self) -> None:
@@ -243,23 +247,7 @@ class ArrivalPlanner:
 
     # -- the free ticks --------------------------------------------------------------------
 
-    def _interval(self, offset: np.ndarray, gain: np.ndarray,
-                  a_lim_mps2: float) -> tuple[float, float]:
-        """Return [lo, hi] of w with |offset + gain w| <= a_lim at every row (lo > hi: none)."""
-        lo, hi = -math.inf, math.inf
-        pos = gain > 0.0
-        neg = gain < 0.0
-        if np.any(~pos & ~neg & (np.abs(offset) > a_lim_mps2)):
-            return math.inf, -math.inf
-        if np.any(pos):
-            lo = max(lo, float(np.max((-a_lim_mps2 - offset[pos]) / gain[pos])))
-            hi = min(hi, float(np.min((a_lim_mps2 - offset[pos]) / gain[pos])))
-        if np.any(neg):
-            lo = max(lo, float(np.max((a_lim_mps2 - offset[neg]) / gain[neg])))
-            hi = min(hi, float(np.min((-a_lim_mps2 - offset[neg]) / gain[neg])))
-        return lo, hi
-
-    def _one_free(self, p: float, v: float, r_mid: float, r_end: float,
+    def _one_free(self, p: float, v: float, r_end: float,
                   a_lim_mps2: float) -> tuple[float, float] | None:
         """
         Return the interval of tick A's command w after which tick B's inverse onto r_end holds.
@@ -268,19 +256,11 @@ class ArrivalPlanner:
         inverse u' = (r_end - A[0] x') / B0, both affine in w, and so are the rows of both.
         """
         inv = self.inverse
+        lo_a, hi_a = inv.acceleration_interval(p, v, a_lim_mps2)
         c, d = inv.acceleration_rows
-        a, b = inv.a_matrix, inv.b_vector
-        # tick A: c . x + d w
-        off_a = c @ np.array([p, v])
-        lo_a, hi_a = self._interval(off_a, d, a_lim_mps2)
-        # tick B: x' = A x + B w; u' = (r_end - a0 . x') / b0
-        x0 = a @ np.array([p, v])
-        a0 = a[0]
-        u0 = (r_end - a0 @ x0) / b[0]
-        du = -(a0 @ b) / b[0]
-        off_b = c @ x0 + d * u0
-        gain_b = c @ b + d * du
-        lo_b, hi_b = self._interval(off_b, gain_b, a_lim_mps2)
+        x0 = inv.a_matrix @ np.array([p, v])
+        u0 = (r_end - inv.a_matrix[0] @ x0) / inv.b_vector[0]
+        lo_b, hi_b = rows_interval(c @ x0 + d * u0, self._tick_b_gain, a_lim_mps2)
         lo, hi = max(lo_a, lo_b), min(hi_a, hi_b)
         return (lo, hi) if lo <= hi else None
 
@@ -310,7 +290,7 @@ class ArrivalPlanner:
         for p1, v1, head_u, head_x in starts:
             a_lim = self.a_max_mps2
             for _ in range(3):
-                found = self._one_free(p1, v1, r_mid, r_end, a_lim)
+                found = self._one_free(p1, v1, r_end, a_lim)
                 if found is None:
                     break
                 track = inv.command_to(r_mid, p1, v1)

@@ -34,6 +34,27 @@ from dualstage_common.plant_config import FineAxisConfig
 ACC_SAMPLES = 32           # [-] sample instants per tick of the acceleration interval (M)
 
 
+def rows_interval(offset: np.ndarray, gain: np.ndarray,
+                  a_lim_mps2: float) -> tuple[float, float]:
+    """
+    Return [lo, hi] of u with |offset[m] + gain[m] u| <= a_lim at every row m (lo > hi: none).
+
+    A row with a negative gain flips its inequality; one with gain 0 holds or fails whatever u
+    is (then the interval is empty if it fails).
+    """
+    if np.any((gain == 0.0) & (np.abs(offset) > a_lim_mps2)):
+        return math.inf, -math.inf
+    lo, hi = -math.inf, math.inf
+    pos, neg = gain > 0.0, gain < 0.0
+    if np.any(pos):
+        lo = max(lo, float(np.max((-a_lim_mps2 - offset[pos]) / gain[pos])))
+        hi = min(hi, float(np.min((a_lim_mps2 - offset[pos]) / gain[pos])))
+    if np.any(neg):
+        lo = max(lo, float(np.max((a_lim_mps2 - offset[neg]) / gain[neg])))
+        hi = min(hi, float(np.min((-a_lim_mps2 - offset[neg]) / gain[neg])))
+    return lo, hi
+
+
 @dataclass(frozen=True)
 class SafeCommand:
     """A command [m] and whether the acceleration interval had to move it or was empty."""
@@ -73,10 +94,7 @@ class ZohInverse:
         self._c = np.array(c)                           # (M+1, 2)
         self._d = np.array(d)                           # (M+1,)
         # d(t) > 0 while w_f t is below the step response's first acceleration zero (1.11 at
-        # zeta 0.7); beyond it the inequality of that instant flips, and at d = 0 it holds
-        # or fails whatever u is
-        self._d_sign = np.sign(self._d)
-        self._d_safe = np.where(self._d != 0.0, self._d, 1.0)
+        # zeta 0.7); beyond it the inequality of that instant flips (rows_interval)
         self._c_pos = self._c[:, 0].copy()
         self._c_vel = self._c[:, 1].copy()
         h = self.tf_s / samples
@@ -105,15 +123,7 @@ class ZohInverse:
     def acceleration_interval(self, pos_m: float, vel_mps: float,
                               a_lim_mps2: float) -> tuple[float, float]:
         """Return [lo, hi] of u keeping |y''| <= a_lim at every sample instant (lo > hi: none)."""
-        free = self._c @ np.array([pos_m, vel_mps])
-        b1 = (-a_lim_mps2 - free) / self._d_safe
-        b2 = (a_lim_mps2 - free) / self._d_safe
-        lo_m = np.where(self._d_sign > 0, b1, np.where(self._d_sign < 0, b2, -np.inf))
-        hi_m = np.where(self._d_sign > 0, b2, np.where(self._d_sign < 0, b1, np.inf))
-        flat = self._d_sign == 0
-        if np.any(flat & (np.abs(free) > a_lim_mps2)):
-            return math.inf, -math.inf               # an instant no command can help
-        return float(np.max(lo_m)), float(np.min(hi_m))
+        return rows_interval(self._c @ np.array([pos_m, vel_mps]), self._d, a_lim_mps2)
 
     def excursion_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
         """Return the bound on how far y'' leaves its sampled chord inside the tick [m/s^2]."""
