@@ -81,15 +81,15 @@ def main(argv: list[str]) -> int:
     scenario = Scenario.from_yaml(ROOT / 'config' / 'default.yaml')
     if args.no_hold_cap:
         Governor.hold_cap_mps = lambda self: np.full(2, np.inf)
-    print('| pattern | time [s] | reached | clip ticks | ticks off the inverse | max ratio | max ratio, tick before '
-          'arrival | max beam error at arrival [um] | max ref speed there [m/s] | max y_s '
-          'speed there [m/s] |')
+    print('| pattern | time [s] | reached | clip ticks | ticks off the inverse | max ratio | '
+          'max ratio, tick before arrival | max beam error at arrival [um] | '
+          'max ref speed there [m/s] | max y_s speed there [m/s] |')
     print('|---|---|---|---|---|---|---|---|---|---|')
     for name in args.patterns:
         pattern = scenario.load_pattern(ROOT / 'config' / 'patterns' / f'{name}.csv')
         m = margins(scenario, run(scenario, pattern, progress=False))
-        print(f"| {name} | {m['time_s']:.3f} | {m['reached']} | {m['clip_ticks']} | {m['off_track_ticks']} | "
-              f"{m['max_ratio']:.3f} | {m['max_ratio_arrival']:.3f} | "
+        print(f"| {name} | {m['time_s']:.3f} | {m['reached']} | {m['clip_ticks']} | "
+              f"{m['off_track_ticks']} | {m['max_ratio']:.3f} | {m['max_ratio_arrival']:.3f} | "
               f"{m['max_beam_err_um']:.3g} | {m['ref_speed_arrival']:.3f} | "
               f"{m['ys_speed_arrival']:.3f} |", flush=True)
     return 0

@@ -9,8 +9,8 @@ Shared test setup.
   once (CI jobs, several checkouts) never share a graph, where a pid-derived id collided 1
   time in 101, and `--domain-id auto` (bringup, the bench) passes the run's domains by.
 - `make test` runs the tests in pytest-xdist workers: each worker is its own process, so each
-  holds its own domain id (the reservation above) and no two workers share a graph. Tests of a module
-  with an expensive module- or class-scoped fixture (one run read by several tests) are kept
+  holds its own domain id (the reservation above) and no two workers share a graph. Tests of a
+  module with an expensive module- or class-scoped fixture (one run read by several tests) are kept
   on one worker (`--dist loadgroup`, the module as group), so the fixture still runs once.
 - The work units (a group, or a test on its own) run longest first (`order_by_cost`): costs
   measured in tests/test_costs.json, else an estimate from the test's markers. With

@@ -126,35 +126,34 @@ def test_a_single_tick_is_never_planned_and_bad_limits_are_refused():
         ArrivalPlanner(ZohInverse(axis, TF_S), 0.0, BOUND_M)
 
 
-@pytest.mark.slow
-def test_every_arrival_of_the_default_grid_is_exact():
-    """The default grid: the clip left 1.6-3.3 um at 60 arrivals; planned, every one lands."""
-    from dualstage_sim.arrivals import arrivals_of_trajectory
-    from dualstage_sim.closed_loop import run
-    from dualstage_sim.scenario import Scenario
-    scenario = Scenario.from_yaml(ROOT / 'config' / 'default.yaml')
-    pattern = scenario.load_pattern(ROOT / 'config' / 'patterns' / 'grid.csv')
-    result = run(scenario, pattern, progress=False)
-    assert result.metrics['points_reached'] == result.metrics['points_total'] == 80
-    errors = [float(np.hypot(*a.beam_error_m))
-              for a in arrivals_of_trajectory(result.trajectory)]
-    assert len(errors) == 80 and max(errors) <= LANDING_TOL_M
-    assert result.metrics['max_fine_accel_ratio'] <= 1.0
-
-
-@pytest.mark.slow
-def test_every_arrival_of_the_grid_is_exact_with_bisect_and_no_cruise_cap():
-    """bisect without the cruise cap: 77/80 before the LP plans (up to 19 um), now 80 exact."""
+def grid_run(**governor):
+    """Return (beam errors at the 80 arrivals [m], metrics) of the default grid run."""
     import dataclasses
     from dualstage_sim.arrivals import arrivals_of_trajectory
     from dualstage_sim.closed_loop import run
     from dualstage_sim.scenario import Scenario
     scenario = Scenario.from_yaml(ROOT / 'config' / 'default.yaml')
     scenario = dataclasses.replace(scenario, governor=dataclasses.replace(
-        scenario.governor, speed_search='bisect', cruise_cap_factor=0.0))
+        scenario.governor, **governor))
     pattern = scenario.load_pattern(ROOT / 'config' / 'patterns' / 'grid.csv')
     result = run(scenario, pattern, progress=False)
     errors = [float(np.hypot(*a.beam_error_m))
               for a in arrivals_of_trajectory(result.trajectory)]
+    return errors, result.metrics
+
+
+@pytest.mark.slow
+def test_every_arrival_of_the_default_grid_is_exact():
+    """The default grid: the clip left 1.6-3.3 um at 60 arrivals; planned, every one lands."""
+    errors, metrics = grid_run()
+    assert metrics['points_reached'] == metrics['points_total'] == 80
     assert len(errors) == 80 and max(errors) <= LANDING_TOL_M
-    assert result.metrics['max_fine_accel_ratio'] <= 1.0
+    assert metrics['max_fine_accel_ratio'] <= 1.0
+
+
+@pytest.mark.slow
+def test_every_arrival_of_the_grid_is_exact_with_bisect_and_no_cruise_cap():
+    """bisect without the cruise cap: 77/80 before the LP plans (up to 19 um), now 80 exact."""
+    errors, metrics = grid_run(speed_search='bisect', cruise_cap_factor=0.0)
+    assert len(errors) == 80 and max(errors) <= LANDING_TOL_M
+    assert metrics['max_fine_accel_ratio'] <= 1.0

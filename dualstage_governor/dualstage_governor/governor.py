@@ -719,15 +719,13 @@ class Governor:
                 delta_pos_m=model.delta_pos_m, delta_vel_mps=float(boxes[n - 1, 12 + ax]),
                 stroke_bound_m=model.stroke_bound_m, ref_pos_m=boxes[:n, 8 + ax].copy(),
                 chord_dev_m=boxes[:, 10 + ax].copy()))
+        nxt = self._ref.view((k + 1) * nf, (k + 1) * nf + 1)[0]   # next period's first sample
         out = CoarseStep(k=k, ref_pos_m=ref[:, 0:2].copy(), ref_vel_mps=ref[:, 2:4].copy(),
                          ref_acc_mps2=ref[:, 4:6].copy(), ref_max_m=boxes[0, 4:6].copy(),
                          ref_min_m=boxes[0, 6:8].copy(),
                          horizon=CoarseHorizon(k, axes[0], axes[1]), status=status,
                          speed_scale=scale, events=tuple(events),
-                         next_ref_pos_m=self._ref.view((k + 1) * nf, (k + 1) * nf + 1)[0, 0:2]
-                         .copy(),
-                         next_ref_vel_mps=self._ref.view((k + 1) * nf, (k + 1) * nf + 1)[0, 2:4]
-                         .copy())
+                         next_ref_pos_m=nxt[0:2].copy(), next_ref_vel_mps=nxt[2:4].copy())
         if not self.pattern.in_file_order:
             out = replace(out, events=tuple(self._in_file_terms(e) for e in out.events))
         self.k = k + 1
