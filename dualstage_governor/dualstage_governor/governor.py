@@ -192,7 +192,8 @@ class Governor:
     the capped one, each as a governor of its own) and then runs the faster: self.cfg is the
     chosen candidate's configuration, self.requested_cfg the one given, self.plan the
     outcome (None without planning). progress receives planning's progress lines (None:
-    stderr, only if planning lasts over a second).
+    stderr, only if planning lasts over a second), and its summary (always with
+    always_summarize).
 
     Events (CoarseStep.events): SLOWDOWN when the top scale failed and a slower one was
     committed (cause: the first failed check), FALLBACK when the stopping tail is followed,
@@ -203,7 +204,8 @@ class Governor:
     """
 
     def __init__(self, plant: PlantConfig, cfg: GovernorConfig, pattern: Pattern,
-                 progress: Optional[Callable[[str], None]] = None):
+                 progress: Optional[Callable[[str], None]] = None,
+                 always_summarize: bool = False):
         # cfg.visit_order: the targets are planned in this order (a no-op for a pattern the
         # scenario reordered already); events name targets by pattern.file_index.
         pattern = apply_visit_order(pattern, plant, cfg)
@@ -216,7 +218,7 @@ class Governor:
             # pattern_plan: every candidate on the order fixed above, the fastest plan kept;
             # this governor then commits exactly that plan's steps (same inputs, same run)
             self.plan = plan_pattern(candidates, lambda c: Governor(
-                plant, replace(c, visit_order='given'), pattern), progress)
+                plant, replace(c, visit_order='given'), pattern), progress, always_summarize)
             cfg = self.plan.config
         self.plant, self.cfg, self.pattern = plant, cfg, pattern
         timing = plant.timing

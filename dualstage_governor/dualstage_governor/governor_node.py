@@ -19,7 +19,6 @@ from dualstage_common.ros_support import no_qos_events, qos_for, spin_node
 from dualstage_common.start_gate import listed_nodes, missing_start_nodes, required_subscribers
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.governor import Governor, pattern_reach_m
-from dualstage_governor.pattern_plan import PROGRESS_AFTER_S
 from dualstage_msgs.msg import CoarseReference, FineReference, GovernorEvent, StageState
 
 
@@ -61,10 +60,8 @@ class GovernorNode(Node):
         pattern = load_pattern_csv(pattern_file, reach_m=pattern_reach_m(plant, cfg))
         # whole-pattern planning (pattern_plan) runs here, before step 0; its progress lines
         # (only if it lasts over a second) and its summary go to the node's log
-        self.governor = Governor(plant, cfg, pattern, progress=self.get_logger().info)
-        plan = self.governor.plan
-        if plan is not None and plan.wall_s < PROGRESS_AFTER_S:     # else logged already
-            self.get_logger().info('governor: ' + plan.summary())
+        self.governor = Governor(plant, cfg, pattern, progress=self.get_logger().info,
+                                 always_summarize=True)
         self.nf = plant.timing.nf
         self.tf_ns = round(plant.timing.tf_s * 1e9)
         self.next_k = 0

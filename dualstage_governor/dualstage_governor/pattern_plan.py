@@ -116,7 +116,8 @@ def _cap_label(factor: float) -> str:
 
 def plan_pattern(candidates: Sequence[tuple[str, GovernorConfig]],
                  make: Callable[[GovernorConfig], PlanRun],
-                 progress: Optional[Callable[[str], None]] = None) -> PatternPlan:
+                 progress: Optional[Callable[[str], None]] = None,
+                 always_summarize: bool = False) -> PatternPlan:
     """
     Plan every candidate (see the module docstring); return the plan with the earliest time.
 
@@ -124,7 +125,8 @@ def plan_pattern(candidates: Sequence[tuple[str, GovernorConfig]],
 
     make(config) builds a candidate's governor (its constructor commits steps 1..N). progress
     receives a line every PROGRESS_EVERY_S once planning has lasted PROGRESS_AFTER_S of wall
-    time, and a final summary then (None: print them on stderr).
+    time, and a final summary then (always, with always_summarize: a node's log) (None:
+    print them on stderr).
     """
     if not candidates:
         raise ValueError('plan_pattern needs at least one candidate')
@@ -168,7 +170,7 @@ def plan_pattern(candidates: Sequence[tuple[str, GovernorConfig]],
     plan = PatternPlan(chosen, candidates[chosen][1], tuple(
         PlanOutcome(lab, done[i], steps[i], ends[i] or 'arrived', walls[i])
         for i, (lab, _) in enumerate(candidates)), time.perf_counter() - t0)
-    if plan.wall_s >= PROGRESS_AFTER_S:
+    if always_summarize or plan.wall_s >= PROGRESS_AFTER_S:
         sink('governor: ' + plan.summary())
     return plan
 
