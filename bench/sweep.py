@@ -332,7 +332,8 @@ def bench_section(quick: bool = False) -> dict:
            'rows': rows,
            'notes': ['machines: every coarse/fine limit, inertia and damping x log-uniform '
                      '[0.3, 3]; delta_pos, delta_vel drawn; refused = exit 2 naming the key '
-                     'and axis (or file and row)',
+                     'and axis (or file and row); missed, violated, infeasible, stalled: a '
+                     'case the graph refuses at load (sim.preflight predicts this same run)',
                      'beam error at an arrival: target - beam at the arrival tick (10 um '
                      'tolerance); beam - ref: the fine loop\'s part (ref rests on the target '
                      'there, or within a_ref Tf^2 / 2 of it where the governor could not put '

@@ -94,6 +94,13 @@ def test_lockstep_graph_reproduces_simulate_on_irregular_pattern(rclpy_context, 
     assert sim.misses_fine == 0 and sim.misses_coarse == 0
     msgs = assert_arrivals_as_offline(offline, received)
     assert [m.target_index for m in msgs] == list(range(len(pattern)))   # file order
+    # the sim node's prediction at load (sim.preflight) is the run it then closed
+    assert sim.preflight is not None and sim.preflight.accepted
+    assert [(a.index, a.visit, a.tick, a.reached) for a in sim.preflight.arrivals] == \
+        [(m.target_index, m.visit_index, m.tick, m.reached) for m in msgs]
+    for a, m in zip(sim.preflight.arrivals, msgs):
+        np.testing.assert_allclose(a.beam_error_m, (m.beam_error_x_m, m.beam_error_y_m),
+                                   rtol=0, atol=1e-9)
 
 
 def test_lockstep_arrivals_name_file_rows_in_optimized_order_and_report_counts_them(

@@ -105,3 +105,18 @@ def test_round_trip_of_written_patterns(tmp_path_factory, rows):
 def test_shipped_patterns_load_within_the_default_reach(name):
     p = load_pattern_csv(ROOT / 'config' / 'patterns' / name, reach_m=REACH)
     assert len(p) >= 10
+
+
+def test_each_target_keeps_its_file_row_through_blank_lines_and_a_reorder(tmp_path):
+    """Pattern.file_rows: the row (1 = header) of each file target, blank rows counted."""
+    path = write(tmp_path, 'x,y\n0,0\n\n0.01,0\n0.02,0\n\n\n0.03,0\n')
+    p = load_pattern_csv(path, reach_m=REACH)
+    assert p.file_rows == (2, 4, 5, 8)
+    assert p.row_name(2) == 'target 2 (row 5)'
+    q = p.reordered([0, 3, 1, 2])
+    assert q.file_rows == p.file_rows            # indexed by file target, not by visit
+    assert [q.row_name(int(i)) for i in q.file_index] == [
+        'target 0 (row 2)', 'target 3 (row 8)', 'target 1 (row 4)', 'target 2 (row 5)']
+    assert Pattern(p.targets_m, p.dwell_s).row_name(1) == 'target 1'   # not from a file
+    with pytest.raises(PatternError, match='file_rows must be 4 row numbers'):
+        Pattern(p.targets_m, p.dwell_s, file_rows=(2, 3))

@@ -78,6 +78,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
                run_id: str = '', tick_log: Optional[Path] = None, composed: str = 'none',
                nice: int = 0, rt_priority: int = 0, clock_period_ticks: Optional[int] = None,
                status_file: Optional[Path] = None, end_note: Optional[Path] = None,
+               preflight_done: bool = False,
                find: Callable[[str, str], Path] = find_executable) -> GraphPlan:
     """
     Return the command lines of the five processes (see the README, bringup).
@@ -92,6 +93,7 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
     rt_priority: > 0 puts the same processes in SCHED_FIFO at that priority (once set up),
     the governor and mpc at rt_priority - 10 (at least 1).
     clock_period_ticks: overrides sim.clock_period_ticks (/clock every that many ticks).
+    preflight_done: bringup predicted the run already (sim.preflight:=false for the sim).
     """
     # sim.mode goes to every node: the fine node computes only the newest state in realtime
     run_arg = ['-p', f'run_id:={run_id}'] if run_id else []
@@ -100,6 +102,8 @@ def graph_plan(params: Path, pattern: Path, bag: Path, mode: str, *,
     tick_arg = ['-p', ros_param_arg('tick_log_file', tick_log)] if tick_log else []
     if clock_period_ticks is not None:
         tick_arg += ['-p', f'sim.clock_period_ticks:={clock_period_ticks}']
+    if preflight_done:
+        tick_arg += ['-p', 'sim.preflight:=false']
     if composed not in COMPOSITIONS:
         raise ValueError(f'composed: one of {COMPOSITIONS}, got {composed!r}')
     exe = {name: str(find(pkg, name))
@@ -224,6 +228,23 @@ def _validate_inputs(params: Path, pattern: Path):
     except (ParamError, PatternError) as exc:
         return str(exc), None, None
     return None, scenario, targets
+
+
+def _preflight(scenario, pattern: Path) -> Optional[str]:
+    """
+    Predict the run offline (dualstage_sim.preflight); return the refusal's text or None.
+
+    Before any process, folder or bag exists: a refused pattern leaves nothing behind. The
+    sim node is then told not to predict the same run again (graph_plan's preflight_done).
+    """
+    from dualstage_sim.preflight import predict
+    print(f'bringup: preflight: predicting the run of {pattern.name} offline', flush=True)
+    result = predict(scenario, scenario.load_pattern(pattern),
+                     progress=lambda line: print(f'bringup: preflight: {line}', flush=True))
+    if not result.accepted:
+        return result.refusal(str(pattern))
+    print(f'bringup: {result.summary()}', flush=True)
+    return None
 
 
 def timeouts_for(scenario, run_s: float, mode: str) -> Timeouts:
@@ -374,6 +395,8 @@ def main(args: Sequence[str] | None = None) -> int:
                 find_executable(pkg, exe)
         except FileNotFoundError as exc:
             error = str(exc)
+    if error is None and scenario.sim.preflight:
+        error = _preflight(scenario, pattern)
     if error is not None:
         print(f'bringup: error: {error}', file=sys.stderr)
         return EXIT_USAGE
@@ -405,7 +428,8 @@ def _run(options: argparse.Namespace, params: Path, pattern: Path, scenario, tar
                       run_id=run_id, tick_log=bag.with_name(bag.name + TICKS_SUFFIX),
                       nice=options.nice, rt_priority=options.rt_priority,
                       clock_period_ticks=options.clock_period_ticks,
-                      status_file=folder / STATUS_FILE, end_note=folder / END_NOTE_FILE)
+                      status_file=folder / STATUS_FILE, end_note=folder / END_NOTE_FILE,
+                      preflight_done=scenario.sim.preflight)
     plan.targets_total = targets
     print(f'bringup: {options.mode} run of {pattern.name} with {params.name} on ROS_DOMAIN_ID '
           f'{domain_id}, run id {run_id}; output {folder}', flush=True)

@@ -43,6 +43,7 @@ class Pattern:
     dwell_s: np.ndarray        # (M,) hold time at each target [s]
     source: str = '<memory>'
     file_index: np.ndarray | None = None   # (M,) index in the file; None: 0 .. M-1
+    file_rows: tuple[int, ...] | None = None  # row (1 = header) of file target 0, 1, ...
 
     def __post_init__(self) -> None:
         t = np.asarray(self.targets_m, dtype=float)
@@ -72,6 +73,17 @@ class Pattern:
         object.__setattr__(self, 'targets_m', t)
         object.__setattr__(self, 'dwell_s', d)
         object.__setattr__(self, 'file_index', idx)
+        if self.file_rows is not None:
+            rows = tuple(int(r) for r in self.file_rows)
+            if len(rows) != m:
+                raise PatternError(f'{self.source}: file_rows must be {m} row numbers')
+            object.__setattr__(self, 'file_rows', rows)
+
+    def row_name(self, index: int) -> str:
+        """Return how to name file target `index` (0 = the file's first): its row if known."""
+        if self.file_rows is None:
+            return f'target {int(index)}'
+        return f'target {int(index)} (row {self.file_rows[int(index)]})'
 
     def __len__(self) -> int:
         """Return the number of targets."""
@@ -95,7 +107,8 @@ class Pattern:
         if o[0] != 0 or not np.array_equal(np.sort(o), np.arange(len(self))):
             raise PatternError(f'{self.source}: an order must be a permutation of '
                                f'0..{len(self) - 1} starting at 0 (the start is fixed)')
-        return Pattern(self.targets_m[o], self.dwell_s[o], self.source, self.file_index[o])
+        return Pattern(self.targets_m[o], self.dwell_s[o], self.source, self.file_index[o],
+                       self.file_rows)
 
     @classmethod
     def from_points(cls, points: Sequence[Sequence[float]],
@@ -169,6 +182,7 @@ def _parse_rows(src: str, lines: list[str], reach_m: tuple[float, float] | None)
     idw = header.index('dwell_s') if 'dwell_s' in header else None
     points: list[tuple[float, float]] = []
     dwell: list[float] = []
+    rows_of: list[int] = []
     first_row: dict[tuple[float, float], int] = {}
     revisits: list[str] = []
     rows = iter(reader)
@@ -223,6 +237,7 @@ def _parse_rows(src: str, lines: list[str], reach_m: tuple[float, float] | None)
             first_row[(x, y)] = row_no
         points.append((x, y))
         dwell.append(dw)
+        rows_of.append(row_no)
     if len(points) < 2:
         raise PatternError(f'{src}: needs at least two targets, found {len(points)}')
     if revisits:
@@ -234,7 +249,7 @@ def _parse_rows(src: str, lines: list[str], reach_m: tuple[float, float] | None)
     hint = _units_hint(targets)
     if hint:
         warnings.warn(PatternWarning(f'{src}: {hint}'), stacklevel=3)
-    return Pattern(targets, np.array(dwell), source=src)
+    return Pattern(targets, np.array(dwell), source=src, file_rows=tuple(rows_of))
 
 
 def _units_hint(targets_m: np.ndarray) -> str:

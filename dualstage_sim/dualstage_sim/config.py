@@ -64,6 +64,10 @@ class SimConfig(ParamGroup):
     deadline_s: float = param_field(0.0, 'realtime: a command arriving later than this after '
                                     'its tick is a deadline miss; 0 means one period (Tf for '
                                     'fine, Ts for coarse commands) [s]', lb=0.0)
+    preflight: bool = param_field(True, 'sim node: predict the run offline at load '
+                                  '(dualstage_sim.preflight) and refuse the pattern before '
+                                  'tick 0 if the predicted run misses a target or breaks a '
+                                  'limit')
     clock_period_ticks: int = param_field(1, 'publish /clock every this many fine ticks (1: '
                                           'at 1/Tf); the nodes compute from header stamps, '
                                           'ROS time serves only their logs', lb=1, ub=1000)

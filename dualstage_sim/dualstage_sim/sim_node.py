@@ -17,15 +17,19 @@ from dualstage_common.ros_convert import governor_event_msg, stamp_of
 from dualstage_common.ros_support import declare_config, declare_plant, declare_run_scope
 from dualstage_common.ros_support import no_qos_events, qos_for, run_until_done
 from dualstage_common.start_gate import missing_start_nodes, required_subscribers
+from dualstage_fine.config import FinePidConfig
 from dualstage_governor.config import GovernorConfig
 from dualstage_governor.profile import ref_limits
 from dualstage_governor.visit_order import apply_visit_order
+from dualstage_mpc.config import MpcConfig
 from dualstage_msgs.msg import CoarseCommand, CoarseReference, FineCommand, FineReference
 from dualstage_msgs.msg import GovernorEvent, StageState, TargetArrival
 from dualstage_sim.arrivals import ArrivalDetector, arrival_band_m, ArrivalStream
 from dualstage_sim.arrivals import TargetArrival as CoreArrival
 from dualstage_sim.config import SimConfig
+from dualstage_sim.preflight import predict, Preflight, PreflightRefusal
 from dualstage_sim.ros_convert import target_arrival_msg
+from dualstage_sim.scenario import Scenario
 from dualstage_sim.supervisor import SimSupervisor
 from dualstage_sim.tick_stats import process_cpu_s, tick_report, write_report
 
@@ -62,6 +66,10 @@ class SimNode(Node):
     is volatile. The process exit status is the supervisor's RunEnd
     (dualstage_common.run_outcome).
 
+    Preflight (sim.preflight, dualstage_sim.preflight): the constructor predicts the run
+    offline with the same cores and every node's parameters, and refuses the pattern (exit 2,
+    each missed target by row) before the start gate if the predicted run fails.
+
     Arrivals: one TargetArrival per target on /dualstage/arrivals, as it happens
     (dualstage_sim.arrivals.ArrivalStream over the ref samples of /dualstage/ref and the
     beam of each published tick; the rest at the end of the run), stamped with the sim time
@@ -80,7 +88,10 @@ class SimNode(Node):
                              'target)')
         pattern = load_pattern_csv(pattern_file)
         self.tf_ns = round(self.plant_cfg.timing.tf_s * 1e9)
-        self.arrivals = self._arrival_stream(pattern)
+        governor_cfg = GovernorConfig.from_params(
+            declare_config(self, GovernorConfig, 'governor.'), 'sim node')
+        self.preflight = self._preflight(pattern_file, pattern, governor_cfg)
+        self.arrivals = self._arrival_stream(pattern, governor_cfg)
         self.supervisor = SimSupervisor(self.plant_cfg, self.cfg, pattern.targets_m[0], self)
         self.run = declare_run_scope(self)  # run id: publish with it, drop other runs'
         accept = self.run.accept
@@ -118,10 +129,32 @@ class SimNode(Node):
         self.tick_log_file = self.declare_parameter('tick_log_file', '').value
         self.cpu_at_start_s = 0.0
 
-    def _arrival_stream(self, pattern) -> ArrivalStream:
+    def _preflight(self, pattern_file: str, pattern,
+                   governor_cfg: GovernorConfig) -> Preflight | None:
+        """
+        Predict the run offline (dualstage_sim.preflight) unless sim.preflight is false.
+
+        Raises PreflightRefusal (exit 2 before tick 0) if the predicted run fails. The
+        prediction needs every node's parameters: the sim declares the mpc's and the fine
+        node's too (one params file for the graph, as bringup passes it).
+        """
+        mpc_cfg = MpcConfig.from_params(declare_config(self, MpcConfig, 'mpc.'), 'sim node')
+        fine_cfg = FinePidConfig.from_params(declare_config(self, FinePidConfig, 'fine_pid.'),
+                                             'sim node')
+        if not self.cfg.preflight:
+            return None
+        scenario = Scenario(self.plant_cfg, governor_cfg, mpc_cfg, fine_cfg, self.cfg,
+                            source='sim node')
+        self.log_info(f'preflight: predicting the run of {pattern_file} offline')
+        result = predict(scenario, pattern, progress=lambda line: self.log_info(
+            f'preflight: {line}'))
+        if not result.accepted:
+            raise PreflightRefusal(result.refusal(pattern_file))
+        self.log_info(result.summary())
+        return result
+
+    def _arrival_stream(self, pattern, gov: GovernorConfig) -> ArrivalStream:
         """Return the ArrivalStream of the pattern in the governor's visit order."""
-        gov = GovernorConfig.from_params(declare_config(self, GovernorConfig, 'governor.'),
-                                         'sim node')
         ordered = apply_visit_order(pattern, self.plant_cfg, gov)
         _, a_ref_mps2 = ref_limits(self.plant_cfg, gov.ref_accel_share)   # bounds |ref''|
         band_m = arrival_band_m(float(max(a_ref_mps2)), self.plant_cfg.timing.tf_s)

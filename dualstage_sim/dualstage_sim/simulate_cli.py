@@ -85,6 +85,11 @@ def simulate_main(argv: Sequence[str] | None = None) -> int:
     problems = run_problems(result.metrics)
     if problems:   # the same judgement as bringup's (dualstage_sim.verdict)
         print(f'simulate: FAILED: {verdict_line(problems)}', file=sys.stderr)
+        from dualstage_sim.arrivals import arrivals_of_trajectory
+        from dualstage_sim.preflight import missed_lines
+        for line in missed_lines(arrivals_of_trajectory(result.trajectory), pattern,
+                                 result.trajectory.visit_order, scenario.sim.target_tol_m):
+            print(f'simulate: {args.pattern}: {line}', file=sys.stderr)
     return EXIT_OK if result.finished and not problems else EXIT_LIMITS
 
 
