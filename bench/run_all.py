@@ -50,13 +50,14 @@ from report_format import check_section, goal_rows, markdown_table  # noqa: E402
 from report_format import section_markdown  # noqa: E402
 
 SECTIONS = ('throughput', 'speed_search', 'realtime', 'lockstep_speed', 'mpc', 'governor',
-            'table1', 'recorder', 'sweep')
+            'table1', 'recorder', 'sweep', 'arrival_stress')
 # Wall-time bound per section [s]: about 3x its full run measured here on 2 cores (make bench,
 # 256 s in all); a section not listed gets DEFAULT_TIMEOUT_S. A loaded machine can pass a
 # larger --timeout-scale.
 SECTION_TIMEOUT_S = {'throughput': 300.0, 'speed_search': 1500.0, 'realtime': 900.0,
                      'lockstep_speed': 300.0, 'mpc': 300.0, 'governor': 180.0, 'table1': 300.0,
-                     'recorder': 180.0, 'sweep': 2400.0}   # sweep: 668 s for its 200 cases
+                     'recorder': 180.0, 'sweep': 2400.0,   # sweep: 668 s for its 200 cases
+                     'arrival_stress': 900.0}              # 268 s for its 90 cases
 # speed_search: 522 s at a load of 4-6 (361 runs: 5 patterns x 5 governors, 88 + 24 sweep
 # cases x 3 governors, half of the scaled cases refused at once)
 DEFAULT_TIMEOUT_S = 600.0

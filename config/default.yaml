@@ -195,7 +195,7 @@
       deadline_s: 0.0      # [s] realtime: command lateness counted as a miss; 0 = one
                            #     period of that command (Tf fine, Ts coarse).
       preflight: true      # [-] the sim node runs the pattern offline first (the same cores,
-                           #     bit-exact with a lockstep run; grid: 2 s wall) and refuses
+                           #     a lockstep run reproduces it; grid: 2 s wall) and refuses
                            #     it before tick 0, naming each missed target's row, if the
                            #     predicted run misses a target or breaks a limit.
       clock_period_ticks: 1  # [-] /clock every tick (1/Tf); a larger value saves each

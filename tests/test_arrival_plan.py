@@ -127,7 +127,7 @@ def test_a_single_tick_is_never_planned_and_bad_limits_are_refused():
 
 
 def grid_run(**governor):
-    """Return (beam errors at the 80 arrivals [m], metrics) of the default grid run."""
+    """Return (beam errors at the 80 arrivals [m], metrics, arrival plan counts) of grid."""
     import dataclasses
     from dualstage_sim.arrivals import arrivals_of_trajectory
     from dualstage_sim.closed_loop import run
@@ -139,14 +139,15 @@ def grid_run(**governor):
     result = run(scenario, pattern, progress=False)
     errors = [float(np.hypot(*a.beam_error_m))
               for a in arrivals_of_trajectory(result.trajectory)]
-    return errors, result.metrics
+    return errors, result.metrics, result.arrival_plans
 
 
 @pytest.mark.slow
 def test_every_arrival_of_the_default_grid_is_exact():
     """The default grid: the clip left 1.6-3.3 um at 60 arrivals; planned, every one lands."""
-    errors, metrics = grid_run()
+    errors, metrics, plans = grid_run()
     assert metrics['points_reached'] == metrics['points_total'] == 80
+    assert plans['planned'] > 0 and plans['unplannable'] == 0    # RunResult.arrival_plans
     assert len(errors) == 80 and max(errors) <= LANDING_TOL_M
     assert metrics['max_fine_accel_ratio'] <= 1.0
 
@@ -154,6 +155,7 @@ def test_every_arrival_of_the_default_grid_is_exact():
 @pytest.mark.slow
 def test_every_arrival_of_the_grid_is_exact_with_bisect_and_no_cruise_cap():
     """bisect without the cruise cap: 77/80 before the LP plans (up to 19 um), now 80 exact."""
-    errors, metrics = grid_run(speed_search='bisect', cruise_cap_factor=0.0)
+    errors, metrics, plans = grid_run(speed_search='bisect', cruise_cap_factor=0.0)
     assert len(errors) == 80 and max(errors) <= LANDING_TOL_M
+    assert plans['lp_solved'] > 0 and plans['unplannable'] == 0
     assert metrics['max_fine_accel_ratio'] <= 1.0

@@ -193,6 +193,12 @@ class DualFineController:
         for c in self.axes:
             c.reset()
 
+    def plan_counts(self) -> dict[str, int]:
+        """Return the arrival planners' counters summed over both axes (arrival_plan)."""
+        return {'planned': sum(c.planner.planned for c in self.axes),
+                'unplannable': sum(c.planner.unplannable for c in self.axes),
+                'lp_solved': sum(c.planner.lp_solved for c in self.axes)}
+
     def step(self, target_m: Sequence[float], target_vel_mps: Sequence[float],
              target_acc_mps2: Sequence[float], measured_m: Sequence[float]) -> np.ndarray:
         """Return the commands (x, y) [m] for the coming tick."""

@@ -66,6 +66,9 @@ class RunResult:
     finished: bool = False
     stalled: bool = False
     wall_time_s: float = 0.0
+    # the fine loop's arrival plans (DualFineController.plan_counts): ticks planned, ticks
+    # whose clip no plan avoided, linear programs solved
+    arrival_plans: dict[str, int] = field(default_factory=dict)
 
     def save(self, out_dir: str | Path) -> Path:
         """Write trajectory.npz and metrics.json into out_dir (created); return the folder."""
@@ -216,4 +219,5 @@ def run(scenario: Scenario, pattern: Pattern,
     report(f'done at t = {(k + 1) * ts:.2f} s simulated, '
            f'{metrics["points_reached"]}/{metrics["points_total"]} targets', final=True)
     return RunResult(traj, metrics, events, finished=finished_at is not None,
-                     stalled=stalled, wall_time_s=wall)
+                     stalled=stalled, wall_time_s=wall,
+                     arrival_plans=fine.controller.plan_counts())

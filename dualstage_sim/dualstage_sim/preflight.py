@@ -5,19 +5,20 @@ Issue 16.4 asks for the beam within sim.target_tol_m of every target at its arri
 every pattern the governor accepts. The fine loop makes every measured arrival exact
 (dualstage_fine.arrival_plan), but what it cannot promise by construction (an arrival at a
 coarse period's first ticks, a plan that does not exist) would only show as a miss in the
-run, after the machine has moved. So the sim node predicts the run at load: it runs the
+run, after the machine has moved. So the run is predicted at load (by bringup before it
+starts any process, and by the sim node before its start gate when it runs alone): the
 offline closed loop (closed_loop.run: the same governor, MPC, fine tracker and plants as the
-graph; a lockstep graph reproduces it bit for bit, tests/test_graph_lockstep.py) and refuses
-the pattern before tick 0 when the predicted run fails the run's own verdict
+graph; a lockstep graph reproduces it to rounding, tests/test_graph_lockstep.py) runs first,
+and the pattern is refused before tick 0 when the predicted run fails the run's own verdict
 (verdict.run_problems: a limit of either stage broken on the plants' trajectories, a target
 missed at its arrival tick, an MPC step unsolved, the run unfinished or stalled). The refusal
 names the pattern file, every missed target by its index and row (the beam error per axis
 and the tick) and the broken limits; nothing is published or recorded.
 
-What this makes true: on the simulated plant, every pattern the graph runs lands every
-arrival and holds every limit (lockstep: the prediction is the run; realtime: the same
-commands as long as no deadline is missed). On a real machine it is a prediction on the
-model: a model error can still show as a miss, in its TargetArrival.
+What this makes true: on the simulated plant, every pattern the graph runs in lockstep lands
+every arrival and holds every limit (the prediction is the run, to rounding). In realtime
+mode and on a real machine it is a prediction: a node acting on late data, or a model error,
+can still show as a miss, in its TargetArrival.
 
 Cost: one offline run, e.g. 2.1 s of wall time for config/patterns/grid.csv (9 s of motion)
 and 4 s for random.csv; `sim.preflight: false` skips it.
@@ -25,7 +26,7 @@ and 4 s for random.csv; `sim.preflight: false` skips it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 import time
 from typing import Callable, Optional, Sequence
@@ -49,6 +50,7 @@ class Preflight:
     arrivals: tuple[TargetArrival, ...]  # every predicted arrival, visit order
     inspection_time_s: Optional[float]  # [s] the predicted run's inspection time
     wall_s: float                       # [s] wall time of the prediction
+    arrival_plans: dict[str, int] = field(default_factory=dict)   # RunResult.arrival_plans
 
     @property
     def accepted(self) -> bool:
@@ -67,8 +69,10 @@ class Preflight:
     def summary(self) -> str:
         """Return a one-line account of an accepted prediction."""
         t = self.inspection_time_s
-        return (f'preflight: the predicted run passes: {len(self.arrivals)} arrivals, '
-                f'inspection {t:.3f} s, predicted in {self.wall_s:.1f} s wall'
+        plans = self.arrival_plans.get('planned', 0)
+        return (f'preflight: the predicted run passes: {len(self.arrivals)} arrivals '
+                f'({plans} fine ticks planned for them), inspection {t:.3f} s, predicted '
+                f'in {self.wall_s:.1f} s wall'
                 if t is not None else f'preflight: {verdict_line(list(self.problems))}')
 
 
@@ -114,4 +118,5 @@ def predict(scenario: Scenario, pattern: Pattern,
         problems.append('the run did not finish' +
                         (' (governor STALLED)' if result.stalled else ' (sim.max_run_time_s)'))
     return Preflight(tuple(problems), tuple(missed), tuple(arrivals),
-                     result.metrics.get('inspection_time_s'), time.perf_counter() - wall0)
+                     result.metrics.get('inspection_time_s'), time.perf_counter() - wall0,
+                     dict(result.arrival_plans))
