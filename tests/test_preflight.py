@@ -120,3 +120,17 @@ def test_the_sim_node_refuses_a_predicted_miss_with_exit_2_before_tick_0(tmp_pat
     assert f'error: {path}: refused at load: its predicted run fails' in proc.stderr
     assert f'{path}: target 2 (row 5): never arrived' in proc.stderr
     assert 'tick 0' not in proc.stderr and 'started' not in proc.stderr
+
+
+@pytest.mark.ros
+def test_bringup_passes_the_governors_own_refusal_on_before_any_folder(tmp_path, capsys):
+    """A coupled check of the governor (Prop. 1 at rest) fails inside the prediction."""
+    from dualstage_bringup import bringup_cli
+    params = params_file(tmp_path / 'dv.yaml', **{'governor.delta_vel_mps': 0.9})
+    out = tmp_path / 'out'
+    code = bringup_cli.main(['--params', str(params), '--pattern',
+                             str(short_pattern(tmp_path)), '--out', str(out)])
+    assert code == bringup_cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert 'bringup: error: governor.delta_vel_mps (0.9) is too large' in err
+    assert 'Traceback' not in err and not out.exists()

@@ -239,8 +239,12 @@ def _preflight(scenario, pattern: Path) -> Optional[str]:
     """
     from dualstage_sim.preflight import predict
     print(f'bringup: preflight: predicting the run of {pattern.name} offline', flush=True)
-    result = predict(scenario, scenario.load_pattern(pattern),
-                     progress=lambda line: print(f'bringup: preflight: {line}', flush=True))
+    try:   # the governor's coupled checks (terminal box, first target) refuse here first
+        result = predict(scenario, scenario.load_pattern(pattern),
+                         progress=lambda line: print(f'bringup: preflight: {line}',
+                                                     flush=True))
+    except ValueError as exc:     # ParamError, PatternError
+        return str(exc)
     if not result.accepted:
         return result.refusal(str(pattern))
     print(f'bringup: {result.summary()}', flush=True)
