@@ -225,7 +225,13 @@ def test_missed_targets_are_named_by_file_row_in_visit_order():
     arrivals = [TargetArrival(5, 0, 0, (0.0, 0.0), True),
                 TargetArrival(2, 1, 14, (2e-5, -1e-6), False)]
     assert missed_targets(arrivals, [5, 2, 7]) == [
-        'row 2: beam error (20.000, -1.000) um at tick 14', 'row 7: never arrived']
+        'target 2: beam error 2e-05 m at its arrival tick 14 (x 2e-05 m, y -1e-06 m)',
+        'target 7: never arrived (the run ended first)']
+    assert missed_targets(arrivals, [5, 2, 7], lambda i: f'target {i} (row {i + 2})',
+                          1e-5) == [
+        'target 2 (row 4): beam error 2e-05 m > sim.target_tol_m 1e-05 m at its arrival '
+        'tick 14 (x 2e-05 m, y -1e-06 m)', 'target 7 (row 9): never arrived (the run ended '
+        'first)']
     assert missed_targets(arrivals[:1], [5]) == []
 
 
@@ -254,10 +260,10 @@ def test_report_lines_warn_on_disagreement_and_name_missed_rows():
     traj = trajectory(path(), offset)
     own = arrivals_of_trajectory(traj)
     assert arrival_lines(traj, None) == [
-        'target missed (from the trajectory arrivals, pattern file row): row 2: beam error '
-        '(0.000, -20.000) um at tick 29']
+        'target missed (from the trajectory arrivals, index in the pattern file): target 2: '
+        'beam error 2e-05 m at its arrival tick 29 (x 0 m, y -2e-05 m)']
     recorded = own[:2]                    # the sim published no arrival for the last target
     lines = arrival_lines(traj, recorded)
     assert lines[0].startswith('warning: the recorded arrivals differ') and 'visit 2' in lines[0]
-    assert lines[1] == ('target missed (recorded arrivals, pattern file row): row 2: never '
-                        'arrived')
+    assert lines[1] == ('target missed (recorded arrivals, index in the pattern file): '
+                        'target 2: never arrived (the run ended first)')

@@ -64,6 +64,7 @@ def test_an_unfinished_prediction_is_refused(tmp_path):
     pre = predict(scenario, scenario.load_pattern(short_pattern(tmp_path)), progress=False)
     assert not pre.accepted
     assert 'the run did not finish (sim.max_run_time_s)' in pre.problems
+    assert pre.summary().startswith('preflight: the predicted run fails (')
     # target 1 arrives at tick 152 (0.152 s), targets 2 and 3 after the 0.2 s
     assert pre.missed == ('target 2 (row 5): never arrived (the run ended first)',
                           'target 3 (row 6): never arrived (the run ended first)')
@@ -134,3 +135,18 @@ def test_bringup_passes_the_governors_own_refusal_on_before_any_folder(tmp_path,
     err = capsys.readouterr().err
     assert 'bringup: error: governor.delta_vel_mps (0.9) is too large' in err
     assert 'Traceback' not in err and not out.exists()
+
+
+def test_simulate_names_the_missed_targets_by_row_and_saves_the_run(tmp_path, capsys):
+    """simulate is the run itself: a miss is exit 1, named as the preflight names it."""
+    from dualstage_sim.simulate_cli import simulate_main
+    params = params_file(tmp_path / 'short.yaml', **{'sim.max_run_time_s': 0.2})
+    path = short_pattern(tmp_path)
+    out = tmp_path / 'sim'
+    code = simulate_main(['--params', str(params), '--pattern', str(path), '--out', str(out),
+                          '--no-progress'])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert 'simulate: the run did not finish (sim.max_run_time_s)' in err
+    assert f'simulate: {path}: target 2 (row 5): never arrived (the run ended first)' in err
+    assert (out / 'metrics.json').is_file()

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -256,21 +256,27 @@ def arrival_disagreements(recorded: Sequence[TargetArrival], computed: Sequence[
     return out
 
 
-def missed_targets(arrivals: Sequence[TargetArrival], file_index: Sequence[int]) -> list[str]:
+def missed_targets(arrivals: Sequence[TargetArrival], file_index: Sequence[int],
+                   name_of: Optional[Callable[[int], str]] = None,
+                   tol_m: Optional[float] = None) -> list[str]:
     """
-    Return one line per target not reached, by pattern file row, in visit order.
+    Return one line per target not reached at its arrival tick, in visit order.
 
-    file_index: the file row of each target in visit order; a target with no arrival at
-    all (the run ended first) is named too.
+    file_index: the pattern file's index of each target in visit order; a target with no
+    arrival at all (the run ended first) is named too. name_of(index) names a target
+    (default 'target <index>'; Pattern.row_name adds its file row); tol_m, when given, is
+    quoted beside the beam error (Euclidean, then per axis).
     """
     by_visit = {a.visit: a for a in arrivals}
     out = []
-    for v, row in enumerate(file_index):
+    for v, index in enumerate(file_index):
         a = by_visit.get(v)
+        name = name_of(int(index)) if name_of is not None else f'target {int(index)}'
         if a is None:
-            out.append(f'row {int(row)}: never arrived')
+            out.append(f'{name}: never arrived (the run ended first)')
         elif not a.reached:
             ex, ey = a.beam_error_m
-            out.append(f'row {a.index}: beam error ({ex * 1e6:.3f}, {ey * 1e6:.3f}) um at '
-                       f'tick {a.tick}')
+            tol = f' > sim.target_tol_m {tol_m:g} m' if tol_m is not None else ''
+            out.append(f'{name}: beam error {math.hypot(ex, ey):.3g} m{tol} at its arrival '
+                       f'tick {a.tick} (x {ex:.3g} m, y {ey:.3g} m)')
     return out

@@ -70,6 +70,14 @@ class RunResult:
     # whose clip no plan avoided, linear programs solved
     arrival_plans: dict[str, int] = field(default_factory=dict)
 
+    @property
+    def unfinished(self) -> str:
+        """Return why the run did not finish ('' if it did)."""
+        if self.finished:
+            return ''
+        return 'the run did not finish' + (' (governor STALLED)' if self.stalled
+                                           else ' (sim.max_run_time_s)')
+
     def save(self, out_dir: str | Path) -> Path:
         """Write trajectory.npz and metrics.json into out_dir (created); return the folder."""
         out = Path(out_dir)

@@ -27,12 +27,11 @@ and 4 s for random.csv; `sim.preflight: false` skips it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-import math
 import time
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional
 
 from dualstage_common.pattern import Pattern
-from dualstage_sim.arrivals import arrivals_of_trajectory, TargetArrival
+from dualstage_sim.arrivals import arrivals_of_trajectory, missed_targets, TargetArrival
 from dualstage_sim.scenario import Scenario
 from dualstage_sim.verdict import run_problems, verdict_line
 
@@ -67,35 +66,13 @@ class Preflight:
         return '\n'.join(lines)
 
     def summary(self) -> str:
-        """Return a one-line account of an accepted prediction."""
-        t = self.inspection_time_s
+        """Return a one-line account of the prediction."""
+        if not self.accepted:     # an accepted run has an inspection time (run_problems)
+            return f'preflight: the predicted run fails ({verdict_line(list(self.problems))})'
         plans = self.arrival_plans.get('planned', 0)
         return (f'preflight: the predicted run passes: {len(self.arrivals)} arrivals '
-                f'({plans} fine ticks planned for them), inspection {t:.3f} s, predicted '
-                f'in {self.wall_s:.1f} s wall'
-                if t is not None else f'preflight: {verdict_line(list(self.problems))}')
-
-
-def missed_lines(arrivals: Sequence[TargetArrival], pattern: Pattern,
-                 visit_order: Sequence[int], tol_m: float) -> list[str]:
-    """
-    Return one line per target missed at its arrival tick (or never arrived), visit order.
-
-    Each names the target by its index in the file and its row (Pattern.row_name), the beam
-    error (Euclidean and per axis) and the tick.
-    """
-    by_visit = {a.visit: a for a in arrivals}
-    out = []
-    for v, index in enumerate(visit_order):
-        a = by_visit.get(v)
-        name = pattern.row_name(int(index))
-        if a is None:
-            out.append(f'{name}: never arrived (the run ended first)')
-        elif not a.reached:
-            ex, ey = a.beam_error_m
-            out.append(f'{name}: beam error {math.hypot(ex, ey):.3g} m > sim.target_tol_m '
-                       f'{tol_m:g} m at its arrival tick {a.tick} (x {ex:.3g} m, y {ey:.3g} m)')
-    return out
+                f'({plans} fine ticks planned for them), inspection '
+                f'{self.inspection_time_s:.3f} s, predicted in {self.wall_s:.1f} s wall')
 
 
 def predict(scenario: Scenario, pattern: Pattern,
@@ -111,12 +88,11 @@ def predict(scenario: Scenario, pattern: Pattern,
         progress = lambda line: sink(line.removeprefix('simulate: '))   # noqa: E731
     result = run(scenario, pattern, progress=progress)
     arrivals = arrivals_of_trajectory(result.trajectory)
-    missed = missed_lines(arrivals, pattern, result.trajectory.visit_order,
-                          scenario.sim.target_tol_m)
+    missed = missed_targets(arrivals, result.trajectory.visit_order, pattern.row_name,
+                            scenario.sim.target_tol_m)
     problems = run_problems(result.metrics)
-    if not result.finished:
-        problems.append('the run did not finish' +
-                        (' (governor STALLED)' if result.stalled else ' (sim.max_run_time_s)'))
+    if result.unfinished:
+        problems.append(result.unfinished)
     return Preflight(tuple(problems), tuple(missed), tuple(arrivals),
                      result.metrics.get('inspection_time_s'), time.perf_counter() - wall0,
                      dict(result.arrival_plans))

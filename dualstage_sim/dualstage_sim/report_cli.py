@@ -100,7 +100,8 @@ def arrival_lines(traj: Trajectory, recorded: list[TargetArrival] | None) -> lis
     source = 'recorded' if recorded is not None else 'from the trajectory'
     missed = missed_targets(recorded if recorded is not None else computed,
                             [int(i) for i in traj.visit_order])
-    lines += [f'target missed ({source} arrivals, pattern file row): {m}' for m in missed]
+    lines += [f'target missed ({source} arrivals, index in the pattern file): {m}'
+              for m in missed]
     return lines
 
 

@@ -74,10 +74,8 @@ def simulate_main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f'simulate: cannot write the metrics to stdout: {exc}', file=sys.stderr)
         return EXIT_OUTPUT
-    if not result.finished:
-        print('simulate: the run did not finish'
-              + (' (governor STALLED)' if result.stalled else ' (sim.max_run_time_s)'),
-              file=sys.stderr)
+    if result.unfinished:
+        print(f'simulate: {result.unfinished}', file=sys.stderr)
     if output_error is not None:
         print(f'simulate: {output_error}; nothing of this run was saved in {out} '
               f'(its metrics are on stdout)', file=sys.stderr)
@@ -85,10 +83,10 @@ def simulate_main(argv: Sequence[str] | None = None) -> int:
     problems = run_problems(result.metrics)
     if problems:   # the same judgement as bringup's (dualstage_sim.verdict)
         print(f'simulate: FAILED: {verdict_line(problems)}', file=sys.stderr)
-        from dualstage_sim.arrivals import arrivals_of_trajectory
-        from dualstage_sim.preflight import missed_lines
-        for line in missed_lines(arrivals_of_trajectory(result.trajectory), pattern,
-                                 result.trajectory.visit_order, scenario.sim.target_tol_m):
+        from dualstage_sim.arrivals import arrivals_of_trajectory, missed_targets
+        for line in missed_targets(arrivals_of_trajectory(result.trajectory),
+                                   result.trajectory.visit_order, pattern.row_name,
+                                   scenario.sim.target_tol_m):
             print(f'simulate: {args.pattern}: {line}', file=sys.stderr)
     return EXIT_OK if result.finished and not problems else EXIT_LIMITS
 
