@@ -98,7 +98,9 @@ CHILD = textwrap.dedent("""
             if alive('sim'):
                 status['sim_time_s'], status['targets_reached'] = 1.0, 2
                 status['received']['/a'] = 1000
-            if os.path.exists(path('event.json')) and status['end'] is None:
+            if os.path.exists(path('event.json')) and status['end'] is None and (
+                    'lag' not in behaviour
+                    or time.time() - os.path.getmtime(path('event.json')) > 1.5):
                 status['end'] = json.load(open(path('event.json')))
             write_json('status.json', status)
             time.sleep(0.05)
@@ -300,6 +302,17 @@ def test_safe_stop_is_learnt_from_the_exit_status_and_the_aborted_event(tmp_path
     assert not outcome.ok and outcome.safe_stop and outcome.sim_exit == RunEnd.SAFE_STOP
     assert outcome.message == ('the run ended in a safe stop: no fine_cmd for tick 7 within '
                                '2.0 s (fine silent)')
+
+
+def test_a_recorder_late_with_the_finished_event_is_waited_for(tmp_path):
+    """
+    The sim exited FINISHED, so its end event exists: a recorder that takes it 1.5 s late
+    (its counts quiet meanwhile, longer than drain_s) is waited for, and gets no end note.
+    """
+    outcome, _, piddir = supervised(tmp_path, recorder='recorder lag')
+    assert outcome.ok and outcome.finished
+    assert outcome.end_event is not None and outcome.end_event['kind'] == 'FINISHED'
+    assert not (piddir / 'recorded-note.json').exists()
 
 
 def test_a_killed_sim_leaves_an_end_note_that_the_recorder_records(tmp_path):

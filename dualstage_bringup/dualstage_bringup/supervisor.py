@@ -26,6 +26,11 @@ TAIL_LINES = 15
 POLL_S = 0.05
 PROGRESS_PERIOD_S = 2.0    # a progress line at least this often while the run goes on
 DRAIN_S = 3.0              # after the sim's exit: the recorder's last messages, at most
+# A sim whose exit status says an end event was published (FINISHED, STALLED, SAFE_STOP) is
+# followed until the recorder has that event, not only until its counts go quiet: a loaded
+# recorder was seen to take no message for 0.6 s and get the FINISHED event after it, and
+# bringup then wrote an end note ("without an end event") into a finished run's bag.
+END_EVENT_S = 10.0         # after the sim's exit: the end event it published, at most
 
 
 class Interrupted(Exception):
@@ -75,6 +80,7 @@ class Timeouts:
     int_s: float = 5.0        # SIGINT -> SIGTERM
     term_s: float = 3.0       # SIGTERM -> SIGKILL
     drain_s: float = DRAIN_S  # sim ended -> recorder stopped
+    end_event_s: float = END_EVENT_S   # sim ended with an end event -> the recorder has it
 
 
 @dataclass
@@ -363,14 +369,19 @@ class Supervisor:
         self.run_ended_at = time.monotonic()
         sim = self._child(self.plan.last.name)
         recorder = self._child(self.plan.recorder.name)
-        deadline = time.monotonic() + self.timeouts.drain_s
+        expects_end = run_end_of(sim.returncode) in (RunEnd.FINISHED, RunEnd.STALLED,
+                                                      RunEnd.SAFE_STOP)
+        deadline = time.monotonic() + (max(self.timeouts.drain_s, self.timeouts.end_event_s)
+                                       if expects_end else self.timeouts.drain_s)
         last_total, quiet = None, 0
         while recorder.running and time.monotonic() < deadline:
             status = self._read_status(force=True) or {}
             total = sum(status.get('received', {}).values())
             quiet = quiet + 1 if total == last_total else 0
-            if quiet >= (1 if status.get('end') is not None else 2):
-                break  # nothing more arrived in the last status period(s)
+            if status.get('end') is not None and quiet >= 1:
+                break  # the end is there and nothing more arrived in the last period
+            if status.get('end') is None and not expects_end and quiet >= 2:
+                break  # no end event to wait for, and nothing more arrived
             last_total = total
             time.sleep(0.3)
         self._read_status(force=True)
