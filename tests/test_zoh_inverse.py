@@ -172,3 +172,17 @@ def test_the_fast_light_stage_at_rest_gets_a_moved_but_safe_command():
     assert safe.feasible and safe.limited and 0.0 < safe.command_m < 1e-4
     assert tick_peak_acceleration(axis, 0.0, 0.0, safe.command_m) <= axis.a_max_mps2
     assert tick_peak_acceleration(axis, 0.0, 0.0, 1e-4) > axis.a_max_mps2
+
+
+@settings(derandomize=True, max_examples=examples(60, 12), deadline=None)
+@given(st.lists(st.tuples(st.floats(-3.0, 3.0), st.sampled_from([-2.0, -0.5, 0.0, 0.7, 1.5])),
+                min_size=1, max_size=6), st.floats(0.1, 5.0))
+def test_row_gains_give_exactly_the_commands_that_hold_every_row(rows, a_lim):
+    from dualstage_fine.zoh_inverse import RowGains
+    offset = np.array([r[0] for r in rows])
+    gain = np.array([r[1] for r in rows])
+    lo, hi = RowGains(gain).interval(offset, a_lim)
+    for u in np.linspace(-20.0, 20.0, 801):
+        holds = bool(np.all(np.abs(offset + gain * u) <= a_lim + 1e-12))
+        inside = lo - 1e-9 <= u <= hi + 1e-9
+        assert holds == inside or min(abs(u - lo), abs(u - hi)) < 1e-6, (u, lo, hi)

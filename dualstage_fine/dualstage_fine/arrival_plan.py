@@ -49,7 +49,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from dualstage_fine.zoh_inverse import rows_interval, ZohInverse
+from dualstage_fine.zoh_inverse import RowGains, ZohInverse
 
 CANDIDATES = 24            # [-] depth 2: commands of tick m - 3 tried across its interval
 LIMIT_SHRINK = 1.01        # [-] rows' limit: a_max,f - 1.01 x the chord excursion
@@ -88,7 +88,7 @@ class ArrivalPlanner:
         # tick B's rows per unit of tick A's command: x' moves by B, u' by -(A[0] . B) / B0
         c, d = inverse.acceleration_rows
         b = inverse.b_vector
-        self._tick_b_gain = c @ b + d * (-(inverse.a_matrix[0] @ b) / b[0])
+        self._tick_b_rows = RowGains(c @ b + d * (-(inverse.a_matrix[0] @ b) / b[0]))
         self.reset()
 
     def reset(self) -> None:
@@ -260,7 +260,7 @@ class ArrivalPlanner:
         c, d = inv.acceleration_rows
         x0 = inv.a_matrix @ np.array([p, v])
         u0 = (r_end - inv.a_matrix[0] @ x0) / inv.b_vector[0]
-        lo_b, hi_b = rows_interval(c @ x0 + d * u0, self._tick_b_gain, a_lim_mps2)
+        lo_b, hi_b = self._tick_b_rows.interval(c @ x0 + d * u0, a_lim_mps2)
         lo, hi = max(lo_a, lo_b), min(hi_a, hi_b)
         return (lo, hi) if lo <= hi else None
 

@@ -34,25 +34,33 @@ from dualstage_common.plant_config import FineAxisConfig
 ACC_SAMPLES = 32           # [-] sample instants per tick of the acceleration interval (M)
 
 
-def rows_interval(offset: np.ndarray, gain: np.ndarray,
-                  a_lim_mps2: float) -> tuple[float, float]:
+class RowGains:
     """
-    Return [lo, hi] of u with |offset[m] + gain[m] u| <= a_lim at every row m (lo > hi: none).
+    Rows |offset[m] + gain[m] u| <= a_lim with fixed gains: the interval of u they allow.
 
     A row with a negative gain flips its inequality; one with gain 0 holds or fails whatever u
-    is (then the interval is empty if it fails).
+    is (then the interval is empty if it fails). The gains' signs are sorted out once, here:
+    interval() runs every tick (ZohInverse.acceleration_interval, the arrival plans).
     """
-    if np.any((gain == 0.0) & (np.abs(offset) > a_lim_mps2)):
-        return math.inf, -math.inf
-    lo, hi = -math.inf, math.inf
-    pos, neg = gain > 0.0, gain < 0.0
-    if np.any(pos):
-        lo = max(lo, float(np.max((-a_lim_mps2 - offset[pos]) / gain[pos])))
-        hi = min(hi, float(np.min((a_lim_mps2 - offset[pos]) / gain[pos])))
-    if np.any(neg):
-        lo = max(lo, float(np.max((a_lim_mps2 - offset[neg]) / gain[neg])))
-        hi = min(hi, float(np.min((-a_lim_mps2 - offset[neg]) / gain[neg])))
-    return lo, hi
+
+    def __init__(self, gain: np.ndarray) -> None:
+        g = np.asarray(gain, dtype=float)
+        self._zero = g == 0.0
+        self._any_zero = bool(np.any(self._zero))
+        self._gain = g[~self._zero]                 # the rows that depend on u
+        self._sign = np.sign(self._gain)
+
+    def interval(self, offset: np.ndarray, a_lim_mps2: float) -> tuple[float, float]:
+        """Return [lo, hi] of u holding every row at a_lim (lo > hi: none)."""
+        if self._any_zero:
+            if np.any(np.abs(offset[self._zero]) > a_lim_mps2):
+                return math.inf, -math.inf
+            offset = offset[~self._zero]
+        if not self._gain.size:
+            return -math.inf, math.inf
+        lim = self._sign * a_lim_mps2               # a gain < 0 swaps the two bounds
+        return (float(np.max((-lim - offset) / self._gain)),
+                float(np.min((lim - offset) / self._gain)))
 
 
 @dataclass(frozen=True)
@@ -93,8 +101,9 @@ class ZohInverse:
             d.append(float(row @ gam) + w * w)
         self._c = np.array(c)                           # (M+1, 2)
         self._d = np.array(d)                           # (M+1,)
+        self._rows = RowGains(self._d)                  # the sample instants' rows in u
         # d(t) > 0 while w_f t is below the step response's first acceleration zero (1.11 at
-        # zeta 0.7); beyond it the inequality of that instant flips (rows_interval)
+        # zeta 0.7); beyond it the inequality of that instant flips (RowGains)
         self._c_pos = self._c[:, 0].copy()
         self._c_vel = self._c[:, 1].copy()
         h = self.tf_s / samples
@@ -123,7 +132,7 @@ class ZohInverse:
     def acceleration_interval(self, pos_m: float, vel_mps: float,
                               a_lim_mps2: float) -> tuple[float, float]:
         """Return [lo, hi] of u keeping |y''| <= a_lim at every sample instant (lo > hi: none)."""
-        return rows_interval(self._c @ np.array([pos_m, vel_mps]), self._d, a_lim_mps2)
+        return self._rows.interval(self._c @ np.array([pos_m, vel_mps]), a_lim_mps2)
 
     def excursion_mps2(self, pos_m: float, vel_mps: float, u_m: float) -> float:
         """Return the bound on how far y'' leaves its sampled chord inside the tick [m/s^2]."""
