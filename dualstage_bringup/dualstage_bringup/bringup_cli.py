@@ -215,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _validate_inputs(params: Path, pattern: Path):
-    """Return (error message or None, scenario, targets) for the params file and pattern."""
+    """Return (error message or None, scenario, loaded pattern) for the params and pattern."""
     for path, what in ((params, '--params'), (pattern, '--pattern')):
         if not path.is_file():
             return f'{what}: no such file: {path}', None, None
@@ -224,23 +224,23 @@ def _validate_inputs(params: Path, pattern: Path):
     from dualstage_sim.scenario import Scenario
     try:
         scenario = Scenario.from_yaml(params)
-        targets = len(scenario.load_pattern(pattern))
+        loaded = scenario.load_pattern(pattern)
     except (ParamError, PatternError) as exc:
         return str(exc), None, None
-    return None, scenario, targets
+    return None, scenario, loaded
 
 
-def _preflight(scenario, pattern: Path) -> Optional[str]:
+def _preflight(scenario, loaded, pattern: Path) -> Optional[str]:
     """
     Predict the run offline (dualstage_sim.preflight); return the refusal's text or None.
 
-    Before any process, folder or bag exists: a refused pattern leaves nothing behind. The
+    loaded: the pattern as _validate_inputs read it from the file `pattern`. Before any process, folder or bag exists: a refused pattern leaves nothing behind. The
     sim node is then told not to predict the same run again (graph_plan's preflight_done).
     """
     from dualstage_sim.preflight import predict
     print(f'bringup: preflight: predicting the run of {pattern.name} offline', flush=True)
     try:   # the governor's coupled checks (terminal box, first target) refuse here first
-        result = predict(scenario, scenario.load_pattern(pattern),
+        result = predict(scenario, loaded,
                          progress=lambda line: print(f'bringup: preflight: {line}',
                                                      flush=True))
     except ValueError as exc:     # ParamError, PatternError
@@ -385,7 +385,7 @@ def main(args: Sequence[str] | None = None) -> int:
               file=sys.stderr)
     params = Path(options.params).resolve()
     pattern = Path(options.pattern).resolve()
-    error, scenario, targets = _validate_inputs(params, pattern)
+    error, scenario, loaded = _validate_inputs(params, pattern)
     requested: Optional[int] = None
     if error is None:
         try:  # None: auto
@@ -400,7 +400,7 @@ def main(args: Sequence[str] | None = None) -> int:
         except FileNotFoundError as exc:
             error = str(exc)
     if error is None and scenario.sim.preflight:
-        error = _preflight(scenario, pattern)
+        error = _preflight(scenario, loaded, pattern)
     if error is not None:
         print(f'bringup: error: {error}', file=sys.stderr)
         return EXIT_USAGE
@@ -418,7 +418,8 @@ def main(args: Sequence[str] | None = None) -> int:
             print(f'bringup: error: {exc}', file=sys.stderr)
             return EXIT_USAGE
         env['ROS_DOMAIN_ID'] = str(lease.domain_id)
-        return _run(options, params, pattern, scenario, targets, folder, lease.domain_id, env)
+        return _run(options, params, pattern, scenario, len(loaded), folder, lease.domain_id,
+                    env)
     finally:
         lease.release()
 

@@ -139,11 +139,14 @@ class FineTracker:
                  coarse_acceleration_mps2(self.coarse_axes[1], coarse_vel_mps[1],
                                           self.torque_nm[1]))
         if self.ref_pos_m is not None and fine_vel_mps is not None:
-            nxt_c = self.next_coarse_pos_m(coarse_pos_m, coarse_vel_mps)
-            nxt_r = self.ref_pos_m[j + 1]
             ahead = self.arrival_targets_m(j, coarse_pos_m, coarse_vel_mps)
-            cmd = self.controller.step_exact((nxt_r[0] - nxt_c[0], nxt_r[1] - nxt_c[1]),
-                                             fine_pos_m, fine_vel_mps, ahead)
+            if ahead is not None:      # its first targets are r(j+1), the same ZOH step
+                nxt = (ahead[0][0], ahead[1][0])
+            else:
+                nxt_c = self.next_coarse_pos_m(coarse_pos_m, coarse_vel_mps)
+                nxt_r = self.ref_pos_m[j + 1]
+                nxt = (nxt_r[0] - nxt_c[0], nxt_r[1] - nxt_c[1])
+            cmd = self.controller.step_exact(nxt, fine_pos_m, fine_vel_mps, ahead)
             return cmd, acc_c
         a_ff = self.acc_ff_mps2[j]
         cmd = self.controller.step(

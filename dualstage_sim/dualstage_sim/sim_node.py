@@ -135,14 +135,14 @@ class SimNode(Node):
         Predict the run offline (dualstage_sim.preflight) unless sim.preflight is false.
 
         Raises PreflightRefusal (exit 2 before tick 0) if the predicted run fails. The
-        prediction needs every node's parameters: the sim declares the mpc's and the fine
-        node's too (one params file for the graph, as bringup passes it).
+        prediction needs every node's parameters: the sim then declares the mpc's and the
+        fine node's too (one params file for the graph, as bringup passes it).
         """
+        if not self.cfg.preflight:
+            return None
         mpc_cfg = MpcConfig.from_params(declare_config(self, MpcConfig, 'mpc.'), 'sim node')
         fine_cfg = FinePidConfig.from_params(declare_config(self, FinePidConfig, 'fine_pid.'),
                                              'sim node')
-        if not self.cfg.preflight:
-            return None
         scenario = Scenario(self.plant_cfg, governor_cfg, mpc_cfg, fine_cfg, self.cfg,
                             source='sim node')
         self.log_info(f'preflight: predicting the run of {pattern_file} offline')
