@@ -70,7 +70,6 @@ def _wide_random(rng: np.random.Generator, reach_m: float) -> np.ndarray:
 def run_case(machine: str, family: str, seed: int, base: dict[str, Any],
              work: Path) -> dict[str, Any]:
     """Draw one case and predict its run; return its record."""
-    from dualstage_sim.closed_loop import default_governor
     from dualstage_sim.preflight import predict
     from dualstage_sim.scenario import Scenario
     rng = np.random.default_rng(seed)
@@ -87,11 +86,11 @@ def run_case(machine: str, family: str, seed: int, base: dict[str, Any],
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')
             pattern = scenario.load_pattern(path)
-        default_governor(scenario, pattern)      # the governor's own checks at load
+        # the governor's own checks at load refuse inside the prediction, as in bringup
+        pre = predict(scenario, pattern, progress=False)
     except (ParamError, PatternError) as exc:
         rec.update(outcome='refused by the governor', message=str(exc).splitlines()[0])
         return rec
-    pre = predict(scenario, pattern, progress=False)
     rec.update(outcome='accepted' if pre.accepted else 'refused by the preflight',
                problems=list(pre.problems), points=len(pattern), **pre.arrival_plans,
                worst_arrival_error_m=max((math.hypot(*a.beam_error_m) for a in pre.arrivals),
